@@ -20,6 +20,7 @@ from dedc_hil.compose import controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import units
+from dedc_hil.recorder import schemas
 from sim_device.links import LinkBank
 
 
@@ -29,8 +30,9 @@ class CycleSink(Protocol):
     def write_event(self, level: int, message: str, log_time_ns: int) -> None: ...
 
 
-FIELDS = ("q", "dq", "q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u", "saturated")
-TRUTH_FIELDS = ("q", "dq", "i", "d_in", "d_out")
+# The per-link fields of /cycle and /sim/truth, as the schemas list them (Trace columns).
+FIELDS = (*schemas.CYCLE_LINK_FLOAT_FIELDS, *schemas.CYCLE_LINK_BOOL_FIELDS)
+TRUTH_FIELDS = schemas.TRUTH_LINK_FLOAT_FIELDS
 
 
 @dataclass

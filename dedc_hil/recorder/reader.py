@@ -133,9 +133,7 @@ class Cycles:
 
     @classmethod
     def concatenate(cls, parts: list[Cycles]) -> Cycles:
-        return _concatenate(
-            cls, parts, fill={"late_us": np.nan, "exec_us": np.nan, "missed": False}
-        )
+        return _concatenate(cls, parts, _CYCLE_WIRE)
 
 
 @dataclass
@@ -173,7 +171,7 @@ class Truth:
 
     @classmethod
     def concatenate(cls, parts: list[Truth]) -> Truth:
-        return _concatenate(cls, parts, fill={"seq": -1})
+        return _concatenate(cls, parts, _TRUTH_WIRE)
 
 
 def _n_links(columns: Any, names: tuple[str, ...]) -> int:
@@ -229,6 +227,8 @@ class LogData:
 
 
 # -- wire layout of the series topics -------------------------------------------------------------
+# Taken from the field lists of `schemas`; the column classes above name the same fields as
+# attributes (tests/unit/test_schema_fields.py checks they match).
 
 
 @dataclass(frozen=True)
@@ -240,20 +240,23 @@ class _Field:
     fill: Any = None  # value where an optional field is absent
 
 
+# Where a message lacks an optional field: NaN for a number, False for a flag, -1 for an int.
+_ABSENT = {np.float64: np.nan, np.bool_: False, np.int64: -1}
+
+
 def _wire(
     order: tuple[str, ...],
     required: tuple[str, ...],
     link_fields: tuple[str, ...],
     bool_fields: tuple[str, ...],
     int_fields: tuple[str, ...],
-    fills: dict[str, Any],
 ) -> tuple[_Field, ...]:
     out = []
     for name in order:
         dtype = np.bool_ if name in bool_fields else np.int64 if name in int_fields else np.float64
-        out.append(
-            _Field(name, name in link_fields, dtype, name in required, fills.get(name, None))
-        )
+        is_required = name in required
+        fill = None if is_required else _ABSENT[dtype]
+        out.append(_Field(name, name in link_fields, dtype, is_required, fill))
     return tuple(out)
 
 
@@ -267,7 +270,6 @@ _CYCLE_WIRE = _wire(
     ),
     (*schemas.CYCLE_LINK_BOOL_FIELDS, *schemas.CYCLE_OPTIONAL_LINK_BOOL_FIELDS),
     ("seq",),
-    {"late_us": np.nan, "exec_us": np.nan, "missed": False},
 )
 _TRUTH_WIRE = _wire(
     schemas.TRUTH_FIELDS,
@@ -275,7 +277,6 @@ _TRUTH_WIRE = _wire(
     schemas.TRUTH_LINK_FLOAT_FIELDS,
     (),
     ("seq",),
-    {"seq": -1},
 )
 
 
@@ -615,7 +616,8 @@ def _row_matches(
     return True
 
 
-def _concatenate(cls: Any, parts: list[Any], fill: dict[str, Any]) -> Any:
+def _concatenate(cls: Any, parts: list[Any], wire: tuple[_Field, ...]) -> Any:
+    fill = {f.name: f.fill for f in wire}
     if not parts:
         return cls.from_messages([], [])
     if len(parts) == 1:

@@ -1,8 +1,12 @@
 """Wire contract of a dedc-hil MCAP log: topics, schema names, field lists, JSON Schemas.
 
-Writer, reader and tests all take the field lists from here, so a field added to `/cycle`
-is added once. The JSON Schemas (draft 2020-12) are stored in each file's Schema records,
-which is what lets Foxglove and the `mcap` CLI show the messages without this package.
+Writer, reader, simulate and tests take the field lists from here, so a field added to
+`/cycle` is added here. What has to spell the names out is checked against these lists by
+tests/unit/test_schema_fields.py: `CycleOutput.as_record` (dedc_hil.control does not import
+the recorder) and the attributes of the reader's `Cycles` and `Truth`.
+
+The JSON Schemas (draft 2020-12) are stored in each file's Schema records, which is what
+lets Foxglove and the `mcap` CLI show the messages without this package.
 """
 
 from __future__ import annotations
