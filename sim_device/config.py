@@ -31,17 +31,18 @@ from dedc_hil.config import (
 )
 
 Mode = Literal["lockstep", "realtime"]
-
-FAULT_KINDS = (
+FaultKind = Literal[
     "drop_tpdo",
     "delay_tpdo",
     "freeze_encoder",
     "glitch_encoder",
     "drive_fault",
+    "reset",  # the node reboots by itself (boot-up mid-run), as on NMT reset node
     "silent",
     "wrong_dlc",
     "flood",
-)
+]
+
 
 # Names a drive_fault can be raised under; the EMCY code each sends is in sim_device.node.
 DRIVE_FAULT_NAMES = ("generic", "overcurrent", "following_error", "encoder", "communication")
@@ -79,16 +80,7 @@ class FaultSpec:
     means "now". ``t_s`` is the same start given as plant time (``ceil(t_s / period)``).
     """
 
-    kind: Literal[
-        "drop_tpdo",
-        "delay_tpdo",
-        "freeze_encoder",
-        "glitch_encoder",
-        "drive_fault",
-        "silent",
-        "wrong_dlc",
-        "flood",
-    ]
+    kind: FaultKind
     nodes: tuple[int, ...] | None = None  # None = every emulated node
     from_cycle: int | None = rule(None, ge=0)
     until_cycle: int | None = rule(None, ge=0)  # exclusive; None = for ever

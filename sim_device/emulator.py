@@ -14,7 +14,8 @@ Timing (DESIGN.md "Timing"):
   period k is the last RPDO received after TPDO k and before SYNC k+1. The physics clock k
   counts every SYNC since start; a master that wants a run to match offline ``simulate``
   brings the drives up before it sends its first SYNC (statusword and all are readable by SDO).
-- realtime: the physics follows CLOCK_MONOTONIC from the start: whenever something happens
+- realtime: the physics follows CLOCK_MONOTONIC from the first SYNC that finds a drive
+  OPERATION ENABLED (before it the links are held, as by a brake): whenever something happens
   (a SYNC, an RPDO, a housekeeping tick) it first advances as many whole periods as have
   elapsed, holding the current it had; a command applies from the period in which it arrives.
 """
@@ -43,7 +44,7 @@ import numpy as np
 from dedc_hil.config import ConfigError, Scenario, from_mapping
 from dedc_hil.control import units
 from dedc_hil.fieldbus import cia402
-from dedc_hil.fieldbus.cia402 import NmtState
+from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState
 from sim_device.config import FaultSpec, SimConfig
 from sim_device.faults import FaultInjector, TpdoAction
 from sim_device.links import LinkBank
@@ -106,13 +107,31 @@ class Lockstep(Timing):
 
 
 class Realtime(Timing):
+    """Physics on CLOCK_MONOTONIC from the first SYNC that finds a drive OPERATION ENABLED.
+
+    Until then the links stand still, as if held by their brakes (a CiA 402 drive releases its
+    holding brake when it enables): a loaded link cannot run away while the master brings the
+    drives up, and physics time 0 is the master's first cycle, as in lockstep.
+    """
+
     name = "realtime"
 
     def start(self, now: float) -> None:
-        self.t0 = now
-        self.t0_realtime_ns = time.time_ns()
+        self.t0: float | None = None
+        self.t0_realtime_ns = 0
+
+    def on_sync(self, now: float) -> None:
+        if self.t0 is None:
+            if not any(node.powered for node in self.emu.nodes):
+                return
+            self.t0 = now
+            self.t0_realtime_ns = time.time_ns() - round((self.emu.clock() - now) * 1e9)
+            log.info("realtime physics started at the first SYNC in OPERATION ENABLED")
+        self.catch_up(now)
 
     def catch_up(self, now: float) -> None:
+        if self.t0 is None:
+            return
         emu = self.emu
         due = int((now - self.t0) / emu.period_s)
         n = due - emu.bank.k
@@ -125,7 +144,6 @@ class Realtime(Timing):
         for _ in range(n):
             emu.advance_one()
 
-    on_sync = catch_up
     before_command = catch_up
     on_tick = catch_up
 
@@ -199,10 +217,14 @@ class SocketcanReceiver(Receiver):
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, self._saved)
 
 
-def make_receiver(bus: can.BusABC) -> Receiver:
-    if type(bus).__name__ == "SocketcanBus" and isinstance(
+def _is_socketcan(bus: can.BusABC) -> bool:
+    return type(bus).__name__ == "SocketcanBus" and isinstance(
         getattr(bus, "socket", None), socket.socket
-    ):
+    )
+
+
+def make_receiver(bus: can.BusABC) -> Receiver:
+    if _is_socketcan(bus):
         return SocketcanReceiver(bus)
     return Receiver(bus)
 
@@ -293,6 +315,8 @@ class Emulator:
         self._sync_overflow = cia402.SYNC_COUNTER_MAX
         self._dispatch: dict[int, Callable[[can.Message, float], None]] = {}
         self._dispatch_dirty = True
+        self._kernel_ids: list[int] | None = None
+        self._down_since: float | None = None  # monotonic time the bus went down
         self._delayed: list[_Delayed] = []
         self._seq = itertools.count()
         self._flood_next: dict[int, float] = {}
@@ -397,7 +421,14 @@ class Emulator:
         frames = 0
         while not stop.is_set():
             timeout = self._wake - now
-            msg = recv(timeout if timeout > 0 else 0.0)
+            try:
+                msg = recv(timeout if timeout > 0 else 0.0)
+            except can.CanOperationError as exc:
+                if exc.error_code != errno.ENETDOWN:
+                    raise
+                self._bus_down(exc)
+                stop.wait(TICK_S)
+                msg = None
             if msg is None:
                 now = clock()
             else:
@@ -410,6 +441,8 @@ class Emulator:
                 else:
                     now = clock()
                 self._now = now
+                if self._down_since is not None:
+                    self._bus_back()
                 self._on_message(msg, now)
             self._now = now
             if now >= self._wake:
@@ -448,7 +481,23 @@ class Emulator:
                 table[cia402.heartbeat_id(node.master_id)] = self._on_master_heartbeat
         self._dispatch = table
         self._dispatch_dirty = False
+        self._filter_in_kernel(table)
         self._sync_overflow = self.nodes[0].sync_overflow  # 0x1019: where the counter wraps
+
+    def _filter_in_kernel(self, ids) -> None:
+        """Let only the frames of the dispatch table through the socket, like the acceptance
+        filter of a real drive's CAN controller: a babbling node at full rate then costs the
+        kernel, not this Python loop (which would fall behind and fault on the SYNC timeout).
+        Error frames have their own filter and still arrive. Elsewhere (the virtual bus) the
+        table lookup is the filter, and foreign frames are counted."""
+        if not _is_socketcan(self.bus):  # CAN_RAW_FILTER
+            return
+        wanted = sorted(ids)
+        if wanted == self._kernel_ids:
+            return
+        self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in wanted])
+        self._kernel_ids = wanted
+        log.debug("kernel receive filter: %s", ", ".join(f"{i:#05x}" for i in wanted))
 
     def dispatch_changed(self) -> None:
         self._dispatch_dirty = True
@@ -548,8 +597,11 @@ class Emulator:
             faults.expire(k)
             bank.encoder_offset_counts = faults.encoder_offsets(k, bank.n_links)
             self._apply_silence(k)
-            for node_id, name in faults.drive_faults_due(k):
-                self.by_id[node_id].raise_named_fault(name)
+            for node_id, spec in faults.events_due(k):
+                if spec.kind == "reset":  # reboots by itself: a power glitch, a watchdog
+                    self.by_id[node_id].on_nmt(NmtCommand.RESET_NODE, now)
+                else:
+                    self.by_id[node_id].raise_named_fault(spec.fault)
         elif self._faults_were_active:
             bank.encoder_offset_counts = np.zeros(bank.n_links, dtype=np.int64)
             self._apply_silence(k)
@@ -573,6 +625,12 @@ class Emulator:
                     self.counters["tpdo_dropped"] += 1
                     continue
                 if action is TpdoAction.DELAY:
+                    window = node.sync_window_s
+                    if window is not None and arg > window:
+                        # 0x1007: a synchronous TPDO that cannot go out inside the window
+                        # is not sent, so a late sample can never pass as the next one's.
+                        self.counters["tpdo_outside_window"] += 1
+                        continue
                     self.counters["tpdo_delayed"] += 1
                     item = _Delayed(
                         now + arg, next(self._seq), node.node_id, node.tpdo.cob_id, payload
@@ -608,7 +666,26 @@ class Emulator:
         try:
             self.bus.send(msg, SEND_TIMEOUT_S)
         except can.CanError as exc:
+            if getattr(exc, "error_code", None) == errno.ENETDOWN:
+                self._bus_down(exc)
             self.count("tx_failed", f"send of {msg.arbitration_id:#05x} failed: {exc}")
+            return
+        if self._down_since is not None:
+            self._bus_back()
+
+    def _bus_down(self, exc: can.CanError) -> None:
+        """The interface went down (``ip link set vcan0 down``, a USB adapter pulled). A real
+        drive stays powered: its SYNC watchdog zeroes the current, and it answers again once
+        the link is back. So does this one. The kernel reports it once, to a receive or to a
+        send, whichever comes first; later sends fail with ENETDOWN until the link is up."""
+        if self._down_since is None:
+            self._down_since = time.monotonic()
+            self.counters["bus_down"] += 1
+            log.warning("bus down (%s): the drives stay powered, waiting for it", exc)
+
+    def _bus_back(self) -> None:
+        log.warning("bus back after %.2f s", time.monotonic() - self._down_since)
+        self._down_since = None
 
     def position_counts(self, node_id: int) -> int:
         return int(self._counts[self._column[node_id]])
@@ -753,6 +830,7 @@ class Emulator:
                 for n in self.nodes
             },
             "counters": dict(self.counters),
+            "kernel_filter": self._kernel_ids,  # None: every frame reaches the loop
         }
 
     # -- bookkeeping ----------------------------------------------------------------------------

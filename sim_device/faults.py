@@ -19,6 +19,8 @@ from sim_device.config import FaultSpec
 
 log = logging.getLogger("sim_device")
 
+ONE_SHOT = frozenset({"drive_fault", "reset"})  # fire once per node instead of acting per SYNC
+
 
 class TpdoAction(Enum):
     SEND = "send"
@@ -36,7 +38,7 @@ class ActiveFault:
     nodes: frozenset[int]
     rng: random.Random
     frozen_counts: dict[int, int] = field(default_factory=dict)  # freeze_encoder
-    fired: set[int] = field(default_factory=set)  # drive_fault: nodes already faulted
+    fired: set[int] = field(default_factory=set)  # one-shot kinds: nodes already hit
 
     def covers(self, k: int) -> bool:
         return k >= self.start and (self.until is None or k < self.until)
@@ -136,14 +138,15 @@ class FaultInjector:
                 out[j] = held
         return out
 
-    def drive_faults_due(self, k: int) -> list[tuple[int, str]]:
-        """(node, fault name) to raise now; each fault fires once per node."""
+    def events_due(self, k: int) -> list[tuple[int, FaultSpec]]:
+        """(node, spec) of the one-shot faults (a drive fault, a reset) to fire now: each fires
+        once per node, at the first SYNC of its window."""
         due = []
         for f in self.faults:
-            if f.spec.kind == "drive_fault" and f.covers(k):
+            if f.spec.kind in ONE_SHOT and f.covers(k):
                 for node_id in sorted(f.nodes - f.fired):
                     f.fired.add(node_id)
-                    due.append((node_id, f.spec.fault))
+                    due.append((node_id, f.spec))
         return due
 
     def tpdo_action(self, node_id: int, k: int) -> tuple[TpdoAction, float | int]:

@@ -274,6 +274,10 @@ class DriveNode:
         self._set_consumer(self.od.stored(0x1016, 1))
         self.sync_cob_id = self.od.stored(0x1005) & 0x7FF
         self.sync_overflow = self.od.stored(0x1019) or cia402.SYNC_COUNTER_MAX
+        self.sync_window_s = self._sync_window(self.od.stored(0x1007))
+
+    def _sync_window(self, us: int) -> float | None:
+        return us / 1e6 if us else None
 
     def _read_pdo(self, direction: pdo.Direction) -> pdo.PdoConfig:
         comm, mapping = pdo.COMM_INDEX[direction], pdo.MAP_INDEX[direction]
@@ -633,6 +637,8 @@ class DriveNode:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
             self.sync_overflow = value or cia402.SYNC_COUNTER_MAX
             self.host.dispatch_changed()
+        elif index == 0x1007:
+            self.sync_window_s = self._sync_window(value)
         elif index == 0x1003:
             if value != 0:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)

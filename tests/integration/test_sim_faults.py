@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from dedc_hil.config import ConfigError, from_mapping
-from dedc_hil.fieldbus.cia402 import EmcyCode, State402
+from dedc_hil.fieldbus.cia402 import EmcyCode, NmtState, State402
 from sim_device import control
 from sim_device.config import Faults, FaultSpec, default_config
 from sim_device.emulator import Emulator
@@ -358,3 +358,43 @@ def test_faults_config_validation():
             type(default_config()), {"faults": {"plan": [{"kind": "silent", "nodes": [7]}]}}
         )
     assert Faults().plan == ()
+
+
+@pytest.mark.parametrize(("window_us", "sent"), [(10_000, False), (50_000, True), (0, True)])
+def test_sync_window_0x1007_holds_back_a_tpdo_that_would_be_late(window_us, sent):
+    """CiA 301: a synchronous TPDO that cannot go out within the window after its SYNC is
+    not sent, so a master can never take it for a later cycle's sample (0 = no window)."""
+    spec = {"kind": "delay_tpdo", "nodes": [3], "delay_s": 0.03}
+    with Rig(make_scenario(), cfg=cfg_with(spec)) as rig:
+        m = rig.master
+        for node in m.node_ids:
+            m.sdo_download(node, 0x6060, 0, 10, 1)
+        m.sdo_download(3, 0x1007, 0, window_us, 4)
+        m.nmt(0x01)
+        m.sync()
+        seen = set()
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            msg = rig.master_bus.recv(0.05)
+            if msg is not None and 0x181 <= msg.arbitration_id <= 0x183:
+                seen.add(msg.arbitration_id - 0x180)
+        counters = rig.emu.counters
+    assert {1, 2} <= seen
+    assert (3 in seen) is sent
+    assert counters["tpdo_outside_window"] == (0 if sent else 1)
+    assert counters["tpdo_delayed"] == (1 if sent else 0)
+
+
+def test_reset_fault_reboots_the_node_at_its_cycle():
+    spec = {"kind": "reset", "nodes": [2], "from_cycle": 30}
+    with Rig(make_scenario(), cfg=cfg_with(spec)) as rig:
+        rows = run_cycles(rig, 40, timeout_s=0.2)
+        node2 = rig.emu.by_id[2]
+        k_end = rig.emu.bank.k
+        nmt, state = node2.nmt, node2.state
+        others = {rig.emu.by_id[n].state for n in (1, 3)}
+    ks = list(range(k_end - len(rows) + 1, k_end + 1))
+    with_2 = [k for k, row in zip(ks, rows, strict=True) if 2 in row]
+    assert max(with_2) == 29  # no TPDO from the cycle of the reset on
+    assert others == {State402.OPERATION_ENABLED}  # the others go on
+    assert nmt == NmtState.PRE_OPERATIONAL and state is State402.SWITCH_ON_DISABLED

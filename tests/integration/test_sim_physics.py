@@ -194,8 +194,11 @@ def test_realtime_mode_follows_the_clock():
     cfg = replace(default_config(), mode="realtime")
     with Rig(make_scenario(), cfg=cfg, mode="realtime") as rig:
         m = rig.master
+        time.sleep(0.3)
+        assert rig.emu.bank.k == 0  # held until the first SYNC in OPERATION ENABLED ...
         m.start_and_enable()
         t0, k0 = time.monotonic(), rig.emu.bank.k
+        assert k0 < 200  # ... which was the walk's last, not the emulator's start
         time.sleep(0.2)
         m.cycle({n: (0x0F, 0) for n in m.node_ids})
         t1, k1 = time.monotonic(), rig.emu.bank.k
