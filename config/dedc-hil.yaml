@@ -1,7 +1,8 @@
 # dedc-hil run: the daemon's settings (schema: dedc_hil/runtime/daemon_config.py, DaemonConfig).
 # Every key is optional. Relative paths are relative to this file's folder. The experiment
 # (links, gains, trajectory, period, duration) is the scenario file's; command-line options
-# override the keys they name. Values below are the schema's defaults except cycle.duration_s.
+# override the keys they name. Values below are the schema's defaults except cycle.duration_s
+# and the two control checks of faults:.
 
 scenario: scenarios/hil_fig9c.yaml   # --scenario overrides
 log_level: info                      # debug | info | warning | error (journald <N> prefixes)
@@ -21,6 +22,8 @@ drives:
   heartbeat_ms: 100          # producer heartbeat 0x1017 written to every drive (0 = off)
   heartbeat_timeout_ms: 1000 # no heartbeat for this long while cycling -> drive lost (0 = no check)
   rpdo_transmission_type: null  # 0x1400:02; null = 1 (act at next SYNC) in lockstep, 255 in realtime
+  sync_window_us: null       # 0x1007 (if the EDS has it): a TPDO1 later than this is not sent;
+                             # null = as long as the cycle waits for TPDOs, 0 = no window
   boot_timeout_s: 3.0        # NMT reset node -> boot-up message
   sdo_timeout_s: 0.5         # per SDO request ...
   sdo_retries: 2             # ... retried this many times
@@ -43,11 +46,10 @@ faults:                      # quick_stop | disable | ramp (ramp: like a normal 
   on_lost_drive: ramp        # TPDOs missing too long or no heartbeat: ramp the others down
   # Loss of control, whatever the drives say (an encoder that freezes or jumps leaves a drive
   # OPERATION ENABLED with the current pinned at the limit): a position this far from its
-  # reference (PD scenarios only), or a current at the controller's limit this long. Off here
-  # until dedc-sim's realtime physics starts at the first SYNC (today a loaded link moves
-  # before control starts, and the check faults at cycle 0); set e.g. 0.5 / 0.5 on real drives.
-  max_following_error_rad: null
-  max_saturated_s: null
+  # reference (PD scenarios only), or a current at the controller's limit this long
+  # (null = no check; the schema's default, for scenarios that run open loop on purpose).
+  max_following_error_rad: 0.5
+  max_saturated_s: 0.5
   on_control_fault: quick_stop
 
 stop:                        # SIGTERM or the end of the run

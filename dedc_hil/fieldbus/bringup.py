@@ -90,6 +90,7 @@ class BringupSettings:
     device_type: int = cia402.DEVICE_TYPE_SERVO_402
     heartbeat_ms: int = 100
     rpdo_transmission_type: int = 1
+    sync_window_us: int = 0  # 0x1007 written where the EDS has it; 0 = no window
     boot_timeout_s: float = 3.0
     sdo_timeout_s: float = 0.5
     sdo_retries: int = 2
@@ -453,6 +454,17 @@ class Bringup:
         self.write(n, 0x1400, 1, rpdo_cob, step)
 
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
+        if 0x1007 in self.nodes[n].object_dictionary:
+            # TPDO1 carries no sample number: a drive that answers after the cycle stopped
+            # waiting would have its sample taken as the next cycle's. In the window it is not
+            # sent at all (CiA 301), and the cycle holds the last value and counts a miss.
+            self.write(n, 0x1007, 0, s.sync_window_us, "synchronous window 0x1007")
+        elif s.sync_window_us:
+            log.warning(
+                "drive node %d: no 0x1007 in its EDS: a TPDO1 later than the cycle's wait "
+                "is taken as the next cycle's sample",
+                n,
+            )
         return DriveInfo(
             node_id=n,
             device_type=device_type,

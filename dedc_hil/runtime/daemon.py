@@ -503,6 +503,9 @@ class Daemon:
                 if d.rpdo_transmission_type is not None
                 else (255 if self.realtime else 1)
             ),
+            sync_window_us=(
+                d.sync_window_us if d.sync_window_us is not None else self._tpdo_wait_us()
+            ),
             boot_timeout_s=d.boot_timeout_s,
             sdo_timeout_s=d.sdo_timeout_s,
             sdo_retries=d.sdo_retries,
@@ -510,6 +513,12 @@ class Daemon:
             state_timeout_s=d.state_timeout_s,
             config_where=self.plan.config_where,
         )
+
+    def _tpdo_wait_us(self) -> int:
+        """How long after its SYNC the cycle still takes a TPDO1 (the default 0x1007)."""
+        c = self.cfg.cycle
+        wait_s = c.tpdo_deadline_fraction * self.period_s if self.realtime else c.lockstep_timeout_s
+        return max(1, round(wait_s * 1e6))
 
     def _check_max_current(self, info: dict[int, DriveInfo]) -> None:
         """Warn when a drive clips below the controller's limit: the DE would then be fed a

@@ -47,6 +47,11 @@ class DrivesCfg:
     # 0x1400:02. None: 1 in lockstep (act at the next SYNC: the command holds over the next
     # period, as in simulate) and 255 in realtime (act on arrival, as DESIGN.md's timing says).
     rpdo_transmission_type: int | None = rule(None, ge=0, le=255)
+    # 0x1007 synchronous window, in us, written where the EDS has the object: a TPDO1 the
+    # drive cannot send within it is not sent, so a late sample cannot pass as the next
+    # cycle's. None: as long as the cycle waits for TPDOs (realtime tpdo_deadline_fraction of
+    # the period, lockstep lockstep_timeout_s); 0: no window.
+    sync_window_us: int | None = rule(None, ge=0, le=0xFFFFFFFF)
     # Before sending anything, listen this long: a configured node that stays silent while
     # other drives are heard is an unknown drive id (exit 2, nothing sent). 0 = no check.
     presence_check_s: float = rule(0.5, ge=0)

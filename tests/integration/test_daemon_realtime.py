@@ -3,7 +3,8 @@ the phase, overruns are skipped and counted, lateness and execution time are rec
 
 The emulator and the daemon share one GIL here, so lateness and overruns are those of this
 machine, not of the daemon; the checks are about bookkeeping and phase, with tolerances wide
-enough for stalls of tens of milliseconds.
+enough for stalls of tens of milliseconds. That the links were kept under control is
+checked too (the following error).
 """
 
 from __future__ import annotations
@@ -47,6 +48,11 @@ def test_realtime_1khz_virtual_bus_keeps_phase_and_counts_overruns(tmp_path):
     residual = t_us - (c.seq - c.seq[0]) * period_us - (late - late[0])
     assert np.percentile(np.abs(residual), 99) < 500.0
     assert np.abs(residual).max() < 50_000.0  # a stall between wake-up and SYNC
+    # Control was kept, not only the timing: timing bookkeeping alone passes while the links
+    # run away. The bound is config/dedc-hil.yaml's faults.max_following_error_rad.
+    following_rad = float(np.abs(c.q - c.q_ref).max())
+    print(f"largest following error {following_rad:.3f} rad; final q {c.q[-1].round(4)}")
+    assert following_rad < 0.5
     # Most cycles ran. This 2-CPU VM alone (an idle CycleClock, no bus) overruns ~10 % of 1 ms
     # cycles, and other test runs share it: only a collapse of the schedule fails here.
     assert len(c.seq) > 5000
