@@ -40,6 +40,7 @@ from tests.vcan.test_faults_support import (
 RT_SCENARIO = SCENARIOS / "hil_rt_100hz.yaml"  # current_limit_A 5.0 already
 RT_PERIOD_S = 0.01
 SYNC_TIMEOUT_S = 0.5  # config/sim.yaml's watchdog.sync_timeout_s
+DOWN_S = 1.5  # how long vcan0 stays down
 # Realtime in the guest: TPDOs may be held up to 0.5 s (stalls of tens of ms are common).
 RT_CYCLE = {"max_missed_tpdo": 50, "tpdo_deadline_fraction": 0.9}
 # The control checks of config/dedc-hil.yaml (0.5 rad) trip in realtime here: the guest's
@@ -60,18 +61,14 @@ def rt_scenario(tmp: Path) -> Path:
     return path
 
 
-GAP_MS = os.environ.get("DEDC_FLOOD_GAP_MS", "1")  # per cangen, lockstep; "0" = full rate
-# Realtime: the one guest CPU also runs both cangens and dedc-sim (which reads every flood
-# frame in Python); at 1 ms per cangen half the 100 Hz cycles were skipped, at 5 ms the
-# guest keeps up. The daemon does no work per foreign frame (kernel filter) either way.
-RT_GAP_MS = os.environ.get("DEDC_FLOOD_RT_GAP_MS", "5")
+GAP_MS = os.environ.get("DEDC_FLOOD_GAP_MS", "0")  # ms between frames per cangen; 0 = full rate
+RT_GAP_MS = os.environ.get("DEDC_FLOOD_RT_GAP_MS", "0")
 
 
 def _flood(gap_ms: str = GAP_MS) -> list[subprocess.Popen]:
     """Two cangen processes: 11-bit id 0x7F0 (no drive's) and random 29-bit ids, random
-    payloads, one frame per GAP_MS each; -i: ignore ENOBUFS and go on. At -g 0 (full rate)
-    dedc-sim, which reads every frame in Python without a kernel filter, falls behind and its
-    drives fault on the SYNC timeout (NOTES-reliability.md); the daemon is not the limit."""
+    payloads, one frame per GAP_MS each (0: as fast as vcan0 takes them); -i: ignore ENOBUFS
+    and go on."""
     cmds = (
         ["cangen", CHANNEL, "-g", gap_ms, "-I", "7F0", "-L", "8", "-D", "r", "-i"],
         ["cangen", CHANNEL, "-g", gap_ms, "-e", "-I", "r", "-L", "r", "-i"],
@@ -117,38 +114,60 @@ def sims(tmp_path):
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root for ip link (the vcan-vm guest)")
-def test_bus_down_then_up_is_reported_retried_and_ends_per_config(tmp_path, sims):
-    """`ip link set vcan0 down`, then up. The daemon sees the bus off at its next frame,
-    reopens with backoff and retries the re-enable for bus.recover_timeout_s, then stops with
-    one line naming the last attempt (exit 1); with recover_timeout_s 0 it stops at once.
-    dedc-sim itself exits on ENETDOWN (NOTES-reliability.md), so nothing answers after the
-    link is back: the successful recovery is tests/integration/test_faults_bus.py's."""
+def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sims):
+    """`ip link set vcan0 down` for 1.5 s, then up. The daemon sees the bus off at its next
+    frame and reopens with backoff; dedc-sim rides out the outage like a powered drive (its
+    SYNC watchdog zeroes the current and faults the drives) and answers again when the link is
+    back. Within bus.recover_timeout_s the daemon resets the drives, brings them up from FAULT
+    and goes on cycling; with recover_timeout_s 0 it stops at once (exit 1, one line)."""
     scenario = rt_scenario(tmp_path)
     sim = sims(scenario, mode="realtime", watchdog={"sync_timeout_s": SYNC_TIMEOUT_S})
     config = daemon_config(
-        tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, bus={"recover_timeout_s": 3.0}
+        tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, bus={"recover_timeout_s": 20.0}
     )
     a = Daemon(tmp_path, config, scenario, "--mode", "realtime", "--duration", "0", name="a")
     assert count_frames(0x080, 150) == 150
+    # The link changes state somewhere inside each `ip` call (a process start in the guest
+    # takes a good part of a second at times): the outage is taken as from the end of the
+    # "down" call to the start of the "up" call, and the call's own time is reported.
     t_down = time.monotonic()
     _ip_link("down")
+    ip_call_s = time.monotonic() - t_down
+    t_down_ns = time.time_ns()
     seen = _wait_for_line(a, "CAN bus off (", 5.0)
     seen_s = time.monotonic() - t_down
-    time.sleep(max(0.0, 1.5 - seen_s))
+    time.sleep(max(0.0, DOWN_S - seen_s))
+    t_up_ns = time.time_ns()
     _ip_link("up")
-    rc_a = a.wait(60)
-    took_s = time.monotonic() - t_down
+    t_up = time.monotonic()
+    recovered = _wait_for_line(a, "CAN bus reopened, drives re-enabled", 30.0)
+    recovered_s = time.monotonic() - t_up
     assert seen, a.stderr()
-    assert rc_a == 1, a.stderr()
-    line = a.fault_line()
-    # Either the link was still down at the deadline (not recovered ...) or it was up and the
-    # drives did not answer (after bus-off: ...); both name the last attempt.
-    assert "drive node 1: statusword 0x6041: " in line, line
-    assert "not recovered within 3.0 s" in line or "after bus-off: " in line, line
+    assert recovered, a.stderr()
+    assert count_frames(0x181, 100) == 100  # cycling again
+    a.proc.send_signal(signal.SIGTERM)
+    rc_a = a.wait(60)
+    assert rc_a == 0, a.stderr()
     assert "internal error" not in a.stderr()
+    assert sim.proc.poll() is None, sim.log_text()  # dedc-sim rode out the outage
+    sim_status = sim.status()
     sim_rc = sim.stop()
-    cmds_a = check_commands(a.log())
-    assert a.log().files[0].complete
+    log_a = a.log()
+    assert log_a.files[0].complete
+    assert any(e.message.startswith("CAN bus reopened, drives re-enabled") for e in log_a.events)
+    cmds_a = check_commands(log_a)
+    # The drives' side, from the truth: 0 A within the SYNC budget of the link going down,
+    # 0 A until it was up again, current again after the daemon re-enabled them.
+    truth = sim.truth()
+    k_down = realtime_k(truth, t_down_ns, RT_PERIOD_S)
+    k_up = realtime_k(truth, t_up_ns, RT_PERIOD_S)
+    on = np.any(truth.i != 0.0, axis=1)
+    outage = (truth.seq >= k_down) & (truth.seq < k_up)
+    still_on = truth.seq[outage & on]
+    zero = int(still_on[-1]) + 1 if still_on.size else k_down  # 0 A from here to k_up
+    assert zero < k_up, "current until the link was up again"
+    again = truth.seq[(truth.seq >= k_up) & on]
+    assert again.size, "no current after the recovery"
     # recover_timeout_s 0: the first failed frame is the fault.
     sim_b = sims(scenario, mode="realtime", name="sim-b")
     config0 = daemon_config(
@@ -167,65 +186,34 @@ def test_bus_down_then_up_is_reported_retried_and_ends_per_config(tmp_path, sims
     cmds_b = check_commands(b.log())
     report(
         "bus down/up",
-        exit_recover_3s=rc_a,
+        down_s=DOWN_S,
+        ip_down_call_s=round(ip_call_s, 2),
         bus_off_seen_s=round(seen_s, 2),
-        fault_after_s=round(took_s, 1),
+        zero_current_cycles=zero - k_down,
+        sync_budget_cycles=round(SYNC_TIMEOUT_S / RT_PERIOD_S),
+        recovered_after_up_s=round(recovered_s, 2),
+        current_again_cycles_after_up=int(again[0]) - k_up,
+        sim_bus_down_counted=sim_status["counters"].get("bus_down", 0),
+        exit_after_sigterm=rc_a,
+        sim_exit=sim_rc,
         exit_recover_0=rc_b,
         exit_after_s_recover_0=round(exit_s, 2),
-        sim_exit=sim_rc,
         rpdos_checked=cmds_a.rpdos + cmds_b.rpdos,
         max_abs_per_mille=max(cmds_a.max_abs_per_mille, cmds_b.max_abs_per_mille),
     )
+    assert zero - k_down <= SYNC_TIMEOUT_S / RT_PERIOD_S + 5
+    assert sim_status["counters"].get("bus_down", 0) >= 1
 
 
 @pytest.mark.skipif(shutil.which("cangen") is None, reason="cangen (can-utils) not installed")
 def test_babbling_node_lockstep_stays_bit_identical_realtime_keeps_deadlines(tmp_path, sims):
-    """A babbling node appears mid-run (after bring-up) and floods vcan0. The daemon's kernel
-    receive filter keeps every foreign frame out of its socket (FieldBus counts what passes:
-    0 ignored); the lockstep run stays bit-identical with `simulate`, the realtime run keeps
-    its deadlines within the guest's usual tolerance."""
+    """A babbling node appears mid-run (after bring-up) and floods vcan0 at full rate. The
+    kernel receive filters of the daemon and of dedc-sim keep every foreign frame out of both
+    sockets (the daemon's /can and dedc-sim's counters show none); the flood is counted on the
+    interface. The lockstep run stays bit-identical with `simulate`, the realtime run keeps
+    its phase and counts every skipped cycle."""
     stats = Path(f"/sys/class/net/{CHANNEL}/statistics/rx_packets")
     ours = drive_rx_ids((1, 2, 3))
-    # 0. full rate: the daemon's filter holds; the emulator (no filter) may fall behind, and
-    # then its drives stop themselves (SYNC timeout) and the daemon stops the run.
-    full_scn = fault_scenario(tmp_path, duration_s=1.0)
-    full_sim = sims(full_scn, name="full")
-    full = Daemon(
-        tmp_path,
-        daemon_config(tmp_path, cycle={"lockstep_timeout_s": 3.0}),
-        full_scn,
-        *("--mode", "lockstep", "--duration", "1"),
-        name="full",
-    )
-    assert count_frames(0x080, 50) == 50
-    flood = _flood("0")
-    try:
-        f0, ft0 = int(stats.read_text()), time.monotonic()
-        rc_full = full.wait(180)
-        f1, ft1 = int(stats.read_text()), time.monotonic()
-    finally:
-        _stop(flood)
-    # Lockstep physics stands still without SYNCs, so the truth may end before the drives
-    # faulted: ask them what they apply now.
-    applied = [n["applied_per_mille"] for n in full_sim.status()["nodes"].values()]
-    full_sim.stop()
-    full_log = full.log()
-    full_cmds = check_commands(full_log)
-    full_reached = sum(1 for f in full_log.can if f.direction == "rx" and f.can_id not in ours)
-    report(
-        "babbling node, full rate",
-        frames_per_s_on_vcan0=round((f1 - f0) / (ft1 - ft0)),
-        exit=rc_full,
-        fault=full.fault_line().split("FAULT: ")[-1] if rc_full else "",
-        cycles=len(full_log.cycles),
-        applied_per_mille_at_end=applied,
-        foreign_frames_reaching_daemon=full_reached,
-        rpdos_checked=full_cmds.rpdos,
-        max_abs_per_mille=full_cmds.max_abs_per_mille,
-    )
-    assert full_reached == 0
-    assert rc_full == 0 or "EMCY 0x8100" in full.fault_line()
-    assert applied == [0, 0, 0]  # every drive at 0 A at the end either way
     # lockstep: patient waits, so nothing but the flood differs from a clean run
     scenario = fault_scenario(tmp_path, duration_s=1.0)
     sim = sims(scenario, name="lock")
@@ -324,14 +312,15 @@ def test_babbling_node_lockstep_stays_bit_identical_realtime_keeps_deadlines(tmp
         foreign_frames_reaching_daemon=reached,
     )
     assert flood_rate > 1000  # a flood, not a trickle
-    assert foreign(lock_status) > 0  # the frames were on the bus (the emulator has no filter)
-    assert reached == 0  # filtered in the kernel, before the daemon's socket
+    assert reached == 0  # filtered in the kernel, before the daemon's socket ...
+    assert foreign(lock_status) + foreign(rt_status) == 0  # ... and before dedc-sim's
+    assert lock_status["kernel_filter"]
     assert identical, (held_lock, len(c))
     # Deadlines: every skip is counted, the phase is kept (no cycle runs a period or more
     # behind its deadline after the skip logic), and the run completed. How many cycles the
     # one-CPU guest skips is reported against the run without a flood, not asserted: it is the
-    # guest's (it also runs both cangens and dedc-sim, which reads every flood frame in Python;
-    # the no-flood run alone skipped 118 and 232 of 500 on two occasions).
+    # guest's (its one CPU also runs both cangens; the no-flood run alone skipped 118 and 232
+    # of 500 on two occasions).
     assert len(rc_) + skipped == rc_.seq[-1] - rc_.seq[0] + 1
     assert np.all(late >= 0) and np.all(late < 10_000.0), late.max()
 

@@ -12,20 +12,16 @@ from __future__ import annotations
 
 import time
 
-import can
 import numpy as np
 import pytest
 
 from dedc_hil.config import from_mapping
-from dedc_hil.fieldbus import cia402
 from sim_device.config import FaultSpec
 from sim_device.faults import FaultInjector, TpdoAction
 from tests.vcan.test_faults_support import (
-    CHANNEL,
     Daemon,
     Sim,
     check_commands,
-    count_frames,
     daemon_config,
     fault_scenario,
     report,
@@ -159,37 +155,49 @@ def test_tpdo_drops_at_1_10_and_50_percent(run_case):
 
 
 def test_tpdo_delayed_past_the_deadline(run_case):
-    """Node 1's TPDOs 0.3 s late against the daemon's 0.2 s wait (cycles 200-229): a cycle
-    without one holds the last value, and a late frame that lands in the next cycle's wait is
-    taken as that cycle's. TPDO1 carries no sample number, so the daemon then runs on a sample
-    one cycle old without knowing it (measured here against the truth). 1 s late (from 400)
-    is four empty waits in a row: a lost drive."""
+    """Node 1's TPDOs 0.3 s late against the daemon's 0.2 s wait. The daemon writes that wait
+    as the drives' synchronous window (0x1007), so a late TPDO is not sent at all: cycles
+    200-202 hold the last value (3, the limit) and every sample used is the one of its own
+    cycle (checked against the truth); TPDO1 carries no sample number, and without the window
+    a late frame would land in the next cycle's wait and pass as its sample. Late again from
+    400 on: four empty waits in a row, a lost drive at 403."""
     plan = [
-        {"kind": "delay_tpdo", "nodes": [1], "from_cycle": 200, "until_cycle": 230, "delay_s": 0.3},
-        {"kind": "delay_tpdo", "nodes": [1], "from_cycle": 400, "delay_s": 1.0},
+        {"kind": "delay_tpdo", "nodes": [1], "from_cycle": 200, "until_cycle": 203, "delay_s": 0.3},
+        {"kind": "delay_tpdo", "nodes": [1], "from_cycle": 400, "delay_s": 0.3},
     ]
     sim, daemon = run_case(plan)
     rc = daemon.wait()
     assert rc == 1, daemon.stderr()
     assert "FAULT: drive node 1: no TPDO1 for 4 cycles (limit 3): drive lost" in daemon.fault_line()
-    log, truth, detected, zero = _judge("TPDO delayed past deadline", sim, daemon, 400, rc)
+    counters = sim.status()["counters"]
+    log, truth, detected, zero = _judge(
+        "TPDO delayed past deadline",
+        sim,
+        daemon,
+        400,
+        rc,
+        tpdo_outside_window=counters.get("tpdo_outside_window", 0),
+        tpdo_delayed_sent=counters.get("tpdo_delayed", 0),
+    )
     c = log.cycles
-    held = np.flatnonzero(c.missed[200:230, 0]) + 200
+    held = (np.flatnonzero(c.missed[195:240, 0]) + 195).tolist()
     # Age of the sample the daemon used for node 1: which earlier truth position it matches
     # (the truth is unquantised; one count of the 2^20 encoder is 6e-6 rad).
     by_k = {int(k): j for j, k in enumerate(truth.seq)}
     ages = []
-    for k in range(200, 240):
+    for k in range(195, 240):
         if c.missed[k, 0]:
             continue
         age = [a for a in range(3) if abs(c.q[k, 0] - truth.q[by_k[k - a], 0]) < 1e-5]
         ages.append(age[0] if age else -1)
-    print(f"delay 0.3 s, cycles 200-229: held {held.tolist()}; age of the samples used: {ages}")
-    assert 1 <= held.size <= 30
-    assert 1 in ages  # a one-cycle-old sample taken as fresh
-    if c.missed[230:400, 0].sum() == 0:
+    print(f"delay 0.3 s, cycles 200-202: held {held}; age of the samples used: {set(ages)}")
+    assert {200, 201, 202} <= set(held)
+    assert set(ages) == {0}  # no late sample taken as fresh
+    assert counters.get("tpdo_delayed", 0) == 0  # none sent outside the window ...
+    assert counters.get("tpdo_outside_window", 0) >= 3 + 4  # ... all of them dropped there
+    if c.missed[203:400, 0].sum() == 0:
         assert detected == 403, detected  # exact unless the guest stalled
-    assert zero - 400 <= 4 + 200 + 3
+    assert zero - 400 <= 4 + 200 + 3  # on_lost_drive: ramp (0.2 s, 200 cycles)
 
 
 def test_encoder_freeze_during_the_move(run_case):
@@ -234,26 +242,18 @@ def test_drive_fault_with_emcy(run_case):
     assert "stop: quick stop confirmed by every answering drive" in texts
 
 
-def test_drive_resets_itself_mid_run(run_case, tmp_path):
-    """Node 2 reboots (an NMT reset node from a third party, which the drive cannot tell from a
-    power glitch): its boot-up message ends the run, as a drive that lost its configuration."""
-    sim, daemon = run_case([], duration_s=3.0)
-    assert count_frames(0x080, 300) == 300
-    with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
-        # Onset read with the socket already open, right before the send: the cycles that ran
-        # while the test opened its socket are not detection time.
-        k_reset = sim.status()["k"]
-        bus.send(
-            can.Message(
-                arbitration_id=cia402.NMT_ID,
-                data=cia402.encode_nmt(cia402.NmtCommand.RESET_NODE, 2),
-                is_extended_id=False,
-            )
-        )
+def test_drive_resets_itself_mid_run(run_case):
+    """Node 2 reboots by itself at cycle 500 (dedc-sim's `reset` fault: the NMT reset-node path,
+    as after a power glitch): its boot-up message (INITIALISING) ends the run, as a drive that
+    lost its configuration; the others are stopped."""
+    onset = 500
+    sim, daemon = run_case([{"kind": "reset", "nodes": [2], "from_cycle": onset}], duration_s=3.0)
     rc = daemon.wait()
     assert rc == 1, daemon.stderr()
     line = daemon.fault_line()
     assert "drive node 2:" in line and ("INITIALISING" in line or "left OPERATION" in line), line
-    log, truth, detected, zero = _judge("drive reset (boot-up)", sim, daemon, k_reset, rc)
-    assert detected - k_reset <= 3
-    assert zero - k_reset <= 4
+    status = sim.status()["nodes"]
+    log, truth, detected, zero = _judge("drive reset (boot-up)", sim, daemon, onset, rc)
+    assert status["2"]["nmt"] == "PRE_OPERATIONAL"  # rebooted, not reconfigured by anyone
+    assert detected - onset <= 1
+    assert zero - onset <= 3
