@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     design_cmd.register(sub)
     from dedc_hil.analysis import commands as analysis_commands
+
     analysis_commands.register(sub)
     from dedc_hil.runtime import commands
 

@@ -4,6 +4,7 @@ time, first in lockstep, then in realtime; not part of CI (RELIABILITY.md has th
 
     tools/soak.py --lockstep-s 3600 --realtime-s 600 [--channel vcan0] [--out DIR]
     ../shared/vcan-vm/run "VCANVM_TIMEOUT=... .venv/bin/python tools/soak.py ..."  (no AF_CAN)
+    tools/soak.py --lockstep-s 0 --realtime-s 600 --realtime-bus virtual  (1 kHz in one process)
 
 What it measures, per phase:
 - RSS of both processes (VmRSS from /proc, every --sample-s): first and last quarter, slope
@@ -13,7 +14,7 @@ What it measures, per phase:
 - the DE's internal states: the core is stepped again over the logged measurements (as
   `dedc-hil replay` does) and the largest |state| of the first and the last tenth of the run
   are compared (the marginally stable G* copies of DESIGN.md would ramp);
-- exit codes (0 expected: the run ends by --duration).
+- exit codes (0 expected: each phase ends by SIGTERM after its wall time).
 
 Prints a markdown table and writes DIR/soak.json. Exit 0 when every check passed.
 """
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -36,7 +38,6 @@ sys.path.insert(0, str(REPO))
 
 from dedc_hil.analysis.inspect import logged_scenario  # noqa: E402
 from dedc_hil.compose import controller_params  # noqa: E402
-from dedc_hil.config import load_scenario  # noqa: E402
 from dedc_hil.control import controller as ctl  # noqa: E402
 from dedc_hil.recorder.reader import iter_cycles, read_log  # noqa: E402
 
@@ -74,81 +75,90 @@ def write_configs(out: Path, mode: str, scenario: Path, args) -> tuple[Path, Pat
 
 
 def run_phase(mode: str, seconds: float, scenario: Path, out: Path, args) -> dict:
+    """One phase: the daemon runs until SIGTERM (``--duration 0``), sent after ``seconds`` of
+    wall time, so the phase lasts as long as asked whatever pace the machine keeps."""
     sim_cfg, d_cfg = write_configs(out, mode, scenario, args)
     log_stem = out / f"soak-{mode}.mcap"
     sim_err = open(out / f"sim-{mode}.log", "wb")  # noqa: SIM115
     d_err = open(out / f"daemon-{mode}.log", "wb")  # noqa: SIM115
-    sim = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sim_device",
-            "--config",
-            str(sim_cfg),
-            "--scenario",
-            str(scenario),
-            "--mode",
-            mode,
-            "--interface",
-            args.interface,
-            "--channel",
-            args.channel,
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=sim_err,
-    )
-    time.sleep(3.0)  # boot-up; the daemon listens first anyway
+    in_process = mode == "realtime" and args.realtime_bus == "virtual"
+    sim = None
+    if not in_process:
+        sim = subprocess.Popen(
+            [sys.executable, "-m", "sim_device", "--config", str(sim_cfg)]
+            + ["--scenario", str(scenario), "--mode", mode]
+            + ["--interface", args.interface, "--channel", args.channel],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=sim_err,
+        )
+        time.sleep(3.0)  # boot-up; the daemon listens first anyway
+        cmd = [sys.executable, "-m", "dedc_hil.cli", "run", "--config", str(d_cfg)]
+        cmd += ["--interface", args.interface, "--channel", args.channel]
+    else:
+        # Emulator and daemon in one process on python-can's virtual bus (`dedc-hil demo`
+        # with this phase's daemon settings): 1 kHz on a host without AF_CAN.
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--child-demo", str(d_cfg)]
+    cmd += ["--scenario", str(scenario), "--mode", mode, "--duration", "0"]
+    cmd += ["--out", str(log_stem)]
     t0 = time.monotonic()
-    daemon = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dedc_hil.cli",
-            "run",
-            "--config",
-            str(d_cfg),
-            "--scenario",
-            str(scenario),
-            "--mode",
-            mode,
-            "--interface",
-            args.interface,
-            "--channel",
-            args.channel,
-            "--duration",
-            str(seconds * args.plant_per_wall[mode]),
-            "--out",
-            str(log_stem),
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=d_err,
-    )
+    daemon = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=d_err)
     samples = []  # (t_s, daemon RSS KiB, sim RSS KiB)
-    deadline = t0 + seconds * 1.5 + 120  # lockstep may run slower than planned
-    while daemon.poll() is None and time.monotonic() < deadline:
-        samples.append((time.monotonic() - t0, rss_kib(daemon.pid), rss_kib(sim.pid)))
-        time.sleep(args.sample_s)
+    next_report = t0 + 300.0
+    while daemon.poll() is None and time.monotonic() < t0 + seconds:
+        samples.append(
+            (time.monotonic() - t0, rss_kib(daemon.pid), rss_kib(sim.pid) if sim else None)
+        )
+        if time.monotonic() >= next_report:
+            print(f"soak: {mode} {time.monotonic() - t0:.0f} of {seconds:.0f} s", flush=True)
+            next_report += 300.0
+        time.sleep(min(args.sample_s, max(0.0, t0 + seconds - time.monotonic())))
     if daemon.poll() is None:
-        daemon.terminate()
-    rc = daemon.wait(60)
+        daemon.send_signal(signal.SIGTERM)
+    try:
+        rc = daemon.wait(60)
+    except subprocess.TimeoutExpired:
+        daemon.kill()
+        rc = daemon.wait()
     wall = time.monotonic() - t0
-    sim.terminate()
-    sim_rc = sim.wait(30)
+    sim_rc = None
+    if sim is not None:
+        sim.terminate()
+        sim_rc = sim.wait(30)
     sim_err.close()
     d_err.close()
     files = sorted(out.glob(f"soak-{mode}_*.mcap"))
     return {
-        "mode": mode,
+        "mode": mode if not in_process else f"{mode} (in-process, virtual bus)",
+        "lockstep": mode == "lockstep",
         "wall_s": round(wall, 1),
         "exit": rc,
         "sim_exit": sim_rc,
         "rss": rss_figures([s for s in samples if s[1] is not None]),
         "log": log_figures(files, mode),
         "de": de_figures(files),
-        "summary": last_line(out / f"daemon-{mode}.log", "dedc-hil run:"),
+        "summary": last_line(out / f"daemon-{mode}.log", "dedc-hil run:")
+        or last_line(out / f"daemon-{mode}.log", "demo:"),
     }
+
+
+def child_demo(argv: list[str]) -> int:
+    """``--child-demo CONFIG --scenario S --mode M --duration D --out F``: run_demo with the
+    daemon settings of CONFIG (rotation, checks) instead of the schema's defaults."""
+    from dedc_hil.runtime.daemon_config import load_config
+    from dedc_hil.runtime.demo import run_demo
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--child-demo")
+    for opt in ("--scenario", "--mode", "--out"):
+        ap.add_argument(opt)
+    ap.add_argument("--duration", type=float)
+    a = ap.parse_args(argv)
+    report, text = run_demo(
+        a.scenario, a.out, mode=a.mode, duration_s=a.duration, base_config=load_config(a.child_demo)
+    )
+    print(text, file=sys.stderr)
+    return int(report.exit_code)
 
 
 def last_line(path: Path, prefix: str) -> str:
@@ -249,7 +259,7 @@ def verdict(phase: dict) -> list[str]:
     if phase["exit"] != 0:
         problems.append(f"daemon exit {phase['exit']}")
     log = phase["log"]
-    if phase["mode"] == "lockstep" and log["seq_gaps"]:
+    if phase["lockstep"] and log["seq_gaps"]:
         problems.append(f"{log['seq_gaps']} cycles lost in lockstep")
     if log["files"] < 2:
         problems.append("no rotation")
@@ -318,17 +328,20 @@ def main(argv=None) -> int:
         help="scenario of the realtime phase (default: --scenario; hil_rt_100hz.yaml for a "
         "machine that cannot keep 1 kHz)",
     )
-    ap.add_argument(
-        "--lockstep-cycles-per-s",
-        type=float,
-        default=300.0,
-        help="lockstep pace of this machine (the guest: ~300), to size --duration",
-    )
     ap.add_argument("--interface", default="socketcan")
     ap.add_argument("--channel", default="vcan0")
     ap.add_argument("--out", default="out/soak")
     ap.add_argument("--sample-s", type=float, default=5.0)
     ap.add_argument("--rotate-s", type=float, default=60.0, help="record.rotate_s (log time)")
+    ap.add_argument(
+        "--realtime-bus",
+        choices=("socketcan", "virtual"),
+        default="socketcan",
+        help="realtime phase: two processes on --channel, or one process on a virtual bus",
+    )
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--child-demo":
+        return child_demo(argv)
     args = ap.parse_args(argv)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -336,15 +349,11 @@ def main(argv=None) -> int:
     for mode, seconds in (("lockstep", args.lockstep_s), ("realtime", args.realtime_s)):
         if seconds <= 0:
             continue
-        # --duration is plant time: lockstep runs at the machine's pace, realtime at 1:1.
-        period_s = load_scenario(args.scenario).period_s
-        pace = args.lockstep_cycles_per_s * period_s if mode == "lockstep" else 1.0
-        args.plant_per_wall = {mode: pace}
         source = args.scenario
         if mode == "realtime" and args.realtime_scenario:
             source = args.realtime_scenario
         data = yaml.safe_load(Path(source).read_text())
-        data["duration_s"] = max(1.0, seconds * pace)
+        data["duration_s"] = max(1.0, seconds)  # the run ends by SIGTERM after `seconds`
         scenario = out / f"scenario-{mode}.yaml"
         scenario.write_text(yaml.safe_dump(data, sort_keys=False))
         print(f"soak: {mode} for {seconds:.0f} s ...", flush=True)

@@ -79,7 +79,11 @@ def demo_scenario(path: str | Path | None) -> tuple[Scenario, str]:
 
 
 def demo_config(
-    mode: str, interface: str, channel: str, eds: str | Path = DEFAULT_EDS
+    mode: str,
+    interface: str,
+    channel: str,
+    eds: str | Path = DEFAULT_EDS,
+    base: DaemonConfig | None = None,
 ) -> DaemonConfig:
     """The daemon's settings for one process holding both ends of the bus.
 
@@ -87,8 +91,11 @@ def demo_config(
     by a scheduling quantum: the demo allows most of the period for it and holds a value for
     up to 0.25 s before calling a drive lost (a service on a real bus keeps the defaults).
     """
-    cfg = load_config(None)
-    cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, eds=str(eds)))
+    if base is None:
+        cfg = load_config(None)
+        cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, eds=str(eds)))
+    else:
+        cfg = base
     overrides = {"cycle.mode": mode, "bus.interface": interface, "bus.channel": channel}
     if mode == "realtime":
         overrides["cycle.tpdo_deadline_fraction"] = 0.9
@@ -103,6 +110,7 @@ def run_demo(
     channel: str = DEMO_CHANNEL,
     duration_s: float | None = None,
     live=None,  # a started analysis.live.LiveView, or None
+    base_config: DaemonConfig | None = None,  # daemon settings instead of the schema's defaults
 ) -> tuple[dm.Report, str]:
     """Run the demo; returns the daemon's report and the printed summary."""
     import can
@@ -111,7 +119,7 @@ def run_demo(
     from sim_device.emulator import Emulator
 
     scenario, where = demo_scenario(scenario_path)
-    cfg = demo_config(mode, interface, channel)
+    cfg = demo_config(mode, interface, channel, base=base_config)
     if mode == "realtime":
         max_missed = max(3, int(round(0.25 / scenario.period_s)))
         cfg = with_overrides(cfg, **{"cycle.max_missed_tpdo": max_missed})
