@@ -118,6 +118,8 @@ class _Replayer:
             )
         self.params = controller_params(scenario)
         self.state: ctl.ControllerState | None = None
+        self.y_last: np.ndarray | None = None  # the measurement of the last logged cycle
+        self.dq_last: np.ndarray | None = None  # ... and its velocity, where measured
         self.compared = (
             (COMMAND, *OTHER_OUTPUTS, "dq")
             if self.params.velocity_from_position
@@ -138,9 +140,11 @@ class _Replayer:
             seq = int(c.seq[k])
             if self.state is None:
                 self.state = ctl.initial_state(p, y)
+            dq = None if derive_dq else c.dq[k]
             if self.state.k != seq:
-                self.state = self.state._replace(k=seq)
-            self.state, o = ctl.step(p, self.state, y, None if derive_dq else c.dq[k])
+                self.state = ctl.catch_up(p, self.state, seq, self.y_last, self.dq_last)
+            self.state, o = ctl.step(p, self.state, y, dq)
+            self.y_last, self.dq_last = y, dq
             for name, column in out.items():
                 column[k] = getattr(o, name)
         return out

@@ -166,3 +166,32 @@ def step(
         target_torque=target_torque,
     )
     return ControllerState(k=s.k + 1, prev_y_rad=y, de=de_state), out
+
+
+CATCH_UP_MAX_CYCLES = 50  # skipped cycles the core is stepped through (see catch_up)
+
+
+def catch_up(
+    p: ControllerParams,
+    s: ControllerState,
+    seq: int,
+    y_held_rad: np.ndarray | None,
+    dq_held_rad_s: np.ndarray | None = None,
+) -> ControllerState:
+    """The state for cycle ``seq`` after the cycles ``s.k .. seq - 1`` were skipped (a
+    realtime overrun): stepped through them with the last measurement held (and the last
+    velocity, where it is measured), as for a missing TPDO, their commands discarded (they
+    would be late).
+
+    The discrete filters (DE, velocity difference, trajectory time) assume one period per
+    step; one step for several periods of plant time would leave them behind the plant.
+    Beyond CATCH_UP_MAX_CYCLES the drives' watchdogs have cut the current anyway: only the
+    reference's phase is restored. The daemon and `replay` both go through here, so a
+    realtime log with overruns replays bit for bit.
+    """
+    missed = seq - s.k
+    if y_held_rad is None or not 0 < missed <= CATCH_UP_MAX_CYCLES:
+        return s._replace(k=seq)
+    for _ in range(missed):
+        s, _ = step(p, s, y_held_rad, dq_held_rad_s)
+    return s

@@ -70,7 +70,6 @@ log = logging.getLogger("dedc_hil.daemon")
 
 _NS_PER_S = 1_000_000_000
 _MAX_EARLY_EVENTS = 256  # bring-up events kept until the log opens
-MAX_CATCH_UP = 50  # skipped cycles the core is stepped through (see Daemon._catch_up)
 
 
 class ExitCode(IntEnum):
@@ -600,7 +599,7 @@ class Daemon:
             if state is None:
                 state = ctl.initial_state(p, y)
             if state.k != seq:
-                state = self._catch_up(p, state, seq, y_last)
+                state = ctl.catch_up(p, state, seq, y_last)
             state, out = ctl.step(p, state, y)
             y_last = y
             self._check_control(out, seq, sat_run)
@@ -672,22 +671,6 @@ class Daemon:
                     "cycles): control lost",
                     f.on_control_fault,
                 )
-
-    def _catch_up(self, p, state: ctl.ControllerState, seq: int, y_last) -> ctl.ControllerState:
-        """Realtime cycles skipped by an overrun: step the core through them with the last
-        measurement held, as for a missing TPDO, discarding the commands (they are late).
-
-        The discrete filters (DE, velocity difference, trajectory time) assume one period per
-        step; one step for several periods of plant time would leave them behind the plant.
-        Beyond MAX_CATCH_UP cycles the drives' watchdogs have cut the current anyway: only the
-        reference's phase is restored.
-        """
-        missed = seq - state.k
-        if y_last is None or not 0 < missed <= MAX_CATCH_UP:
-            return state._replace(k=seq)
-        for _ in range(missed):
-            state, _ = ctl.step(p, state, y_last)
-        return state
 
     def _check_drives(self, sample: Sample, max_missed: int, seq: int) -> None:
         """Raise _Fault for what the config says must stop the run; count and log the rest."""

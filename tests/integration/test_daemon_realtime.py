@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dedc_hil.analysis.replay import replay_log
 from dedc_hil.runtime.demo import run_demo
 from tests.integration.test_daemon_support import HIL_FIG9C, event_texts
 
@@ -53,6 +54,11 @@ def test_realtime_1khz_virtual_bus_keeps_phase_and_counts_overruns(tmp_path):
     following_rad = float(np.abs(c.q - c.q_ref).max())
     print(f"largest following error {following_rad:.3f} rad; final q {c.q[-1].round(4)}")
     assert following_rad < 0.5
+    # The log proves the commands, overruns included: the core stepped along the logged
+    # measurements (catching up the skipped cycles as the daemon did) gives every one again.
+    replayed = replay_log(report.log_paths)
+    print(f"replay: {replayed.cycles} cycles, match {replayed.matched}, {skipped} skipped")
+    assert replayed.matched, replayed.first
     # Most cycles ran. This 2-CPU VM alone (an idle CycleClock, no bus) overruns ~10 % of 1 ms
     # cycles, and other test runs share it: only a collapse of the schedule fails here.
     assert len(c.seq) > 5000

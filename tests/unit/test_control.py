@@ -219,6 +219,30 @@ def test_de_states_stay_bounded_over_a_long_run():
     assert peak < 1e3
 
 
+@pytest.mark.parametrize("missed", [1, 7, 50, 51, 500])
+def test_catch_up_steps_through_skipped_cycles_with_the_measurement_held(missed):
+    from dedc_hil.compose import controller_params
+    from dedc_hil.control import controller as ctl
+
+    data = single_link(open_loop=None, pd={"kp": 7.722, "kd": 0.7336})
+    params = controller_params(from_mapping(Scenario, data))
+    y, dq = np.array([0.3]), np.array([0.1])
+    state = ctl.initial_state(params, np.zeros(1))
+    for _ in range(10):
+        state, _ = ctl.step(params, state, y, dq)
+    caught = ctl.catch_up(params, state, state.k + missed, y, dq)
+    assert caught.k == state.k + missed
+    expect = state
+    if missed <= ctl.CATCH_UP_MAX_CYCLES:  # stepped, commands discarded
+        for _ in range(missed):
+            expect, _ = ctl.step(params, expect, y, dq)
+    np.testing.assert_array_equal(caught.de.model_q, expect.de.model_q)
+    np.testing.assert_array_equal(caught.de.c_x, expect.de.c_x)
+    if missed > ctl.CATCH_UP_MAX_CYCLES:  # only the reference's phase moves
+        assert caught.de is state.de
+    assert ctl.catch_up(params, state, state.k + missed, None).de is state.de
+
+
 def test_laplacian_rows_sum_to_zero_for_every_graph():
     for graph in ("complete", "ring", "path", "none"):
         for n in (1, 2, 3, 5):
