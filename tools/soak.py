@@ -69,6 +69,12 @@ def write_configs(out: Path, mode: str, scenario: Path, args) -> tuple[Path, Pat
     d["cycle"]["lockstep_timeout_s"] = 3.0
     d["cycle"]["max_missed_tpdo"] = 3 if mode == "lockstep" else 50
     d["cycle"]["tpdo_deadline_fraction"] = 0.9
+    for item in args.set:
+        dotted, _, value = item.partition("=")
+        section, _, key = dotted.partition(".")
+        if not key or section not in d:
+            raise SystemExit(f"soak: --set {item}: want SECTION.KEY=VALUE of config/dedc-hil.yaml")
+        d[section][key] = yaml.safe_load(value)
     d_path = out / f"daemon-{mode}.yaml"
     d_path.write_text(yaml.safe_dump(d))
     return sim_path, d_path
@@ -222,14 +228,16 @@ def de_figures(files: list[Path]) -> dict:
         return {}
     p = controller_params(scenario)
     state = None
+    y_last = None
     rows = []
     for part in iter_cycles(files, fields=("seq", "q")):
         for k, y in zip(part.seq, part.q, strict=True):
             if state is None:
                 state = ctl.initial_state(p, y)
             if state.k != k:
-                state = state._replace(k=int(k))
+                state = ctl.catch_up(p, state, int(k), y_last)  # as the daemon did
             state, _ = ctl.step(p, state, y)
+            y_last = y
             de = state.de
             rows.append(
                 (
@@ -338,6 +346,13 @@ def main(argv=None) -> int:
         choices=("socketcan", "virtual"),
         default="socketcan",
         help="realtime phase: two processes on --channel, or one process on a virtual bus",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="daemon setting over config/dedc-hil.yaml, e.g. faults.max_following_error_rad=null",
     )
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--child-demo":

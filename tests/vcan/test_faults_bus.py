@@ -43,17 +43,12 @@ SYNC_TIMEOUT_S = 0.5  # config/sim.yaml's watchdog.sync_timeout_s
 DOWN_S = 1.5  # how long vcan0 stays down
 # Realtime in the guest: TPDOs may be held up to 0.5 s (stalls of tens of ms are common).
 RT_CYCLE = {"max_missed_tpdo": 50, "tpdo_deadline_fraction": 0.9}
-# The control checks of config/dedc-hil.yaml (0.5 rad) trip in realtime here: the guest's
-# stalls make the 100 Hz loop lag a 0.5 Hz sine by > 0.5 rad (NOTES-reliability.md). These
-# cases are about the bus and the processes, so the checks are off in them.
-RT_FAULTS = {"max_following_error_rad": None, "max_saturated_s": None}
+RT_FAULTS: dict = {}  # config/dedc-hil.yaml's reactions and control checks (0.5 rad, 0.5 s)
 
 
 def rt_scenario(tmp: Path) -> Path:
     """hil_rt_100hz following a sine (0.5 rad, 0.5 Hz) instead of the move and hold, so the
-    drives carry a current when the fault strikes (at the hold they rest at 0 A). No load: in
-    realtime dedc-sim's physics runs from its own start, and a load would spin the links away
-    before the daemon's first SYNC (a following-error fault at cycle 0)."""
+    drives carry a current when the fault strikes (at the hold they rest at 0 A)."""
     data = yaml.safe_load(RT_SCENARIO.read_text())
     data["trajectory"] = {"kind": "sine", "q0_rad": 0.0, "amplitude_rad": 0.5, "freq_hz": 0.5}
     path = tmp / "rt_sine.yaml"

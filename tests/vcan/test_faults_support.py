@@ -8,7 +8,7 @@ checked against the configured limit.
 
 Cycle numbers: in lockstep the emulator's physics clock k counts SYNCs and the daemon's
 cycle seq is the same k (the daemon sends the first SYNC after bring-up). In realtime k follows
-CLOCK_MONOTONIC from the emulator's start, and a wall-clock instant t maps to
+CLOCK_MONOTONIC from the first SYNC in OPERATION ENABLED, and a wall-clock instant t maps to
 k = (t - t0) / period with t0 = log_time - seq * period of any truth record.
 """
 
