@@ -5,8 +5,8 @@
 name: hil_rt_100hz
 description: >
   Realtime timing test: three Table II links on the fig9 move at 100 Hz, PD with poles at -10
-  on G* plus consensus, no loads (in realtime dedc-sim's clock starts with its process, so a
-  timed load step would land at an unknown cycle of the daemon's run).
+  on G* plus consensus, no loads (a timed load step would land where a stall of the guest
+  puts it: realtime cycles are skipped, physics periods are not).
 period_s: 0.01           # 100 Hz
 duration_s: 10.0
 plant:

@@ -317,6 +317,10 @@ def test_realtime_100hz_keeps_phase_and_counts_overruns(tmp_path, sim_factory):
     base["drives"]["eds"] = str(REPO / "config" / "drive.eds")
     base["cycle"]["max_missed_tpdo"] = 50
     base["cycle"]["tpdo_deadline_fraction"] = 0.9
+    # A timing test: under load the guest skips up to half the cycles and the loop lags the
+    # move by more than config/dedc-hil.yaml's 0.5 rad (tests/vcan/test_faults_bus.py
+    # RT_FAULTS), so its control checks are off here; the following error is reported.
+    base["faults"].update({"max_following_error_rad": None, "max_saturated_s": None})
     config.write_text(yaml.safe_dump(base))
     out = tmp_path / "rt.mcap"
     proc = _daemon(
@@ -339,7 +343,8 @@ def test_realtime_100hz_keeps_phase_and_counts_overruns(tmp_path, sim_factory):
         f"\nvcan 100 Hz: {len(c.seq)} cycles, late p50 {np.percentile(late, 50):.0f} us, "
         f"p99 {np.percentile(late, 99):.0f} us, max {late.max():.0f} us; exec p50 "
         f"{np.percentile(ex, 50):.0f} us, p99 {np.percentile(ex, 99):.0f} us; overruns "
-        f"{overruns} cycles; {held} cycles with a held TPDO"
+        f"{overruns} cycles; {held} cycles with a held TPDO; largest following error "
+        f"{np.abs(c.q - c.q_ref).max():.3f} rad"
     )
     assert c.seq[-1] >= n_cycles - 10
     assert len(c.seq) + skipped == c.seq[-1] - c.seq[0] + 1
