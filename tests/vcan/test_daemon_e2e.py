@@ -22,124 +22,32 @@ from dedc_hil import simulate
 from dedc_hil.config import load_scenario
 from dedc_hil.fieldbus import cia402
 from dedc_hil.recorder.reader import read_log
-from sim_device.control import request
+from tests.vcan.test_faults_support import (
+    CHANNEL,
+    PATIENT_SYNC_TIMEOUT_S,
+    REPO,
+    SCENARIOS,
+    Daemon,
+    Sim,
+    _ids_filter,
+    count_frames,
+    daemon_config,
+)
 
-REPO = Path(__file__).resolve().parents[2]
-SCENARIOS = REPO / "config" / "scenarios"
 HIL_FIG9C = SCENARIOS / "hil_fig9c.yaml"
-CHANNEL = "vcan0"
-
-
-def _ids_filter(*ids: int) -> list[dict]:
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
-
-
-class Sim:
-    """dedc-sim as a process on vcan0, with its control socket."""
-
-    def __init__(self, tmp: Path, scenario: Path, mode: str = "lockstep", watchdog=None):
-        self.control = tmp / f"sim-{time.monotonic_ns()}.sock"
-        self.stderr = open(tmp / "sim.log", "ab")  # noqa: SIM115 - closed in stop()
-        cfg = yaml.safe_load((REPO / "config" / "sim.yaml").read_text())
-        cfg["eds"] = str(REPO / "config" / "drive.eds")
-        cfg["watchdog"].update(watchdog or {})
-        sim_yaml = tmp / f"sim-{time.monotonic_ns()}.yaml"
-        sim_yaml.write_text(yaml.safe_dump(cfg))
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "sim_device",
-                "--config",
-                str(sim_yaml),
-                "--scenario",
-                str(scenario),
-                "--mode",
-                mode,
-                "--interface",
-                "socketcan",
-                "--channel",
-                CHANNEL,
-                "--control-socket",
-                str(self.control),
-            ],
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=self.stderr,
-        )
-        # Booted when every node has sent a heartbeat (the daemon listens first anyway).
-        with can.Bus(
-            interface="socketcan", channel=CHANNEL, can_filters=_ids_filter(0x701, 0x702, 0x703)
-        ) as bus:
-            seen: set[int] = set()
-            end = time.monotonic() + 20
-            while len(seen) < 3 and time.monotonic() < end:
-                msg = bus.recv(0.5)
-                if msg is not None:
-                    seen.add(msg.arbitration_id)
-        assert len(seen) == 3, "dedc-sim did not come up"
-
-    def status(self) -> dict:
-        return request(self.control, {"op": "status"})
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.stderr.close()
-
-
-def _daemon(tmp: Path, out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dedc_hil.cli",
-            "run",
-            "--interface",
-            "socketcan",
-            "--channel",
-            CHANNEL,
-            "--out",
-            str(out),
-            *args,
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=open(tmp / f"{out.stem}.stderr", "wb"),  # noqa: SIM115
-    )
-
-
-def _patient_config(tmp: Path, **cycle) -> Path:
-    """config/dedc-hil.yaml with a longer lockstep wait: the guest freezes now and then for
-    longer than the product's 0.2 s (the emulator then gets a SYNC timeout of 5 s to match)."""
-    base = yaml.safe_load((REPO / "config" / "dedc-hil.yaml").read_text())
-    base["drives"]["eds"] = str(REPO / "config" / "drive.eds")
-    base["cycle"].update({"lockstep_timeout_s": 3.0, **cycle})
-    path = tmp / f"patient-{time.monotonic_ns()}.yaml"
-    path.write_text(yaml.safe_dump(base))
-    return path
-
-
-PATIENT_SIM = {"sync_timeout_s": 5.0}
-
-
-def _stderr(tmp: Path, out: Path) -> str:
-    return (tmp / f"{out.stem}.stderr").read_text()
-
-
-def _count_syncs(until: int, timeout_s: float = 60.0) -> int:
-    with can.Bus(interface="socketcan", channel=CHANNEL, can_filters=_ids_filter(0x080)) as bus:
-        n = 0
-        end = time.monotonic() + timeout_s
-        while n < until and time.monotonic() < end:
-            if bus.recv(0.5) is not None:
-                n += 1
-    return n
+# The guest freezes now and then for longer than the product's 0.2 s lockstep wait: the daemon
+# waits up to 3 s, the emulated drives tolerate PATIENT_SYNC_TIMEOUT_S (5 s) without SYNC.
+PATIENT_CYCLE = {"lockstep_timeout_s": 3.0}
+PATIENT_SIM = {"sync_timeout_s": PATIENT_SYNC_TIMEOUT_S}
+# The product's SYNC timeout of the drives (config/sim.yaml), for the realtime test.
+PRODUCT_SIM = {
+    "sync_timeout_s": yaml.safe_load((REPO / "config" / "sim.yaml").read_text())["watchdog"][
+        "sync_timeout_s"
+    ]
+}
+# daemon_config records /can for the fault matrix; these tests judge /cycle and the events,
+# and the 100 Hz one measures timing on one CPU: no /can, as in config/dedc-hil.yaml.
+NO_CAN = {"can": False}
 
 
 def _cycle_payloads(path: Path) -> list[bytes]:
@@ -148,47 +56,41 @@ def _cycle_payloads(path: Path) -> list[bytes]:
 
 
 @pytest.fixture
-def sim_factory(tmp_path):
-    sims = []
+def sims(tmp_path):
+    """test_faults_support's Sim on vcan0, stopped at the end of the test whatever happens."""
+    made: list[Sim] = []
 
-    def make(scenario=HIL_FIG9C, mode="lockstep", watchdog=None):
-        sim = Sim(tmp_path, scenario, mode, watchdog)
-        sims.append(sim)
+    def make(scenario: Path = HIL_FIG9C, **kwargs) -> Sim:
+        sim = Sim(tmp_path, scenario, **kwargs)
+        made.append(sim)
         return sim
 
     yield make
-    for sim in sims:
+    for sim in made:
         sim.stop()
 
 
-def test_lockstep_two_processes_bit_identical_and_repeatable(tmp_path, sim_factory):
+def test_lockstep_two_processes_bit_identical_and_repeatable(tmp_path, sims):
     """Lockstep waits for the drives instead of holding a value. The guest can freeze for
     longer than the product's 0.2 s wait, so here the daemon waits up to 3 s and the emulated
     drives tolerate 5 s without SYNC; a held TPDO would show in `missed` and break the match."""
     scenario = load_scenario(HIL_FIG9C)
-    config = _patient_config(tmp_path)
+    config = daemon_config(tmp_path, cycle=PATIENT_CYCLE, record=NO_CAN)
     trace = simulate.run(scenario, keep_trace=True)
     payloads = []
     for name in ("a", "b"):
-        sim = sim_factory(watchdog=PATIENT_SIM)
-        out = tmp_path / f"run_{name}.mcap"
-        started = time.monotonic()
-        proc = _daemon(
+        sim = sims(watchdog=PATIENT_SIM, name=f"sim_{name}")
+        daemon = Daemon(
             tmp_path,
-            out,
-            "--config",
-            str(config),
-            "--scenario",
-            str(HIL_FIG9C),
-            "--mode",
-            "lockstep",
-            "--duration",
-            "5",
+            config,
+            HIL_FIG9C,
+            *("--mode", "lockstep", "--duration", "5"),
+            name=f"run_{name}",
         )
-        assert proc.wait(180) == 0, _stderr(tmp_path, out)
-        wall = time.monotonic() - started
+        assert daemon.wait(180) == 0, daemon.stderr()
+        wall = time.monotonic() - daemon.started
         sim.stop()
-        log = read_log(out)
+        log = read_log(daemon.out)
         c = log.cycles
         assert log.files[0].complete
         assert len(c.seq) == scenario.n_cycles == 5000
@@ -196,26 +98,23 @@ def test_lockstep_two_processes_bit_identical_and_repeatable(tmp_path, sim_facto
         assert c.missed is None  # no value was ever held
         print(f"\nvcan lockstep run {name}: 5000 cycles, {wall:.1f} s wall incl. start-up")
         assert np.array_equal(c.u, trace.cycle["u"])  # quantisation and all
-        payloads.append(_cycle_payloads(out))
+        payloads.append(_cycle_payloads(daemon.out))
     assert payloads[0] == payloads[1]  # byte-identical /cycle of two runs
 
 
-def test_sigterm_mid_run_ramps_disables_finishes_exit_0(tmp_path, sim_factory):
-    sim = sim_factory(watchdog=PATIENT_SIM)
-    out = tmp_path / "term.mcap"
-    config = _patient_config(tmp_path)
-    proc = _daemon(
-        tmp_path, out, "--config", str(config), "--scenario", str(HIL_FIG9C), "--duration", "0"
-    )
-    assert _count_syncs(1000) == 1000
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(30) == 0, _stderr(tmp_path, out)
+def test_sigterm_mid_run_ramps_disables_finishes_exit_0(tmp_path, sims):
+    sim = sims(watchdog=PATIENT_SIM)
+    config = daemon_config(tmp_path, cycle=PATIENT_CYCLE, record=NO_CAN)
+    daemon = Daemon(tmp_path, config, HIL_FIG9C, "--duration", "0", name="term")
+    assert count_frames(0x080, 1000) == 1000
+    daemon.proc.send_signal(signal.SIGTERM)
+    assert daemon.wait(30) == 0, daemon.stderr()
     status = sim.status()
     for node in status["nodes"].values():
         assert node["state"] == "READY TO SWITCH ON"
         assert node["applied_per_mille"] == 0
         assert node["nmt"] == "PRE_OPERATIONAL"
-    log = read_log(out)
+    log = read_log(daemon.out)
     assert log.files[0].complete
     texts = [e.message for e in log.events]
     assert "stopping: signal SIGTERM" in texts
@@ -224,26 +123,27 @@ def test_sigterm_mid_run_ramps_disables_finishes_exit_0(tmp_path, sim_factory):
     assert np.array_equal(log.cycles.seq, np.arange(len(log.cycles.seq)))
 
 
-def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sim_factory):
-    sim = sim_factory(watchdog=PATIENT_SIM)  # the SYNC-count watchdog, not the timeout, acts
+def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sims):
+    sim = sims(watchdog=PATIENT_SIM)  # the SYNC-count watchdog, not the timeout, acts
     max_syncs = 10  # config/sim.yaml watchdog.max_syncs_without_rpdo
-    out = tmp_path / "kill.mcap"
-    config = _patient_config(tmp_path)
-    proc = _daemon(
-        tmp_path, out, "--config", str(config), "--scenario", str(HIL_FIG9C), "--duration", "0"
-    )
+    config = daemon_config(tmp_path, cycle=PATIENT_CYCLE, record=NO_CAN)
+    daemon = Daemon(tmp_path, config, HIL_FIG9C, "--duration", "0", name="kill")
     with can.Bus(
         interface="socketcan",
         channel=CHANNEL,
         can_filters=_ids_filter(0x080, 0x081, 0x082, 0x083, 0x181, 0x182, 0x183),
     ) as bus:
         syncs = 0
+        # The first frame comes after the daemon's start-up and bring-up: as patient as
+        # count_frames. From then on it cycles, and each next frame is due within 5 s.
+        timeout_s = 60.0
         while syncs < 1500:
-            msg = bus.recv(5.0)
-            assert msg is not None, _stderr(tmp_path, out)
+            msg = bus.recv(timeout_s)
+            assert msg is not None, daemon.stderr()
             syncs += msg.arbitration_id == 0x080
-        proc.kill()
-        proc.wait(10)
+            timeout_s = 5.0
+        daemon.proc.kill()
+        daemon.wait(10)
         # Be the SYNC master the daemon was: the drives get SYNCs but no RPDOs any more.
         while bus.recv(0.05) is not None:
             pass
@@ -269,7 +169,7 @@ def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sim_fa
     assert cia402.EmcyCode.RPDO_TIMEOUT in emcy  # the SYNC-count watchdog, not a timeout
     for node in sim.status()["nodes"].values():
         assert node["applied_per_mille"] == 0
-    log = read_log(out)  # cut off by the kill: no summary, readable up to its last chunk
+    log = read_log(daemon.out)  # cut off by the kill: no summary, readable up to its last chunk
     assert not log.files[0].complete
     n = len(log.cycles.seq)
     assert n > 0 and np.array_equal(log.cycles.seq, np.arange(n))
@@ -280,18 +180,14 @@ def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sim_fa
     )
 
 
-def test_a_drive_that_stops_answering(tmp_path, sim_factory):
-    sim = sim_factory(watchdog=PATIENT_SIM)
-    out = tmp_path / "lost.mcap"
-    config = _patient_config(tmp_path, lockstep_timeout_s=1.0)
-    proc = _daemon(
-        tmp_path, out, "--config", str(config), "--scenario", str(HIL_FIG9C), "--duration", "0"
-    )
-    assert _count_syncs(500) == 500
-    reply = request(sim.control, {"op": "inject", "fault": {"kind": "silent", "nodes": [2]}})
-    assert reply["ok"], reply
-    assert proc.wait(30) == 1
-    err = _stderr(tmp_path, out)
+def test_a_drive_that_stops_answering(tmp_path, sims):
+    sim = sims(watchdog=PATIENT_SIM)
+    config = daemon_config(tmp_path, cycle={"lockstep_timeout_s": 1.0}, record=NO_CAN)
+    daemon = Daemon(tmp_path, config, HIL_FIG9C, "--duration", "0", name="lost")
+    assert count_frames(0x080, 500) == 500
+    sim.inject(kind="silent", nodes=[2])
+    assert daemon.wait(30) == 1, daemon.stderr()
+    err = daemon.stderr()
     # Whichever watch sees it first: four cycles without TPDO1, or a second without heartbeat.
     fault = [ln for ln in err.splitlines() if "FAULT: drive node 2: " in ln]
     assert fault, err
@@ -303,41 +199,36 @@ def test_a_drive_that_stops_answering(tmp_path, sim_factory):
         assert status["nodes"][n]["state"] == "READY TO SWITCH ON"
     for node in status["nodes"].values():
         assert node["applied_per_mille"] == 0
-    assert read_log(out).files[0].complete
+    assert read_log(daemon.out).files[0].complete
 
 
-def test_realtime_100hz_keeps_phase_and_counts_overruns(tmp_path, sim_factory):
+def test_realtime_100hz_keeps_phase_and_counts_overruns(tmp_path, sims):
     """Realtime on vcan0 for 10 s at the rate the guest sustains. Its one CPU is shared by the
     daemon, dedc-sim and the MCAP writer (and the host by other guests): stalls of tens of ms
     are common, so a TPDO may be held up to 0.5 s here (the product default is 3 cycles)."""
     scenario = SCENARIOS / "hil_rt_100hz.yaml"
-    sim_factory(scenario, mode="realtime")
-    config = tmp_path / "rt.yaml"
-    base = yaml.safe_load((REPO / "config" / "dedc-hil.yaml").read_text())
-    base["drives"]["eds"] = str(REPO / "config" / "drive.eds")
-    base["cycle"]["max_missed_tpdo"] = 50
-    base["cycle"]["tpdo_deadline_fraction"] = 0.9
-    # A timing test: under load the guest skips up to half the cycles and the loop lags the
-    # move by more than config/dedc-hil.yaml's 0.5 rad (tests/vcan/test_faults_bus.py
-    # RT_FAULTS), so its control checks are off here; the following error is reported.
-    base["faults"].update({"max_following_error_rad": None, "max_saturated_s": None})
-    config.write_text(yaml.safe_dump(base))
-    out = tmp_path / "rt.mcap"
-    proc = _daemon(
+    sims(scenario, mode="realtime", watchdog=PRODUCT_SIM)
+    config = daemon_config(
         tmp_path,
-        out,
-        *("--config", str(config), "--scenario", str(scenario)),
-        *("--mode", "realtime", "--duration", "10"),
+        cycle={"max_missed_tpdo": 50, "tpdo_deadline_fraction": 0.9},
+        # A timing test: under load the guest skips up to half the cycles and the loop lags the
+        # move by more than config/dedc-hil.yaml's 0.5 rad (tests/vcan/test_faults_bus.py
+        # RT_FAULTS), so its control checks are off here; the following error is reported.
+        faults={"max_following_error_rad": None, "max_saturated_s": None},
+        record=NO_CAN,
     )
-    assert proc.wait(90) == 0, _stderr(tmp_path, out)
-    log = read_log(out)
+    daemon = Daemon(
+        tmp_path, config, scenario, *("--mode", "realtime", "--duration", "10"), name="rt"
+    )
+    assert daemon.wait(90) == 0, daemon.stderr()
+    log = read_log(daemon.out)
     c = log.cycles
     period_us = 10_000.0
     n_cycles = 1000
     skipped = int(np.sum(np.diff(c.seq) - 1))
     late, ex = c.late_us, c.exec_us
     held = int(c.missed.any(axis=1).sum()) if c.missed is not None else 0
-    line = [ln for ln in _stderr(tmp_path, out).splitlines() if "dedc-hil run:" in ln][-1]
+    line = [ln for ln in daemon.stderr().splitlines() if "dedc-hil run:" in ln][-1]
     overruns = int(line.split("overruns ")[1].split(";")[0])
     print(
         f"\nvcan 100 Hz: {len(c.seq)} cycles, late p50 {np.percentile(late, 50):.0f} us, "
