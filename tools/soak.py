@@ -180,6 +180,8 @@ def rss_figures(samples) -> dict:
     late = t > min(WARMUP_S, t[-1] / 4)
     out = {"samples": len(samples), "warmup_s": round(float(min(WARMUP_S, t[-1] / 4)), 1)}
     for j, who in ((1, "daemon"), (2, "sim")):
+        if all(s[j] is None for s in samples):
+            continue  # in-process: the emulator is the daemon's process
         r = np.array([s[j] or 0 for s in samples], dtype=float)[late] / 1024.0  # MiB
         q = max(1, len(r) // 4)
         slope = np.polyfit(t[late], r, 1)[0] * 3600.0

@@ -173,7 +173,9 @@ def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sims):
     assert not log.files[0].complete
     n = len(log.cycles.seq)
     assert n > 0 and np.array_equal(log.cycles.seq, np.arange(n))
-    assert n >= syncs - 1500, (n, syncs)  # chunks of 0.5 s of log time: ~1 s lost at most
+    # Chunks close every 0.5 s of log time (500 lockstep cycles): the kill loses the open
+    # chunk and at most the one the writer had not finished, 1 s = 1000 cycles.
+    assert n >= syncs - 1000, (n, syncs)
     print(
         f"\nSIGKILL after {syncs} SYNCs: the log holds {n} cycles; drives faulted after "
         f"{faulted_after} SYNCs without RPDO"
