@@ -566,7 +566,7 @@ class Daemon:
                 self._log_time_ns = time.time_ns()  # the SYNC's time, before anything else
                 seq = tick.seq
                 if tick.skipped:
-                    self._overrun(tick)
+                    self._overrun(tick, n_cycles)
             else:
                 self._log_time_ns = seq * self.period_ns
             if n_cycles is not None and seq >= n_cycles:
@@ -759,15 +759,18 @@ class Daemon:
         code = self._emcy_seen.get(node_id)
         return f" (last EMCY {code:#06x})" if code else ""
 
-    def _overrun(self, tick: rt.Tick) -> None:
-        self.report.overruns += tick.skipped
+    def _overrun(self, tick: rt.Tick, n_cycles: int | None) -> None:
+        skipped = tick.skipped
+        if n_cycles is not None:  # a wake-up after the run's end skips no cycle of the run
+            skipped = min(skipped, n_cycles - (tick.seq - tick.skipped))
+        self.report.overruns += skipped
         self.report.overrun_events += 1
         ok, suppressed = self._warn_throttle.allow()
         if ok:
             more = f"; {suppressed} more overruns not shown" if suppressed else ""
             msg = (
                 f"overrun: woke {tick.late_ns / 1e3:.0f} us after cycle "
-                f"{tick.seq - tick.skipped}'s deadline, skipped {tick.skipped} cycle(s) "
+                f"{tick.seq - tick.skipped}'s deadline, skipped {skipped} cycle(s) "
                 f"(total {self.report.overruns}){more}"
             )
             log.warning("%s", msg)

@@ -239,9 +239,12 @@ def test_realtime_100hz_keeps_phase_and_counts_overruns(tmp_path, sims):
         f"{overruns} cycles; {held} cycles with a held TPDO; largest following error "
         f"{np.abs(c.q - c.q_ref).max():.3f} rad"
     )
-    assert c.seq[-1] >= n_cycles - 10
     assert len(c.seq) + skipped == c.seq[-1] - c.seq[0] + 1
-    assert skipped <= overruns <= skipped + (n_cycles - c.seq[-1])  # all counted
+    # The run covered its cycles, all counted: the log's gaps, the cycles after its last
+    # record (a run stopped early would fail here), and at most the cycles before its first
+    # (overruns, or the wait for the first TPDOs, which is not one).
+    counted = skipped + (n_cycles - 1 - int(c.seq[-1]))
+    assert counted <= overruns <= counted + int(c.seq[0]), (overruns, counted, int(c.seq[0]))
     assert np.all(late >= 0) and np.all(late < period_us)  # skipping keeps it within a period
     t_us = (c.log_time_ns - c.log_time_ns[0]) / 1000.0
     residual = t_us - (c.seq - c.seq[0]) * period_us - (late - late[0])
