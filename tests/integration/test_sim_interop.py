@@ -213,8 +213,12 @@ def test_emcy_reaches_the_canopen_consumer_and_fault_reset_recovers(rig):
         {"op": "inject", "fault": {"kind": "drive_fault", "nodes": [1], "fault": "overcurrent"}}
     )
     assert reply["ok"], reply
-    emcy = node.emcy.wait(0x2310, timeout=2.0)
-    assert emcy is not None and emcy.register & 0x03 == 0x03  # generic + current
+    # canopen's EmcyConsumer.wait() only sees EMCYs that arrive while it waits, and in
+    # lockstep the fault fires at the next SYNC, often before submit() has returned: look in
+    # the consumer's log instead.
+    assert _wait(lambda: any(e.code == 0x2310 for e in node.emcy.log))
+    emcy = next(e for e in node.emcy.log if e.code == 0x2310)
+    assert emcy.register & 0x03 == 0x03  # generic + current
     assert _wait(lambda: node.state == "FAULT")
     assert node.sdo[0x603F].raw == 0x2310 and node.sdo[0x1001].raw & 0x02
     assert node.sdo[0x1003][0].raw == 1 and node.sdo[0x1003][1].raw == 0x2310
