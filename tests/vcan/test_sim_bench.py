@@ -10,18 +10,7 @@ import json
 import subprocess
 import sys
 
-import pytest
-
-from tests.vcan.test_sim_interop import HAVE_VCAN, ROOT
-
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not HAVE_VCAN,
-        reason="needs a SocketCAN vcan0: run on a Linux host with vcan0 up, or set "
-        "DEDC_VCAN_RUNNER=../shared/vcan-vm/run and use tools/test",
-    ),
-]
+from tests.vcan.test_sim_interop import ROOT
 
 
 def test_bench_sim_runs_on_vcan0():

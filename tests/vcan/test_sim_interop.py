@@ -7,7 +7,6 @@ The same interoperability as tests/integration/test_sim_interop.py, across two p
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -18,16 +17,6 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
-
-HAVE_VCAN = os.path.exists("/sys/class/net/vcan0")
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not HAVE_VCAN,
-        reason="needs a SocketCAN vcan0: run on a Linux host with vcan0 up, or set "
-        "DEDC_VCAN_RUNNER=../shared/vcan-vm/run and use tools/test",
-    ),
-]
 
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "config" / "drive.eds"

@@ -16,16 +16,7 @@ import pytest
 from dedc_hil.control import units
 from dedc_hil.fieldbus.cia402 import EmcyCode, State402
 from sim_device.minimaster import MiniMaster
-from tests.vcan.test_sim_interop import HAVE_VCAN, start_sim, stop_sim
-
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not HAVE_VCAN,
-        reason="needs a SocketCAN vcan0: run on a Linux host with vcan0 up, or set "
-        "DEDC_VCAN_RUNNER=../shared/vcan-vm/run and use tools/test",
-    ),
-]
+from tests.vcan.test_sim_interop import start_sim, stop_sim
 
 TABLE_II = [(0.0159, 0.0005, 0.001), (0.0259, 0.0004, 0.001), (0.0459, 0.0003, 0.001)]
 N_SYNCS = 5
