@@ -9,15 +9,12 @@ import os
 import re
 import shutil
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from tests.vcan.test_faults_support import (
-    CHANNEL,
-    REPO,
+    Daemon,
     Sim,
     count_frames,
     daemon_config,
@@ -63,26 +60,17 @@ def test_daemon_as_nobody_has_only_can_and_unix_sockets(tmp_path):
         config = daemon_config(tmp_path, cycle={"lockstep_timeout_s": 3.0})
         for f in tmp_path.glob("*.yaml"):
             os.chmod(f, 0o644)
-        err = open(tmp_path / "nobody.stderr", "wb")  # noqa: SIM115
-        proc = subprocess.Popen(
-            [
-                "setpriv",
-                f"--reuid={NOBODY}",
-                f"--regid={NOBODY}",
-                "--clear-groups",
-                sys.executable,
-                "-m",
-                "dedc_hil.cli",
-                "run",
-                *("--config", str(config), "--scenario", str(scenario), "--mode", "lockstep"),
-                *("--interface", "socketcan", "--channel", CHANNEL, "--duration", "0"),
-                *("--out", str(tmp_path / "nobody.mcap")),
-            ],
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=err,
+        setpriv = ("setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups")
+        daemon = Daemon(
+            tmp_path,
+            config,
+            scenario,
+            *("--mode", "lockstep", "--duration", "0"),
+            name="nobody",
+            prefix=setpriv,
         )
-        assert count_frames(0x080, 200) == 200, (tmp_path / "nobody.stderr").read_text()
+        proc = daemon.proc
+        assert count_frames(0x080, 200) == 200, daemon.stderr()
         status = Path(f"/proc/{proc.pid}/status").read_text()
         uid = re.search(r"^Uid:\s+(\d+)\s+(\d+)", status, re.M).groups()
         caps = re.search(r"^CapEff:\s+(\w+)", status, re.M).group(1)
@@ -94,8 +82,7 @@ def test_daemon_as_nobody_has_only_can_and_unix_sockets(tmp_path):
             if len(r.split()) > 6
         }
         proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(30)
-        err.close()
+        rc = daemon.wait(30)
     finally:
         sim.stop()
     print(
@@ -108,4 +95,4 @@ def test_daemon_as_nobody_has_only_can_and_unix_sockets(tmp_path):
     assert sockets, "no socket at all? the CAN socket should be there"
     for table, inodes in inet.items():
         assert not sockets & inodes, f"daemon holds a {table} socket"
-    assert rc == 0, (tmp_path / "nobody.stderr").read_text()
+    assert rc == 0, daemon.stderr()

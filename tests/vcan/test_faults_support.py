@@ -167,15 +167,25 @@ class Sim:
 
 
 class Daemon:
-    """`dedc-hil run` as a process; stderr (its whole log) goes to a file."""
+    """`dedc-hil run` as a process; stderr (its whole log) goes to a file. ``prefix``: a
+    command to run it under (e.g. setpriv, to drop privileges)."""
 
-    def __init__(self, tmp: Path, config: Path, scenario: Path, *args: str, name: str = "run"):
+    def __init__(
+        self,
+        tmp: Path,
+        config: Path,
+        scenario: Path,
+        *args: str,
+        name: str = "run",
+        prefix: tuple[str, ...] = (),
+    ):
         self.out = tmp / f"{name}.mcap"
         self.err_path = tmp / f"{name}.stderr"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in wait()
         self.started = time.monotonic()
         self.proc = subprocess.Popen(
             [
+                *prefix,
                 sys.executable,
                 "-m",
                 "dedc_hil.cli",
