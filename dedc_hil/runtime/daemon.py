@@ -317,6 +317,11 @@ class Daemon:
         self.realtime = self.cfg.cycle.mode == "realtime"
         self.period_s = plan.scenario.period_s
         self.period_ns = round(self.period_s * _NS_PER_S)
+        # How long after its SYNC a cycle takes TPDO1s; by default also the drives' 0x1007.
+        c = self.cfg.cycle
+        self.tpdo_wait_s = (
+            c.tpdo_deadline_fraction * self.period_s if self.realtime else c.lockstep_timeout_s
+        )
         self._install_signals = install_signals
         self._reload_loader = reload_loader
         self._metadata_extra = metadata_extra or {}
@@ -503,7 +508,9 @@ class Daemon:
                 else (255 if self.realtime else 1)
             ),
             sync_window_us=(
-                d.sync_window_us if d.sync_window_us is not None else self._tpdo_wait_us()
+                d.sync_window_us
+                if d.sync_window_us is not None
+                else max(1, round(self.tpdo_wait_s * 1e6))
             ),
             boot_timeout_s=d.boot_timeout_s,
             sdo_timeout_s=d.sdo_timeout_s,
@@ -512,12 +519,6 @@ class Daemon:
             state_timeout_s=d.state_timeout_s,
             config_where=self.plan.config_where,
         )
-
-    def _tpdo_wait_us(self) -> int:
-        """How long after its SYNC the cycle still takes a TPDO1 (the default 0x1007)."""
-        c = self.cfg.cycle
-        wait_s = c.tpdo_deadline_fraction * self.period_s if self.realtime else c.lockstep_timeout_s
-        return max(1, round(wait_s * 1e6))
 
     def _check_max_current(self, info: dict[int, DriveInfo]) -> None:
         """Warn when a drive clips below the controller's limit: the DE would then be fed a
@@ -580,11 +581,9 @@ class Daemon:
             self.io.drain()
             self.io.sync()
             if self.realtime:
-                deadline_s = (
-                    tick.deadline_ns + self.cfg.cycle.tpdo_deadline_fraction * self.period_ns
-                ) / _NS_PER_S
+                deadline_s = tick.deadline_ns / _NS_PER_S + self.tpdo_wait_s
             else:
-                deadline_s = time.monotonic() + self.cfg.cycle.lockstep_timeout_s
+                deadline_s = time.monotonic() + self.tpdo_wait_s
             sample = self.io.collect(deadline_s)
             self._check_drives(sample, max_missed, seq)
             if sample.counts is None:
