@@ -37,8 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from dedc_hil.analysis.inspect import logged_scenario  # noqa: E402
-from dedc_hil.compose import controller_params  # noqa: E402
-from dedc_hil.control import controller as ctl  # noqa: E402
+from dedc_hil.analysis.replay import Replayer  # noqa: E402
 from dedc_hil.recorder.reader import iter_cycles, read_log  # noqa: E402
 
 TRANSIENT_S = 2.0  # the move (0-1 s) and the load step (1.5 s) of hil_fig9c
@@ -228,19 +227,14 @@ def de_figures(files: list[Path]) -> dict:
     scenario = logged_scenario(read_metadata(files[0]))
     if scenario.controller.de is None:
         return {}
-    p = controller_params(scenario)
-    state = None
-    y_last = None
+    replayer = None
     rows = []
     for part in iter_cycles(files, fields=("seq", "q")):
+        if replayer is None:
+            replayer = Replayer(scenario, part.n_links)
         for k, y in zip(part.seq, part.q, strict=True):
-            if state is None:
-                state = ctl.initial_state(p, y)
-            if state.k != k:
-                state = ctl.catch_up(p, state, int(k), y_last)  # as the daemon did
-            state, _ = ctl.step(p, state, y)
-            y_last = y
-            de = state.de
+            replayer.step(int(k), y)  # as the daemon did, skipped cycles caught up
+            de = replayer.state.de
             rows.append(
                 (
                     float(np.max(np.abs(de.model_q))),

@@ -108,8 +108,9 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
 
 
-class _Replayer:
-    """The core stepped along a log, batch by batch (state carried across batches)."""
+class Replayer:
+    """The core stepped along a log as the daemon stepped it: cycle by cycle, skipped cycles
+    caught up (`controller.catch_up`), state carried across batches."""
 
     def __init__(self, scenario: Scenario, n_links_logged: int) -> None:
         if scenario.n_links != n_links_logged:
@@ -133,20 +134,22 @@ class _Replayer:
             name: np.empty((n, links), dtype=bool if name == "saturated" else np.float64)
             for name in self.compared
         }
-        p = self.params
-        derive_dq = p.velocity_from_position
+        derive_dq = self.params.velocity_from_position
         for k in range(n):
-            y = c.q[k]
-            seq = int(c.seq[k])
-            if self.state is None:
-                self.state = ctl.initial_state(p, y)
-            dq = None if derive_dq else c.dq[k]
-            if self.state.k != seq:
-                self.state = ctl.catch_up(p, self.state, seq, self.y_last, self.dq_last)
-            self.state, o = ctl.step(p, self.state, y, dq)
-            self.y_last, self.dq_last = y, dq
+            o = self.step(int(c.seq[k]), c.q[k], None if derive_dq else c.dq[k])
             for name, column in out.items():
                 column[k] = getattr(o, name)
+        return out
+
+    def step(self, seq: int, y: np.ndarray, dq: np.ndarray | None = None) -> ctl.CycleOutput:
+        """The outputs of logged cycle ``seq`` from its measurement; ``self.state`` after it."""
+        p = self.params
+        if self.state is None:
+            self.state = ctl.initial_state(p, y)
+        if self.state.k != seq:
+            self.state = ctl.catch_up(p, self.state, seq, self.y_last, self.dq_last)
+        self.state, out = ctl.step(p, self.state, y, dq)
+        self.y_last, self.dq_last = y, dq
         return out
 
 
@@ -155,7 +158,7 @@ def replay_log(
 ) -> ReplayResult:
     """Replay every recovered cycle of a log (file, rotated set or truncated file)."""
     scan = LogScan(paths, batch=BATCH_ROWS)
-    replayer: _Replayer | None = None
+    replayer: Replayer | None = None
     result: ReplayResult | None = None
     row0 = 0
     reloads = 0
@@ -167,7 +170,7 @@ def replay_log(
             if scenario is None:
                 scenario = logged_scenario(scan.metadata, where=str(scan.paths[0]))
                 config_source = "the log's metadata"
-            replayer = _Replayer(scenario, part.n_links)
+            replayer = Replayer(scenario, part.n_links)
             result = ReplayResult(scenario.name, config_source or "given scenario")
         _compare(result, part, replayer.run(part), row0)
         row0 += len(part)
