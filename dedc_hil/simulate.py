@@ -20,8 +20,8 @@ from dedc_hil.compose import controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import units
+from dedc_hil.plant.links import LinkBank
 from dedc_hil.recorder import schemas
-from sim_device.links import LinkBank
 
 
 class CycleSink(Protocol):

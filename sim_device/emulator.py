@@ -45,9 +45,9 @@ from dedc_hil.config import ConfigError, Scenario, from_mapping
 from dedc_hil.control import units
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState
+from dedc_hil.plant.links import LinkBank
 from sim_device.config import FaultSpec, SimConfig
 from sim_device.faults import FaultInjector, TpdoAction
-from sim_device.links import LinkBank
 from sim_device.node import DriveNode, NodeSettings
 from sim_device.truth import NullTruth, TruthSink
 

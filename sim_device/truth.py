@@ -11,7 +11,7 @@ import logging
 from abc import ABC, abstractmethod
 from pathlib import Path
 
-from sim_device.links import TruthRecord
+from dedc_hil.plant.links import TruthRecord
 
 log = logging.getLogger("sim_device")
 

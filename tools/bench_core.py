@@ -19,7 +19,7 @@ from dedc_hil import simulate
 from dedc_hil.compose import controller_params
 from dedc_hil.config import load_scenario
 from dedc_hil.control import controller as ctl
-from sim_device.links import LinkBank
+from dedc_hil.plant.links import LinkBank
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,9 +18,9 @@ import pytest
 
 from dedc_hil.config import Scenario, from_mapping
 from dedc_hil.control import units
+from dedc_hil.plant.links import LinkBank
 from sim_device.config import default_config
 from sim_device.emulator import Emulator
-from sim_device.links import LinkBank
 from sim_device.minimaster import MiniMaster
 from sim_device.truth import MemoryTruth
 

@@ -205,7 +205,7 @@ def test_de_states_stay_bounded_over_a_long_run():
     data["disturbances"] = [{"signal": "d_in", "kind": "step", "t_s": 0.0, "value": 0.02}]
     params = controller_params(from_mapping(Scenario, data))
     state = ctl.initial_state(params, np.zeros(1))
-    from sim_device.links import LinkBank
+    from dedc_hil.plant.links import LinkBank
 
     bank = LinkBank(from_mapping(Scenario, data))
     peak = 0.0

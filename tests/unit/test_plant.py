@@ -1,4 +1,4 @@
-"""The emulator's physics (LinkBank over plant.py) against closed forms of the link model.
+"""The plant physics (dedc_hil.plant: LinkBank over physics.py) against closed forms of the link.
 
 Link: ``J q'' + B q' = K i - tau`` held constant over each period (ZOH). From rest at q0 with
 constant current i and constant load torque tau, with ``a = (K i - tau) / B`` and
@@ -19,8 +19,8 @@ import pytest
 
 from dedc_hil.config import Scenario, from_mapping
 from dedc_hil.control import units
-from sim_device.links import LinkBank
-from sim_device.plant import G_M_S2
+from dedc_hil.plant.links import LinkBank
+from dedc_hil.plant.physics import G_M_S2
 
 TABLE_II = [
     {"K": 0.0159, "J": 0.0005, "B": 0.001},

@@ -13,8 +13,8 @@ import numpy as np
 
 from dedc_hil.config import DriveUnits, Scenario
 from dedc_hil.control import units
-from sim_device import plant
-from sim_device.disturbance import Schedule
+from dedc_hil.plant import physics
+from dedc_hil.plant.disturbance import Schedule
 
 
 @dataclass(frozen=True)
@@ -51,8 +51,8 @@ class TruthRecord:
 class LinkBank:
     def __init__(self, scenario: Scenario):
         self.period_s = scenario.period_s
-        self.model = plant.make_plant(scenario.plant.links, scenario.period_s)
-        self.state = plant.initial_state(scenario.plant.links)
+        self.model = physics.make_plant(scenario.plant.links, scenario.period_s)
+        self.state = physics.initial_state(scenario.plant.links)
         self.schedule = Schedule(scenario.disturbances, scenario.n_links, scenario.period_s)
         self.units: DriveUnits | None = scenario.drive
         self.k = 0
@@ -76,7 +76,7 @@ class LinkBank:
         """Hold ``i_cmd_A`` over the current period and advance one cycle."""
         dist = self.schedule.at(self.k)
         before = self.state
-        self.state = plant.step(
+        self.state = physics.step(
             self.model, before, np.asarray(i_cmd_A, float), dist.d_in_Nm, dist.mass_kg
         )
         # i: the command after the drive's limit, held over the period (with a current loop,
@@ -95,4 +95,4 @@ class LinkBank:
 
     def load_torque_Nm(self) -> np.ndarray:
         extra = self.schedule.at(self.k).mass_kg
-        return plant.load_torque_Nm(self.model, self.state.q_rad, extra)
+        return physics.load_torque_Nm(self.model, self.state.q_rad, extra)
