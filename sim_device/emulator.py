@@ -1,12 +1,12 @@
-"""All emulated drives of one bus, their shared physics (LinkBank) and the two timing modes.
+"""All emulated drives of one bus, their shared physics (LinkBank) and the bus loop.
 
-One thread owns everything: it receives every frame (``bus.recv``, or on SocketCAN one
-``recvmsg`` on the bus's socket, see `SocketcanReceiver`) and dispatches it by
-COB-ID from a table (no canopen objects on the SYNC -> TPDO path: precompiled structs, one
-reused `can.Message` per TPDO, one ``bus.send`` per frame), and between frames it runs the
-housekeeping (heartbeats, timeouts, delayed frames, floods, control requests).
+One thread owns everything: it receives every frame (`sim_device.receiver`) and dispatches it
+by COB-ID from a table (`sim_device.frames_in`; no canopen objects on the SYNC -> TPDO path:
+precompiled structs, one reused `can.Message` per TPDO, one ``bus.send`` per frame), and
+between frames it runs the housekeeping (heartbeats, timeouts, the effects of active faults
+in `sim_device.fault_effects`, control requests in `sim_device.requests`).
 
-Timing (DESIGN.md "Timing"):
+Timing (DESIGN.md "Timing"; `sim_device.timing`):
 
 - lockstep: the physics advances exactly one period per SYNC. On SYNC k (k > 0) the command
   held since TPDO k-1 is applied over [t_{k-1}, t_k) (``bank.apply``), then the links are
@@ -22,40 +22,34 @@ Timing (DESIGN.md "Timing"):
 
 from __future__ import annotations
 
-import contextlib
 import errno
-import heapq
-import itertools
 import logging
 import math
-import socket
-import struct
 import threading
 import time
-from abc import ABC, abstractmethod
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from enum import Enum
 
 import can
 import numpy as np
 
-from dedc_hil.config import ConfigError, Scenario, from_mapping
+from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import units
 from dedc_hil.fieldbus import cia402
-from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState
 from dedc_hil.plant.links import LinkBank
-from sim_device.config import FaultSpec, SimConfig
-from sim_device.faults import FaultInjector, TpdoAction
+from sim_device import requests
+from sim_device.config import SimConfig
+from sim_device.fault_effects import FaultEffects
+from sim_device.faults import FaultInjector
+from sim_device.frames_in import FramesIn
 from sim_device.node import DriveNode, NodeSettings
+from sim_device.receiver import make_receiver
+from sim_device.timing import TICK_S, TIMINGS, Timing
 from sim_device.truth import NullTruth, TruthSink
 
 log = logging.getLogger("sim_device")
 
-TICK_S = 0.01  # housekeeping at least this often (heartbeats, timeouts, control requests)
-MAX_CATCH_UP_S = 10.0  # realtime: a stall longer than this skips physics time (logged)
-FLOOD_BURST_MAX = 64  # foreign frames per housekeeping pass, so a flood never starves receive
 SEND_TIMEOUT_S = 0.005  # socketcan: wait this long for room in the tx queue, then count a drop
 WALL_CLOCK_STAMPS = frozenset({"SocketcanBus", "VirtualBus"})  # msg.timestamp is time.time()
 CLOCK_EVERY = 64  # frames between real clock reads when frame stamps stand in for the clock
@@ -66,167 +60,6 @@ class EmulatorState(Enum):
     RUNNING = "running"
     STOPPED = "stopped"
     FAILED = "failed"
-
-
-# -- timing modes ---------------------------------------------------------------------------------
-
-
-class Timing(ABC):
-    """How the physics clock follows the bus; the emulator calls these at the right moments."""
-
-    name = ""
-
-    def __init__(self, emu: Emulator):
-        self.emu = emu
-
-    def start(self, now: float) -> None:  # noqa: B027
-        pass
-
-    @abstractmethod
-    def on_sync(self, now: float) -> None:
-        """Before the sample of this SYNC is taken."""
-
-    def before_command(self, now: float) -> None:  # noqa: B027
-        """Before an RPDO (or an SDO write) changes what the drive applies."""
-
-    def on_tick(self, now: float) -> None:  # noqa: B027
-        pass
-
-
-class Lockstep(Timing):
-    name = "lockstep"
-
-    def __init__(self, emu: Emulator):
-        super().__init__(emu)
-        self._sampled = False
-
-    def on_sync(self, now: float) -> None:
-        if self._sampled:
-            self.emu.advance_one()
-        self._sampled = True
-
-
-class Realtime(Timing):
-    """Physics on CLOCK_MONOTONIC from the first SYNC that finds a drive OPERATION ENABLED.
-
-    Until then the links stand still, as if held by their brakes (a CiA 402 drive releases its
-    holding brake when it enables): a loaded link cannot run away while the master brings the
-    drives up, and physics time 0 is the master's first cycle, as in lockstep.
-    """
-
-    name = "realtime"
-
-    def start(self, now: float) -> None:
-        self.t0: float | None = None
-        self.t0_realtime_ns = 0
-
-    def on_sync(self, now: float) -> None:
-        if self.t0 is None:
-            if not any(node.powered for node in self.emu.nodes):
-                return
-            self.t0 = now
-            self.t0_realtime_ns = time.time_ns() - round((self.emu.clock() - now) * 1e9)
-            log.info("realtime physics started at the first SYNC in OPERATION ENABLED")
-        self.catch_up(now)
-
-    def catch_up(self, now: float) -> None:
-        if self.t0 is None:
-            return
-        emu = self.emu
-        due = int((now - self.t0) / emu.period_s)
-        n = due - emu.bank.k
-        limit = int(MAX_CATCH_UP_S / emu.period_s)
-        if n > limit:
-            skipped = n - limit
-            self.t0 += skipped * emu.period_s
-            emu.count("realtime_stall", f"stalled: skipped {skipped} periods of physics")
-            n = limit
-        for _ in range(n):
-            emu.advance_one()
-
-    before_command = catch_up
-    on_tick = catch_up
-
-
-TIMINGS = {"lockstep": Lockstep, "realtime": Realtime}
-
-
-@dataclass
-class _Delayed:
-    due: float
-    seq: int
-    node_id: int
-    can_id: int
-    data: bytes
-
-    def __lt__(self, other: _Delayed) -> bool:
-        return (self.due, self.seq) < (other.due, other.seq)
-
-
-# -- receiving -----------------------------------------------------------------------------------
-
-
-class Receiver:
-    """``recv(timeout)`` for the bus loop: python-can's own, the portable default."""
-
-    def __init__(self, bus: can.BusABC):
-        self.recv = bus.recv
-
-    def close(self) -> None:  # noqa: B027 - nothing to undo by default
-        pass
-
-
-class SocketcanReceiver(Receiver):
-    """One ``recvmsg`` per frame on the bus's own SocketCAN socket, instead of three calls.
-
-    python-can's ``recv`` reads the clock, ``select``s, then ``recvmsg``s; inside a VM each
-    syscall can cost as much as the frame. Here the socket's SO_RCVTIMEO does the waiting,
-    so a frame that is there costs one syscall; the timeout is only set again when the loop
-    wants a clearly different one. Sending stays python-can's ``bus.send``. Frames are
-    parsed by python-can's own ``capture_message``, so nothing about them changes.
-    """
-
-    def __init__(self, bus: can.BusABC):
-        from can.interfaces.socketcan.socketcan import capture_message
-
-        self._capture = capture_message
-        self._sock = bus.socket
-        self._timeout: float | None = None
-        self._saved = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16)
-        self.recv = self._recv
-
-    def _recv(self, timeout: float | None) -> can.Message | None:
-        want = TICK_S if timeout is None else max(min(timeout, TICK_S), 1e-4)
-        current = self._timeout
-        if current is None or abs(want - current) > 0.25 * current:
-            sec, usec = divmod(round(want * 1e6), 1_000_000)
-            self._sock.setsockopt(
-                socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", sec, usec)
-            )
-            self._timeout = want
-        try:
-            return self._capture(self._sock)
-        except can.CanOperationError as exc:
-            if exc.error_code in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
-                return None
-            raise
-
-    def close(self) -> None:
-        # The bus belongs to the caller: leave its socket as python-can expects it.
-        with contextlib.suppress(OSError):
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, self._saved)
-
-
-def _is_socketcan(bus: can.BusABC) -> bool:
-    return type(bus).__name__ == "SocketcanBus" and isinstance(
-        getattr(bus, "socket", None), socket.socket
-    )
-
-
-def make_receiver(bus: can.BusABC) -> Receiver:
-    if _is_socketcan(bus):
-        return SocketcanReceiver(bus)
-    return Receiver(bus)
 
 
 # -- the emulator ---------------------------------------------------------------------------------
@@ -304,28 +137,21 @@ class Emulator:
         self.faults = FaultInjector(cfg.node_ids, scenario.period_s, cfg.faults.seed)
         for spec in cfg.faults.plan:
             self.faults.add(spec, now_cycle=0)
+        self.effects = FaultEffects(self)
         self.timing: Timing = TIMINGS[self.mode](self)
+        self.frames_in = FramesIn(self)
         n = len(self.nodes)
         self._torque_pm = [0] * n
         self._applied = [0.0] * n
         self._counts = self.bank.measure().counts
         self._check_encoder = cfg.checks.encoder_max_step_counts > 0
         self.sync_count = 0  # SYNCs received
-        self._sync_counter: int | None = None
-        self._sync_overflow = cia402.SYNC_COUNTER_MAX
-        self._dispatch: dict[int, Callable[[can.Message, float], None]] = {}
-        self._dispatch_dirty = True
-        self._kernel_ids: list[int] | None = None
         self._down_since: float | None = None  # monotonic time the bus went down
-        self._delayed: list[_Delayed] = []
-        self._seq = itertools.count()
-        self._flood_next: dict[int, float] = {}
-        self._faults_were_active = self.faults.active
         self._wake = 0.0
-        self._requests: deque = deque()
+        self.requests = requests.ControlRequests(self)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._loop_thread_id: int | None = None
+        self.loop_thread_id: int | None = None
         self.state = EmulatorState.NEW
         self.failure: BaseException | None = None
         self._now = clock()
@@ -359,7 +185,7 @@ class Emulator:
 
     def run(self, booted: threading.Event | None = None) -> None:
         """The bus loop; returns on stop(), raises nothing (a bus failure sets `failure`)."""
-        self._loop_thread_id = threading.get_ident()
+        self.loop_thread_id = threading.get_ident()
         self.state = EmulatorState.RUNNING
         log.info(
             "emulating nodes %s (%s, period %g s, %d links) on %s",
@@ -373,10 +199,10 @@ class Emulator:
             self.truth.start()
             now = self._now = self.clock()
             self.timing.start(now)
-            self._apply_silence(self.bank.k)  # a node silent from cycle 0 has no boot-up either
+            self.effects.apply_silence(self.bank.k)  # silent from cycle 0: no boot-up either
             for node in self.nodes:
                 node.boot(now)
-            self._rebuild_dispatch()
+            self.frames_in.rebuild()
             if booted is not None:
                 booted.set()
             self._loop()
@@ -395,7 +221,7 @@ class Emulator:
             try:
                 self.truth.finish()
             finally:
-                self._fail_pending_requests()
+                self.requests.fail_pending()
                 self._log_summary()
 
     def _loop(self) -> None:
@@ -419,6 +245,7 @@ class Emulator:
         use_stamps = clock is time.monotonic and type(self.bus).__name__ in WALL_CLOCK_STAMPS
         offset = now - time.time()
         frames = 0
+        on_message = self.frames_in.on_message
         while not stop.is_set():
             timeout = self._wake - now
             try:
@@ -443,126 +270,22 @@ class Emulator:
                 self._now = now
                 if self._down_since is not None:
                     self._bus_back()
-                self._on_message(msg, now)
+                on_message(msg, now)
             self._now = now
             if now >= self._wake:
                 now = self._now = clock()
                 offset = now - time.time()
                 self._wake = self._housekeeping(now)
 
-    # -- frames in ------------------------------------------------------------------------------
-
-    def _on_message(self, msg: can.Message, now: float) -> None:
-        if msg.is_error_frame:
-            self.count("error_frame", "CAN error frame received")
-            return
-        if msg.is_remote_frame:
-            self.count("remote_frame", f"remote frame {msg.arbitration_id:#x} (not served)")
-            return
-        if msg.is_extended_id:
-            self.count("extended_id", f"29-bit frame {msg.arbitration_id:#x}")
-            return
-        if self._dispatch_dirty:
-            self._rebuild_dispatch()
-        handler = self._dispatch.get(msg.arbitration_id)
-        if handler is None:
-            self.count("unknown_id", f"frame with unknown id {msg.arbitration_id:#05x}")
-            return
-        handler(msg, now)
-
-    def _rebuild_dispatch(self) -> None:
-        table: dict[int, Callable[[can.Message, float], None]] = {cia402.NMT_ID: self._on_nmt}
-        for node in self.nodes:
-            table[node.sync_cob_id] = self._on_sync
-            table[cia402.sdo_rx_id(node.node_id)] = self._sdo_handler(node)
-            if node.rpdo.valid:
-                table[node.rpdo.cob_id] = self._rpdo_handler(node)
-            if node.master_id and node.master_id not in self.by_id:
-                table[cia402.heartbeat_id(node.master_id)] = self._on_master_heartbeat
-        self._dispatch = table
-        self._dispatch_dirty = False
-        self._filter_in_kernel(table)
-        self._sync_overflow = self.nodes[0].sync_overflow  # 0x1019: where the counter wraps
-
-    def _filter_in_kernel(self, ids) -> None:
-        """Let only the frames of the dispatch table through the socket, like the acceptance
-        filter of a real drive's CAN controller: a babbling node at full rate then costs the
-        kernel, not this Python loop (which would fall behind and fault on the SYNC timeout).
-        Error frames have their own filter and still arrive. Elsewhere (the virtual bus) the
-        table lookup is the filter, and foreign frames are counted."""
-        if not _is_socketcan(self.bus):  # CAN_RAW_FILTER
-            return
-        wanted = sorted(ids)
-        if wanted == self._kernel_ids:
-            return
-        self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in wanted])
-        self._kernel_ids = wanted
-        log.debug("kernel receive filter: %s", ", ".join(f"{i:#05x}" for i in wanted))
+    # -- frames in: sim_device.frames_in -------------------------------------------------------
 
     def dispatch_changed(self) -> None:
-        self._dispatch_dirty = True
+        self.frames_in.changed()
         for node, msg in zip(self.nodes, self._tpdo_msgs, strict=True):
             msg.arbitration_id = node.tpdo.cob_id
 
-    def _on_nmt(self, msg: can.Message, now: float) -> None:
-        data = msg.data
-        if len(data) != 2:
-            self.count("nmt_wrong_dlc", f"NMT frame of {len(data)} bytes")
-            return
-        command, target = data[0], data[1]
-        if target == 0:
-            for node in self.nodes:
-                node.on_nmt(command, now)
-            return
-        node = self.by_id.get(target)
-        if node is None:
-            self.count("nmt_other_node", f"NMT for node {target} (not emulated here)", warn=False)
-            return
-        node.on_nmt(command, now)
-
-    def _sdo_handler(self, node: DriveNode) -> Callable[[can.Message, float], None]:
-        def on_sdo(msg: can.Message, now: float) -> None:
-            self.timing.before_command(now)
-            node.on_sdo(bytes(msg.data), msg.timestamp)
-
-        return on_sdo
-
-    def _rpdo_handler(self, node: DriveNode) -> Callable[[can.Message, float], None]:
-        if isinstance(self.timing, Lockstep):  # nothing to do before a command in lockstep
-            return lambda msg, now: node.on_rpdo(msg.data, now)
-        before = self.timing.before_command
-
-        def on_rpdo(msg: can.Message, now: float) -> None:
-            before(now)
-            node.on_rpdo(msg.data, now)
-
-        return on_rpdo
-
-    def _on_master_heartbeat(self, msg: can.Message, now: float) -> None:
-        if len(msg.data) < 1:
-            self.count("heartbeat_wrong_dlc", "master heartbeat without a state byte")
-            return
-        source = msg.arbitration_id - cia402.HEARTBEAT_BASE
-        for node in self.nodes:
-            if node.master_id == source:
-                node.on_master_heartbeat(now)
-
-    def _on_sync(self, msg: can.Message, now: float) -> None:
-        data = msg.data
-        if len(data) > 1:
-            self.count("sync_wrong_dlc", f"SYNC of {len(data)} bytes (not processed)")
-            for node in self.nodes:
-                node.on_sync_length_error(len(data))
-            return
-        if data:
-            counter = data[0]
-            if not cia402.SYNC_COUNTER_MIN <= counter <= cia402.SYNC_COUNTER_MAX:
-                self.count("sync_bad_counter", f"SYNC counter {counter} outside 1..240")
-                return
-            last = self._sync_counter
-            if last is not None and counter != cia402.next_sync_counter(last, self._sync_overflow):
-                self.count("sync_counter_jump", f"SYNC counter {last} -> {counter}")
-            self._sync_counter = counter
+    def on_sync(self, now: float) -> None:
+        """A SYNC that decoded: the watchdogs, the physics clock, then this sample's TPDOs."""
         self.sync_count += 1
         for node in self.nodes:
             node.on_sync(now)  # watchdog first: a node that faults here applies 0 from now on
@@ -593,19 +316,9 @@ class Emulator:
         bank = self.bank
         k = bank.k
         faults = self.faults
-        if faults.active:
-            faults.expire(k)
-            bank.encoder_offset_counts = faults.encoder_offsets(k, bank.n_links)
-            self._apply_silence(k)
-            for node_id, spec in faults.events_due(k):
-                if spec.kind == "reset":  # reboots by itself: a power glitch, a watchdog
-                    self.by_id[node_id].on_nmt(NmtCommand.RESET_NODE, now)
-                else:
-                    self.by_id[node_id].raise_named_fault(spec.fault)
-        elif self._faults_were_active:
-            bank.encoder_offset_counts = np.zeros(bank.n_links, dtype=np.int64)
-            self._apply_silence(k)
-        self._faults_were_active = faults.active
+        effects = self.effects
+        if faults.active or effects.were_active:
+            effects.before_sample(k, now)
         counts = bank.measure().counts
         if faults.active:
             counts = faults.freeze(k, counts)
@@ -620,39 +333,16 @@ class Emulator:
                 continue
             payload = node.tpdo_payload(c, self._torque_pm[j])
             if faults.active:
-                action, arg = faults.tpdo_action(node.node_id, k)
-                if action is TpdoAction.DROP:
-                    self.counters["tpdo_dropped"] += 1
+                payload = effects.tpdo(node, payload, k, now)
+                if payload is None:
                     continue
-                if action is TpdoAction.DELAY:
-                    window = node.sync_window_s
-                    if window is not None and arg > window:
-                        # 0x1007: a synchronous TPDO that cannot go out inside the window
-                        # is not sent, so a late sample can never pass as the next one's.
-                        self.counters["tpdo_outside_window"] += 1
-                        continue
-                    self.counters["tpdo_delayed"] += 1
-                    item = _Delayed(
-                        now + arg, next(self._seq), node.node_id, node.tpdo.cob_id, payload
-                    )
-                    heapq.heappush(self._delayed, item)
-                    self._wake = min(self._wake, item.due)
-                    continue
-                if action is TpdoAction.WRONG_DLC:
-                    self.counters["tpdo_wrong_dlc_sent"] += 1
-                    payload = (payload + bytes(8))[:arg]
             if node.silent:
                 self.counters["tx_suppressed_silent"] += 1
                 continue
             msg = self._tpdo_msgs[j]
             msg.data = payload
             msg.dlc = len(payload)
-            self._send_msg(msg)
-
-    def _apply_silence(self, k: int) -> None:
-        active = self.faults.active
-        for node in self.nodes:
-            node.silent = active and self.faults.silent(node.node_id, k)
+            self.send_frame(msg)
 
     # -- NodeHost -------------------------------------------------------------------------------
 
@@ -660,9 +350,9 @@ class Emulator:
         return self._now
 
     def send(self, node_id: int, can_id: int, data: bytes) -> None:
-        self._send_msg(can.Message(arbitration_id=can_id, is_extended_id=False, data=data))
+        self.send_frame(can.Message(arbitration_id=can_id, is_extended_id=False, data=data))
 
-    def _send_msg(self, msg: can.Message) -> None:
+    def send_frame(self, msg: can.Message) -> None:
         try:
             self.bus.send(msg, SEND_TIMEOUT_S)
         except can.CanError as exc:
@@ -700,138 +390,44 @@ class Emulator:
 
     # -- housekeeping ---------------------------------------------------------------------------
 
+    def wake_by(self, t: float) -> None:
+        """Run housekeeping no later than ``t`` (a delayed frame falls due)."""
+        self._wake = min(self._wake, t)
+
     def _housekeeping(self, now: float) -> float:
         self.timing.on_tick(now)
-        if self.faults.active or self._faults_were_active:
-            self._apply_silence(self.bank.k)  # windows open and close between SYNCs too
-            self._faults_were_active = self.faults.active
+        self.effects.on_tick(self.bank.k)
         next_due = now + TICK_S
         for node in self.nodes:
             wake = node.tick(now)
             if wake is not None and wake < next_due:
                 next_due = wake
-        while self._delayed and self._delayed[0].due <= now:
-            item = heapq.heappop(self._delayed)
-            node = self.by_id[item.node_id]
-            if not node.silent:
-                self._send_msg(
-                    can.Message(arbitration_id=item.can_id, is_extended_id=False, data=item.data)
-                )
-        if self._delayed and self._delayed[0].due < next_due:
-            next_due = self._delayed[0].due
+        wake = self.effects.send_due(now)
+        if wake is not None and wake < next_due:
+            next_due = wake
         if self.faults.active:
-            wake = self._flood(now)
+            wake = self.effects.flood(now)
             if wake is not None and wake < next_due:
                 next_due = wake
-        while self._requests:
-            self._serve_request(self._requests.popleft())
+        self.requests.serve_pending()
         return max(next_due, now + 1e-4)
 
-    def _flood(self, now: float) -> float | None:
-        floods = self.faults.floods(self.bank.k)
-        active_ids = {f.id for f in floods}
-        for fid in [fid for fid in self._flood_next if fid not in active_ids]:
-            del self._flood_next[fid]
-        wake = None
-        for f in floods:
-            due = self._flood_next.setdefault(f.id, now)
-            gap = 1.0 / f.spec.rate_hz
-            sent = 0
-            while due <= now and sent < FLOOD_BURST_MAX:
-                msg = can.Message(
-                    arbitration_id=f.spec.can_id, is_extended_id=False, data=b"\xa5" * 8
-                )
-                self._send_msg(msg)
-                self.counters["flood_sent"] += 1
-                due += gap
-                sent += 1
-            if due < now - 1.0:
-                due = now  # cannot keep up: do not build a backlog
-            self._flood_next[f.id] = due
-            wake = due if wake is None else min(wake, due)
-        return wake
+    # -- control requests (socket, signals, tests): sim_device.requests ---------------------------
 
-    # -- control requests (socket, signals, tests) -----------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self.state is EmulatorState.RUNNING
 
     def submit(self, request: dict, timeout_s: float = 5.0) -> dict:
         """Run a control request on the emulator thread and wait for the reply."""
-        if self.state is not EmulatorState.RUNNING:
-            return self._handle_request(request)
-        if threading.get_ident() == self._loop_thread_id:
-            return self._handle_request(request)
-        done = threading.Event()
-        holder: dict = {}
-        self._requests.append((request, done, holder))
-        if not done.wait(timeout_s):
-            return {"ok": False, "error": "emulator did not answer in time"}
-        return holder["reply"]
+        return self.requests.submit(request, timeout_s)
 
     def submit_nowait(self, request: dict) -> None:
         """From a signal handler: queue and return."""
-        self._requests.append((request, None, None))
-
-    def _serve_request(self, item) -> None:
-        request, done, holder = item
-        reply = self._handle_request(request)
-        if holder is not None:
-            holder["reply"] = reply
-        if done is not None:
-            done.set()
-
-    def _fail_pending_requests(self) -> None:
-        while self._requests:
-            _, done, holder = self._requests.popleft()
-            if holder is not None:
-                holder["reply"] = {"ok": False, "error": "emulator stopped"}
-            if done is not None:
-                done.set()
-
-    def _handle_request(self, request: dict) -> dict:
-        op = request.get("op")
-        try:
-            if op == "inject":
-                spec = from_mapping(FaultSpec, request.get("fault"), "fault")
-                fault = self.faults.add(spec, now_cycle=self.bank.k)
-                return {"ok": True, "id": fault.id, "from_cycle": fault.start}
-            if op == "inject_many":  # SIGUSR1: the config's specs, already validated
-                ids = []
-                for spec in request.get("faults", ()):
-                    if not isinstance(spec, FaultSpec):
-                        spec = from_mapping(FaultSpec, spec, "fault")
-                    ids.append(self.faults.add(spec, now_cycle=self.bank.k).id)
-                return {"ok": True, "ids": ids}
-            if op == "clear":
-                return {"ok": True, "removed": self.faults.clear(request.get("id"))}
-            if op == "list":
-                return {"ok": True, "faults": self.faults.listing()}
-            if op == "status":
-                return {"ok": True, **self.status()}
-            if op == "stop":
-                self._stop.set()
-                return {"ok": True}
-        except (ConfigError, ValueError) as exc:
-            return {"ok": False, "error": str(exc)}
-        return {"ok": False, "error": f"unknown op {op!r} (inject, clear, list, status, stop)"}
+        self.requests.submit_nowait(request)
 
     def status(self) -> dict:
-        return {
-            "mode": self.mode,
-            "k": self.bank.k,
-            "syncs": self.sync_count,
-            "nodes": {
-                str(n.node_id): {
-                    "nmt": NmtState(n.nmt).name,
-                    "state": n.state.value,
-                    "statusword": n.statusword,
-                    "error_code": int(n.error_code),
-                    "applied_per_mille": n.applied_per_mille(),
-                    "silent": n.silent,
-                }
-                for n in self.nodes
-            },
-            "counters": dict(self.counters),
-            "kernel_filter": self._kernel_ids,  # None: every frame reaches the loop
-        }
+        return requests.status(self)
 
     # -- bookkeeping ----------------------------------------------------------------------------
 
