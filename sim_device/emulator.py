@@ -36,7 +36,7 @@ import numpy as np
 
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import units
-from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus.cia402 import I16_MAX, I16_MIN
 from dedc_hil.plant.links import LinkBank
 from sim_device import requests
 from sim_device.config import SimConfig
@@ -110,10 +110,10 @@ class Emulator:
         self.nodes: list[DriveNode] = []
         for link, torque_Nm, node_id in zip(links, rated_torque, cfg.node_ids, strict=True):
             if link.current_limit_A is None:
-                max_pm = cia402.I16_MAX
+                max_pm = I16_MAX
             else:
                 max_pm = min(
-                    cia402.I16_MAX, math.ceil(1000 * link.current_limit_A / drive.rated_current_A)
+                    I16_MAX, math.ceil(1000 * link.current_limit_A / drive.rated_current_A)
                 )
             settings = NodeSettings(
                 node_id=node_id,
@@ -303,7 +303,7 @@ class Emulator:
         # round() and np.rint both round half to even.
         self._applied = applied = record.i.tolist()
         self._torque_pm = [
-            max(-32768, min(32767, round(i * s)))
+            max(I16_MIN, min(I16_MAX, round(i * s)))
             for i, s in zip(applied, self._torque_scale, strict=True)
         ]
         if self.mode == "realtime":
@@ -386,7 +386,7 @@ class Emulator:
 
     def _current_per_mille(self, j: int) -> int:
         """0x6078, current actual in 0.1 % of rated (computed when asked: rarely mapped)."""
-        return max(-32768, min(32767, round(self._applied[j] * 1000.0 / self.rated_current_A)))
+        return max(I16_MIN, min(I16_MAX, round(self._applied[j] * 1000.0 / self.rated_current_A)))
 
     # -- housekeeping ---------------------------------------------------------------------------
 

@@ -30,7 +30,8 @@ from typing import Protocol
 from canopen import LocalNode, Network
 from canopen.sdo import SdoAbortedError
 
-from dedc_hil.fieldbus import cia402
+from dedc_hil.control.units import I32_MIN, I32_SPAN
+from dedc_hil.fieldbus import cia402, pdo
 from dedc_hil.fieldbus.cia402 import (
     EmcyCode,
     ErrorRegister,
@@ -40,7 +41,6 @@ from dedc_hil.fieldbus.cia402 import (
     SdoAbort,
     State402,
 )
-from sim_device import pdo
 from sim_device.config import DriveChecks, Watchdog
 
 log = logging.getLogger("sim_device")
@@ -295,10 +295,10 @@ class DriveNode:
         self._tpdo_every = self.tpdo.trans_type or 1
         self._tpdo_keys = self.tpdo.keys
         self._tpdo_struct = pdo.layout(od, self.tpdo)
-        self._tpdo_fast = self._tpdo_keys == (0x6041, 0x6064, 0x6077)
+        self._tpdo_fast = self._tpdo_keys == cia402.TPDO1_KEYS
         self._rpdo_keys = self.rpdo.keys
         self._rpdo_struct = pdo.layout(od, self.rpdo)
-        self._rpdo_fast = self._rpdo_keys == (0x6040, 0x6071)
+        self._rpdo_fast = self._rpdo_keys == cia402.RPDO1_KEYS
         self._rpdo_valid = self.rpdo.valid
         self._rpdo_size = self._rpdo_struct.size
 
@@ -478,7 +478,7 @@ class DriveNode:
         last, self._last_counts = self._last_counts, counts
         if not limit or last is None:
             return
-        step = (counts - last + (1 << 31)) % (1 << 32) - (1 << 31)
+        step = (counts - last - I32_MIN) % I32_SPAN + I32_MIN  # wrapped, as the register
         if abs(step) > limit and self.state is not State402.FAULT:
             self.raise_fault(
                 EmcyCode.INCREMENTAL_SENSOR_1, ErrorRegister.MANUFACTURER, Reason.ENCODER
@@ -662,14 +662,14 @@ class DriveNode:
                 self.tpdo.keys,
                 pdo.layout(self.od.object_dictionary, self.tpdo),
             )
-            self._tpdo_fast = self._tpdo_keys == (0x6041, 0x6064, 0x6077)
+            self._tpdo_fast = self._tpdo_keys == cia402.TPDO1_KEYS
         self._rpdo_valid = self.rpdo.valid
         if self.rpdo.valid:
             self._rpdo_keys, self._rpdo_struct = (
                 self.rpdo.keys,
                 pdo.layout(self.od.object_dictionary, self.rpdo),
             )
-            self._rpdo_fast = self._rpdo_keys == (0x6040, 0x6071)
+            self._rpdo_fast = self._rpdo_keys == cia402.RPDO1_KEYS
             self._rpdo_size = self._rpdo_struct.size
         self.host.dispatch_changed()
 

@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
+# The integer ranges of the bus's fields (0x6064 i32, 0x6071/0x6077 i16); fieldbus uses these.
 I32_SPAN = 1 << 32
-I32_MIN = -(1 << 31)
-I16_MAX = (1 << 15) - 1
+I32_MIN, I32_MAX = -(1 << 31), (1 << 31) - 1
+I16_MIN, I16_MAX = -(1 << 15), (1 << 15) - 1
 
 
 def wrap_i32(counts: np.ndarray) -> np.ndarray:

@@ -39,8 +39,6 @@ from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState, OpMode, State402
 
 log = logging.getLogger(__name__)
 
-PDO_INVALID = 1 << 31
-
 # Objects this daemon reads or writes; an EDS without one of them describes another device.
 REQUIRED_OBJECTS: dict[int, str] = {
     0x1000: "device type",
@@ -62,8 +60,8 @@ REQUIRED_OBJECTS: dict[int, str] = {
 }
 
 # DESIGN.md's PDO layouts as mapping entries (index << 16 | subindex << 8 | bits).
-TPDO1_MAP = (0x60410010, 0x60640020, 0x60770010)
-RPDO1_MAP = (0x60400010, 0x60710010)
+TPDO1_MAP = tuple(m.mapping_word for m in cia402.TPDO1_LAYOUT)
+RPDO1_MAP = tuple(m.mapping_word for m in cia402.RPDO1_LAYOUT)
 TPDO_EVERY_SYNC = 1  # 0x1800:02 transmission type: on every SYNC
 SDO_TX_FIRST, SDO_TX_LAST = cia402.SDO_TX_BASE + 1, cia402.SDO_TX_BASE + 127
 # What canopen's SDO client raises on an answer it cannot parse (it has no error of its own).
@@ -436,7 +434,7 @@ class Bringup:
 
         tpdo_cob, rpdo_cob = cia402.tpdo1_id(n), cia402.rpdo1_id(n)
         step = "TPDO1 mapping 0x1800/0x1A00"
-        self.write(n, 0x1800, 1, PDO_INVALID | tpdo_cob, step)
+        self.write(n, 0x1800, 1, cia402.PDO_INVALID | tpdo_cob, step)
         self.write(n, 0x1800, 2, TPDO_EVERY_SYNC, step)
         self.write(n, 0x1A00, 0, 0, step)
         for sub, entry in enumerate(TPDO1_MAP, start=1):
@@ -445,7 +443,7 @@ class Bringup:
         self.write(n, 0x1800, 1, tpdo_cob, step)
 
         step = "RPDO1 mapping 0x1400/0x1600"
-        self.write(n, 0x1400, 1, PDO_INVALID | rpdo_cob, step)
+        self.write(n, 0x1400, 1, cia402.PDO_INVALID | rpdo_cob, step)
         self.write(n, 0x1400, 2, s.rpdo_transmission_type, step)
         self.write(n, 0x1600, 0, 0, step)
         for sub, entry in enumerate(RPDO1_MAP, start=1):

@@ -21,14 +21,17 @@ from typing import Any
 
 import can
 
+from dedc_hil.fieldbus import cia402
+
 log = logging.getLogger(__name__)
 
 # CiA 301 function codes (the id base) of the frames a drive sends to the daemon.
-EMCY_BASE = 0x080
-TPDO1_BASE = 0x180
-SDO_TX_BASE = 0x580  # SDO server -> client
-HEARTBEAT_BASE = 0x700
-DRIVE_RX_BASES = (EMCY_BASE, TPDO1_BASE, SDO_TX_BASE, HEARTBEAT_BASE)
+DRIVE_RX_BASES = (
+    cia402.EMCY_BASE,
+    cia402.TPDO1_BASE,
+    cia402.SDO_TX_BASE,
+    cia402.HEARTBEAT_BASE,
+)
 
 # linux/can/error.h: error class bits in the id of an error frame, controller status in data[1].
 CAN_ERR_CRTL = 0x004

@@ -22,7 +22,10 @@ device side ``COMMANDS`` (controlword mask and value -> command) with ``DEVICE_T
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from enum import Enum, IntEnum
+
+from dedc_hil.control.units import I16_MAX, I16_MIN, I32_MAX, I32_MIN
 
 # -- errors ---------------------------------------------------------------------------------
 
@@ -268,13 +271,56 @@ def decode_emcy(data: bytes) -> tuple[int, int, bytes]:
 
 # -- PDOs -----------------------------------------------------------------------------------
 
-TPDO1_STRUCT = struct.Struct("<Hih")
-RPDO1_STRUCT = struct.Struct("<Hh")
+PDO_INVALID = 1 << 31  # COB-ID bit 31 of 0x1400/0x1800 sub1: the PDO does not exist
+
+
+@dataclass(frozen=True)
+class Mapped:
+    """One object mapped into a PDO: its index, struct code and DBC signal name."""
+
+    index: int
+    fmt: str  # struct code, little endian in the frame
+    signal: str  # config/drive.dbc's name for it
+    subindex: int = 0
+
+    @property
+    def bits(self) -> int:
+        return struct.calcsize(self.fmt) * 8
+
+    @property
+    def mapping_word(self) -> int:
+        """The 0x1600/0x1A00 entry: index << 16 | subindex << 8 | bits (CiA 301)."""
+        return self.index << 16 | self.subindex << 8 | self.bits
+
+
+# DESIGN.md's PDO layouts, once: the bring-up mapping words, the structs, the emulator's fast
+# path and the test against config/drive.dbc are all read from these.
+TPDO1_LAYOUT: tuple[Mapped, ...] = (
+    Mapped(0x6041, "H", "statusword"),
+    Mapped(0x6064, "i", "position_actual"),
+    Mapped(0x6077, "h", "torque_actual"),
+)
+RPDO1_LAYOUT: tuple[Mapped, ...] = (
+    Mapped(0x6040, "H", "controlword"),
+    Mapped(0x6071, "h", "target_torque"),
+)
+
+
+def layout_struct(layout: tuple[Mapped, ...]) -> struct.Struct:
+    return struct.Struct("<" + "".join(m.fmt for m in layout))
+
+
+def layout_keys(layout: tuple[Mapped, ...]) -> tuple[int, ...]:
+    """The mapped objects' indices in frame order (what a PDO mapping's keys are)."""
+    return tuple(m.index for m in layout)
+
+
+TPDO1_STRUCT = layout_struct(TPDO1_LAYOUT)
+RPDO1_STRUCT = layout_struct(RPDO1_LAYOUT)
 TPDO1_LEN = TPDO1_STRUCT.size  # 8
 RPDO1_LEN = RPDO1_STRUCT.size  # 4
-
-I16_MIN, I16_MAX = -(1 << 15), (1 << 15) - 1
-I32_MIN, I32_MAX = -(1 << 31), (1 << 31) - 1
+TPDO1_KEYS = layout_keys(TPDO1_LAYOUT)
+RPDO1_KEYS = layout_keys(RPDO1_LAYOUT)
 
 
 def _range(name: str, value: int, lo: int, hi: int) -> None:

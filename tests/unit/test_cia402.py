@@ -13,7 +13,7 @@ from canopen.profiles.p402 import State402 as CanopenState402
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus import bringup, cia402
 from dedc_hil.fieldbus.cia402 import (
     COMMANDS,
     DEVICE_TRANSITIONS,
@@ -45,21 +45,34 @@ def test_sw_mask_is_canopens_table():
     assert {s.value: mv for s, mv in SW_MASK.items()} == CanopenState402.SW_MASK
 
 
+# CiA 402 table "state coding", bits 6..0 as the standard prints them (x = don't care).
+STATE_CODING = {
+    S.NOT_READY_TO_SWITCH_ON: "0xx0000",
+    S.SWITCH_ON_DISABLED: "1xx0000",
+    S.READY_TO_SWITCH_ON: "01x0001",
+    S.SWITCHED_ON: "01x0011",
+    S.OPERATION_ENABLED: "01x0111",
+    S.QUICK_STOP_ACTIVE: "00x0111",
+    S.FAULT_REACTION_ACTIVE: "0xx1111",
+    S.FAULT: "0xx1000",
+}
+
+
+def _mask_value(pattern: str) -> tuple[int, int]:
+    bits = pattern[::-1]  # bit 0 first
+    mask = sum(1 << i for i, b in enumerate(bits) if b != "x")
+    value = sum(1 << i for i, b in enumerate(bits) if b == "1")
+    return mask, value
+
+
+def test_sw_mask_is_cia402_state_coding():
+    assert {s: _mask_value(p) for s, p in STATE_CODING.items()} == SW_MASK
+
+
 def test_statusword_values_of_cia402_state_coding():
-    # CiA 402 table "state coding" (x = don't care): the low bits each state reports.
-    expected_low = {
-        S.NOT_READY_TO_SWITCH_ON: 0b0000_0000,
-        S.SWITCH_ON_DISABLED: 0b0100_0000,
-        S.READY_TO_SWITCH_ON: 0b0010_0001,
-        S.SWITCHED_ON: 0b0010_0011,
-        S.OPERATION_ENABLED: 0b0010_0111,
-        S.QUICK_STOP_ACTIVE: 0b0000_0111,
-        S.FAULT_REACTION_ACTIVE: 0b0000_1111,
-        S.FAULT: 0b0000_1000,
-    }
-    for state, low in expected_low.items():
-        mask, _ = SW_MASK[state]
-        assert STATUSWORD[state] & mask == low & mask, state
+    for state, pattern in STATE_CODING.items():
+        mask, value = _mask_value(pattern)
+        assert STATUSWORD[state] & mask == value, state
 
 
 @pytest.mark.parametrize("state", list(S))
@@ -97,7 +110,7 @@ def test_controlword_values_of_design_md():
     assert Controlword.ENABLE_OPERATION == 0x0F
     assert Controlword.QUICK_STOP == 0x02
     assert Controlword.FAULT_RESET == 0x80
-    assert cia402.CONTROLWORD is Controlword
+    assert Controlword.DISABLE_VOLTAGE == 0x00
 
 
 def test_master_transitions_are_canopens_table():
@@ -383,6 +396,31 @@ def test_split_cob_id():
     assert cia402.split_cob_id(0x100) is None  # TIME
 
 
+def test_cob_id_bases_of_cia301_predefined_connection_set():
+    assert (cia402.NMT_ID, cia402.SYNC_ID, cia402.EMCY_BASE) == (0x000, 0x080, 0x080)
+    assert (cia402.TPDO1_BASE, cia402.RPDO1_BASE) == (0x180, 0x200)
+    assert (cia402.SDO_TX_BASE, cia402.SDO_RX_BASE, cia402.HEARTBEAT_BASE) == (0x580, 0x600, 0x700)
+    assert cia402.PDO_INVALID == 0x8000_0000  # CiA 301: COB-ID bit 31, "PDO does not exist"
+
+
+def test_integer_ranges_of_the_mapped_objects():
+    # 0x6064 INTEGER32, 0x6071 / 0x6077 INTEGER16 (CiA 402)
+    assert (cia402.I32_MIN, cia402.I32_MAX) == (-2147483648, 2147483647)
+    assert (cia402.I16_MIN, cia402.I16_MAX) == (-32768, 32767)
+
+
+def test_pdo_layouts_are_design_mds_mapping():
+    # DESIGN.md's TPDO1 and RPDO1 as CiA 301 mapping entries (index, subindex 0, bits)
+    assert tuple(m.mapping_word for m in cia402.TPDO1_LAYOUT) == (
+        0x60410010,
+        0x60640020,
+        0x60770010,
+    )
+    assert tuple(m.mapping_word for m in cia402.RPDO1_LAYOUT) == (0x60400010, 0x60710010)
+    assert bringup.TPDO1_MAP == (0x60410010, 0x60640020, 0x60770010)
+    assert bringup.RPDO1_MAP == (0x60400010, 0x60710010)
+
+
 def test_structs_are_little_endian():
     assert cia402.TPDO1_STRUCT.format == "<Hih"
     assert cia402.RPDO1_STRUCT.format == "<Hh"
@@ -398,6 +436,22 @@ NODES = (1, 2, 3)
 @pytest.fixture(scope="module")
 def dbc():
     return cantools.database.load_file(str(DBC_PATH))
+
+
+@pytest.mark.parametrize(
+    "layout, cob_id",
+    [(cia402.TPDO1_LAYOUT, cia402.tpdo1_id), (cia402.RPDO1_LAYOUT, cia402.rpdo1_id)],
+)
+def test_dbc_pdo_signals_are_the_layout(dbc, layout, cob_id):
+    want, start = [], 0
+    for m in layout:
+        want.append((m.signal, start, m.bits, m.fmt.islower(), "little_endian"))
+        start += m.bits
+    for n in NODES:
+        msg = dbc.get_message_by_frame_id(cob_id(n))
+        got = [(s.name, s.start, s.length, s.is_signed, s.byte_order) for s in msg.signals]
+        assert got == want
+        assert msg.length == start // 8
 
 
 def test_dbc_frame_ids(dbc):
@@ -419,7 +473,7 @@ def test_dbc_frame_ids(dbc):
 def test_dbc_tpdo1_is_the_struct_codec(dbc, node, sw, pos, torque):
     msg = dbc.get_message_by_frame_id(cia402.tpdo1_id(node))
     data = cia402.encode_tpdo1(sw, pos, torque)
-    raw = {"statusword": sw, "position_actual": pos, "torque_actual": torque}
+    raw = dict(zip((m.signal for m in cia402.TPDO1_LAYOUT), (sw, pos, torque), strict=True))
     assert msg.encode(raw, scaling=False) == data
     assert msg.decode(data, scaling=False) == raw
     decoded = msg.decode(data)
@@ -432,7 +486,7 @@ def test_dbc_tpdo1_is_the_struct_codec(dbc, node, sw, pos, torque):
 def test_dbc_rpdo1_is_the_struct_codec(dbc, node, cw, torque):
     msg = dbc.get_message_by_frame_id(cia402.rpdo1_id(node))
     data = cia402.encode_rpdo1(cw, torque)
-    raw = {"controlword": cw, "target_torque": torque}
+    raw = dict(zip((m.signal for m in cia402.RPDO1_LAYOUT), (cw, torque), strict=True))
     assert msg.encode(raw, scaling=False) == data
     assert msg.decode(data, scaling=False) == raw
     assert msg.length == cia402.RPDO1_LEN

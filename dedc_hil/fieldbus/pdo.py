@@ -8,7 +8,7 @@ every mapped object must exist, be mappable in that direction and be byte-aligne
 whole must fit 8 bytes. A rejected write raises `SdoAbortedError` with the code a master
 expects, and leaves the config as it was.
 
-The emulator packs and unpacks a valid PDO with one precompiled `struct.Struct`.
+A drive (the emulator) packs and unpacks a valid PDO with one precompiled `struct.Struct`.
 """
 
 from __future__ import annotations
@@ -20,11 +20,10 @@ from typing import Literal
 from canopen import objectdictionary as odict
 from canopen.sdo import SdoAbortedError
 
-from dedc_hil.fieldbus.cia402 import SdoAbort
+from dedc_hil.fieldbus.cia402 import PDO_INVALID, SdoAbort
 
 Direction = Literal["tx", "rx"]
 
-PDO_INVALID = 1 << 31
 RTR_NOT_ALLOWED = 1 << 30
 EXTENDED_FRAME = 1 << 29
 MAX_ENTRIES = 8
