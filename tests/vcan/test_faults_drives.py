@@ -102,6 +102,19 @@ def test_silent_drive(run_case):
     assert status_line and "node 2 not asked (lost)" in status_line[-1]
 
 
+def _check_lost_drive_rule(missed: np.ndarray, node_col: int, detected: int) -> None:
+    """The daemon's "no TPDO1 for 4 cycles" rule against its own log, exact under any load: no
+    drive missed 4 in a row before ``detected`` (the fault cycle, not in the log), and the
+    faulted one missed the 3 recorded cycles before it. A guest stall longer than the 0.2 s
+    wait only adds misses, so the rule fires no later than the plan alone makes it."""
+    for col in range(missed.shape[1]):
+        run = 0
+        for k, m in enumerate(missed[:, col]):
+            run = run + 1 if m else 0
+            assert run < 4, f"node column {col}: 4 TPDOs missing at cycle {k}, no fault raised"
+    assert missed[detected - 3 : detected, node_col].all(), missed[detected - 3 : detected]
+
+
 def _expected_drops(plan: list[dict], seed: int, node: int, n_cycles: int) -> np.ndarray:
     """The cycles whose TPDO dedc-sim drops: its own FaultInjector, same seed, same calls."""
     inj = FaultInjector((1, 2, 3), 0.001, seed)
@@ -148,9 +161,13 @@ def test_tpdo_drops_at_1_10_and_50_percent(run_case):
     expected = drops[: len(seq)]
     assert np.all(missed[expected]), "a dropped TPDO was not seen as missing"
     extra = np.flatnonzero(missed & ~expected)
-    print(f"held without a drop (guest stalls > 0.2 s): {extra.tolist()}")
-    if extra.size == 0:
-        assert detected == predicted, (detected, predicted)
+    _check_lost_drive_rule(log.cycles.missed, 1, detected)
+    assert detected <= predicted, (detected, predicted)
+    # Equal unless a stall made one of the run's four misses (then the fault came earlier).
+    print(
+        f"held without a drop (guest stalls > 0.2 s): {extra.tolist()}; "
+        f"fault at {detected}, the plan alone at {predicted}"
+    )
     assert zero - predicted <= 200 + 3  # ramp, then shutdown
 
 
@@ -195,8 +212,14 @@ def test_tpdo_delayed_past_the_deadline(run_case):
     assert set(ages) == {0}  # no late sample taken as fresh
     assert counters.get("tpdo_delayed", 0) == 0  # none sent outside the window ...
     assert counters.get("tpdo_outside_window", 0) >= 3 + 4  # ... all of them dropped there
-    if c.missed[203:400, 0].sum() == 0:
-        assert detected == 403, detected  # exact unless the guest stalled
+    # From 400 on no TPDO of node 1 goes out: the fourth miss in a row is 403 at the latest,
+    # earlier only if a guest stall made misses just before 400.
+    _check_lost_drive_rule(c.missed, 0, detected)
+    assert detected <= 403, detected
+    print(
+        f"lost drive at {detected} (403 without stalls): held in 203-399 "
+        f"{(np.flatnonzero(c.missed[203:400, 0]) + 203).tolist()}"
+    )
     assert zero - 400 <= 4 + 200 + 3  # on_lost_drive: ramp (0.2 s, 200 cycles)
 
 
