@@ -1,7 +1,8 @@
 # dedc-sim: the emulated CiA 402 drives as bus devices (schema: sim_device/config.py, SimConfig).
 # The experiment itself (links, period, loads, disturbances, drive units) comes from a scenario
-# file (--scenario, or `scenario:` below); without one the emulator runs the Table II links at
-# period_s with no load. Relative paths are relative to this file's folder.
+# file (--scenario, or `scenario:` below; its plant part: a file without a controller will do);
+# without one the emulator runs the Table II links at period_s with no load. Relative paths are
+# relative to this file's folder.
 
 node_ids: [1, 2, 3]          # link j of the scenario is behind node_ids[j]
 eds: drive.eds               # object dictionary of every node (canopen LocalNode)
@@ -12,11 +13,8 @@ heartbeat_ms: 100            # 0x1017 at boot (0 = no heartbeat)
 
 scenario: null               # e.g. scenarios/fig9c_consensus_de.yaml
 period_s: 0.001              # without a scenario
-plant:                       # without a scenario: Table II, B from Table I
-  links:
-    - {K: 0.0159, J: 0.0005, B: 0.001}
-    - {K: 0.0259, J: 0.0004, B: 0.001}
-    - {K: 0.0459, J: 0.0003, B: 0.001}
+plant: null                  # without a scenario: {links: [{K, J, B, ...}, ...]}; null = the
+                             # Table II links of scenarios/fig9a_pd.yaml (B from Table I)
 
 drive:                       # for scenarios without drive units (drive: null)
   encoder_counts_per_rev: 4096   # 0x608F sub1

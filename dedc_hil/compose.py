@@ -13,8 +13,9 @@ from dedc_hil.control.trajectory import TrajectoryParams
 
 
 def desired_models(scenario: Scenario) -> tuple[LinkParams, ...]:
-    dm = scenario.controller.desired_model
-    models = dm if isinstance(dm, tuple) else (dm,) * scenario.n_links
+    part = scenario.controller_part()
+    dm = part.controller.desired_model
+    models = dm if isinstance(dm, tuple) else (dm,) * part.n_links
     return tuple(LinkParams(K=m.K, J=m.J, B=m.B) for m in models)
 
 
@@ -23,10 +24,12 @@ def _vec(value, n: int) -> np.ndarray:
 
 
 def controller_params(scenario: Scenario) -> ControllerParams:
-    n = scenario.n_links
-    c = scenario.controller
+    """The core's parameters from the scenario's controller part (the plant is not read)."""
+    part = scenario.controller_part()
+    n = part.n_links
+    c = part.controller
     models = desired_models(scenario)
-    traj = scenario.trajectory
+    traj = part.trajectory
     kwargs: dict = {}
     if c.pd is not None:
         kwargs["pd_kp"] = np.full(n, c.pd.kp)
@@ -39,16 +42,14 @@ def controller_params(scenario: Scenario) -> ControllerParams:
         kwargs["consensus_kv"] = c.consensus.kv
     kwargs["accel_to_current"] = np.array([m.J / m.K for m in models])
     if c.de is not None:
-        kwargs["de"] = make_de(
-            models, np.array(c.de.C.num), np.array(c.de.C.den), scenario.period_s
-        )
+        kwargs["de"] = make_de(models, np.array(c.de.C.num), np.array(c.de.C.den), part.period_s)
         kwargs["compensate"] = c.de.compensate
-    if scenario.drive is not None:
-        kwargs["rated_current_A"] = np.full(n, scenario.drive.rated_current_A)
+    if part.drive is not None:
+        kwargs["rated_current_A"] = np.array([d.rated_current_A for d in part.drive])
         kwargs["velocity_from_position"] = True
     return ControllerParams(
         n_links=n,
-        period_s=scenario.period_s,
+        period_s=part.period_s,
         trajectory=TrajectoryParams(
             kind=traj.kind,
             q0_rad=traj.q0_rad,

@@ -61,6 +61,13 @@ def _convert(tp: Any, value: Any, where: str, depth: int) -> Any:
         options = typing.get_args(tp)
         if value is None and _NONE in options:
             return None
+        # A mapping can only be a dataclass option, a list only a list option: when the shape
+        # leaves one, its own error (naming the inner field) is the useful one, not "expected
+        # A or B".
+        if isinstance(value, dict | list):
+            shaped = [o for o in options if _takes_shape(o, value)]
+            if len(shaped) == 1:
+                return _convert(shaped[0], value, where, depth + 1)
         errors = []
         for option in options:
             if option is _NONE:
@@ -105,6 +112,12 @@ def _convert(tp: Any, value: Any, where: str, depth: int) -> Any:
     raise TypeError(f"schema type {tp!r} not supported")  # a bug in a schema, not in a file
 
 
+def _takes_shape(tp: Any, value: dict | list) -> bool:
+    if isinstance(value, dict):
+        return dataclasses.is_dataclass(tp)
+    return typing.get_origin(tp) is tuple
+
+
 def _describe(value: Any) -> str:
     if value is None:
         return "null"
@@ -138,8 +151,32 @@ def _check_range(value: Any, checks: dict[str, Any], where: str) -> None:
             raise ConfigError(f"{where}: allows at most {checks['max_len']} entries")
 
 
-def from_mapping(cls: type, data: Any, where: str = "", depth: int = 0) -> Any:
-    """Build dataclass ``cls`` from a YAML mapping, checking every field."""
+def part(name: str) -> Any:
+    """A field that belongs to part ``name`` of a file: required where that part is read.
+
+    A file may leave out a part its reader does not use (the emulator reads no controller);
+    a reader that asks for the part gets "missing field", and null is refused as for any
+    mapping, so a file read for every part behaves as if the field had no default.
+    """
+    return field(default=None, metadata={"part": name})
+
+
+def _without_none(tp: Any) -> Any:
+    options = tuple(o for o in typing.get_args(tp) if o is not _NONE)
+    return options[0] if len(options) == 1 else typing.Union[options]  # noqa: UP007
+
+
+def from_mapping(
+    cls: type,
+    data: Any,
+    where: str = "",
+    depth: int = 0,
+    parts: tuple[str, ...] | None = None,
+) -> Any:
+    """Build dataclass ``cls`` from a YAML mapping, checking every field.
+
+    ``parts`` names the parts (fields made with ``part``) the reader needs; None = all of them.
+    """
     label = where or "(top level)"
     if not isinstance(data, dict):
         raise ConfigError(f"{label}: expected a mapping, got {_describe(data)}")
@@ -152,11 +189,16 @@ def from_mapping(cls: type, data: Any, where: str = "", depth: int = 0) -> Any:
     values = {}
     for name, f in fields.items():
         sub = _join(where, name)
+        part_name = f.metadata.get("part")
+        needed = part_name is not None and (parts is None or part_name in parts)
         if name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            optional = f.default is not dataclasses.MISSING
+            optional = optional or f.default_factory is not dataclasses.MISSING
+            if needed or not optional:
                 raise ConfigError(f"{sub}: missing field")
             continue
-        value = _convert(hints[name], data[name], sub, depth + 1)
+        tp = _without_none(hints[name]) if needed else hints[name]
+        value = _convert(tp, data[name], sub, depth + 1)
         _check_range(value, dict(f.metadata), sub)
         values[name] = value
     obj = cls(**values)
@@ -173,7 +215,7 @@ def _join(where: str, name: str) -> str:
     return f"{where}.{name}" if where else name
 
 
-def load(cls: type, path: str | Path) -> Any:
+def load(cls: type, path: str | Path, parts: tuple[str, ...] | None = None) -> Any:
     """Read ``path`` with yaml.safe_load and validate it as ``cls``; errors name the file."""
     path = Path(path)
     try:
@@ -190,7 +232,7 @@ def load(cls: type, path: str | Path) -> Any:
     except RecursionError:
         raise ConfigError(f"{path}: nested too deeply") from None
     try:
-        return from_mapping(cls, data)
+        return from_mapping(cls, data, parts=parts)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     except RecursionError:
@@ -360,56 +402,165 @@ class DriveUnits:
 
 
 @dataclass(frozen=True)
+class ControllerPart:
+    """What the controller side reads (simulate's core, the daemon, replay): no plant."""
+
+    n_links: int
+    period_s: float
+    controller: ControllerCfg  # desired model, gains, limits
+    trajectory: Trajectory  # the controller's reference
+    drive: tuple[DriveUnits, ...] | None  # per link; None = ideal measurement
+
+
+@dataclass(frozen=True)
+class PlantPart:
+    """What the emulator simulates: the links and their disturbances, behind drive units."""
+
+    n_links: int
+    period_s: float
+    plant: Plant
+    disturbances: tuple[Disturbance, ...]
+    drive: tuple[DriveUnits, ...] | None  # per link
+
+
+CONTROLLER, PLANT = "controller", "plant"
+
+
+@dataclass(frozen=True)
 class Scenario:
+    """One experiment, composed of the parts its readers take (``controller_part``,
+    ``plant_part``) and the drive units between them.
+
+    A file read for one side may leave out the other's part: the emulator reads no
+    ``controller``/``trajectory``, the daemon on real drives no ``plant``; it then takes the
+    number of links from a per-link list (``drive``, or one in ``controller``).
+    """
+
     name: str
     period_s: float = rule(gt=0, le=1.0)
     duration_s: float = rule(gt=0)
-    plant: Plant
-    controller: ControllerCfg
-    trajectory: Trajectory
+    plant: Plant | None = part(PLANT)
+    controller: ControllerCfg | None = part(CONTROLLER)
+    trajectory: Trajectory | None = part(CONTROLLER)
     disturbances: tuple[Disturbance, ...] = ()
-    drive: DriveUnits | None = None
+    # One DriveUnits for every link, or a list with one per link.
+    drive: DriveUnits | tuple[DriveUnits, ...] | None = None
     description: str = ""
 
     @property
     def n_links(self) -> int:
-        return len(self.plant.links)
+        sized = next(self._sized_lists(), None)
+        if sized is None:
+            raise ConfigError(f"scenario {self.name}: no plant and no per-link list")
+        return sized[1]
 
     @property
     def n_cycles(self) -> int:
         return int(round(self.duration_s / self.period_s))
 
+    def drive_units(self) -> tuple[DriveUnits, ...] | None:
+        """The drive units of each link; None = an ideal measurement, no bus units."""
+        if self.drive is None or isinstance(self.drive, tuple):
+            return self.drive
+        return (self.drive,) * self.n_links
+
+    def controller_part(self) -> ControllerPart:
+        if self.controller is None or self.trajectory is None:
+            raise ConfigError(f"scenario {self.name}: has no controller part")
+        return ControllerPart(
+            self.n_links, self.period_s, self.controller, self.trajectory, self.drive_units()
+        )
+
+    def plant_part(self) -> PlantPart:
+        if self.plant is None:
+            raise ConfigError(f"scenario {self.name}: has no plant part")
+        return PlantPart(
+            self.n_links, self.period_s, self.plant, self.disturbances, self.drive_units()
+        )
+
+    def _sized_lists(self):
+        """(field, length) of every list that must have one entry per link, plant first."""
+        if self.plant is not None:
+            yield "plant.links", len(self.plant.links)
+        if isinstance(self.drive, tuple):
+            yield "drive", len(self.drive)
+        c = self.controller
+        if c is not None:
+            for name, value in (
+                ("controller.current_limit_A", c.current_limit_A),
+                ("controller.desired_model", c.desired_model),
+                ("controller.open_loop.current_A", c.open_loop and c.open_loop.current_A),
+                ("controller.consensus.graph", c.consensus and c.consensus.graph),
+            ):
+                if isinstance(value, tuple):
+                    yield name, len(value)
+        for i, d in enumerate(self.disturbances):
+            if isinstance(d.value, tuple):
+                yield f"disturbances[{i}].value", len(d.value)
+
     def check(self):
+        if next(self._sized_lists(), None) is None:
+            return (
+                PLANT,
+                "missing field (without a plant, a per-link list such as drive gives the "
+                "number of links)",
+            )
         n = self.n_links
         c = self.controller
-        for name, value in (("controller.current_limit_A", c.current_limit_A),):
-            if isinstance(value, tuple) and len(value) != n:
-                return (name, f"has {len(value)} entries for {n} links")
-        if isinstance(c.desired_model, tuple) and len(c.desired_model) != n:
-            return ("controller.desired_model", f"has {len(c.desired_model)} entries for {n} links")
-        if c.open_loop is not None and isinstance(c.open_loop.current_A, tuple):
-            if len(c.open_loop.current_A) != n:
-                return ("controller.open_loop.current_A", f"needs {n} entries")
-        if c.consensus is not None and isinstance(c.consensus.graph, tuple):
-            if len(c.consensus.graph) != n:
-                return (
-                    "controller.consensus.graph",
-                    f"adjacency matrix is {len(c.consensus.graph)}x"
-                    f"{len(c.consensus.graph)} for {n} links",
-                )
+        if c is not None:
+            for name, value in (("controller.current_limit_A", c.current_limit_A),):
+                if isinstance(value, tuple) and len(value) != n:
+                    return (name, f"has {len(value)} entries for {n} links")
+            dm = c.desired_model
+            if isinstance(dm, tuple) and len(dm) != n:
+                return ("controller.desired_model", f"has {len(dm)} entries for {n} links")
+            if c.open_loop is not None and isinstance(c.open_loop.current_A, tuple):
+                if len(c.open_loop.current_A) != n:
+                    return ("controller.open_loop.current_A", f"needs {n} entries")
+            if c.consensus is not None and isinstance(c.consensus.graph, tuple):
+                if len(c.consensus.graph) != n:
+                    return (
+                        "controller.consensus.graph",
+                        f"adjacency matrix is {len(c.consensus.graph)}x"
+                        f"{len(c.consensus.graph)} for {n} links",
+                    )
         for i, d in enumerate(self.disturbances):
             if isinstance(d.value, tuple) and len(d.value) != n:
                 return (f"disturbances[{i}].value", f"has {len(d.value)} entries for {n} links")
             for link in d.links or ():
                 if not 1 <= link <= n:
                     return (f"disturbances[{i}].links", f"link {link} not in 1..{n}")
+        if isinstance(self.drive, tuple) and len(self.drive) != n:
+            return ("drive", f"has {len(self.drive)} entries for {n} links")
         if self.n_cycles < 1:
             return ("duration_s", "shorter than one period")
         return None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    return load(Scenario, path)
+def load_scenario(path: str | Path, parts: tuple[str, ...] = (CONTROLLER, PLANT)) -> Scenario:
+    """A scenario file with the parts its reader needs (by default every part)."""
+    return load(Scenario, path, parts=parts)
+
+
+def load_controller_part(path: str | Path) -> Scenario:
+    """The scenario as the controller side reads it: ``plant`` may be left out."""
+    return load_scenario(path, parts=(CONTROLLER,))
+
+
+def load_plant_part(path: str | Path) -> Scenario:
+    """The scenario as the emulator reads it: ``controller`` and ``trajectory`` may be left out."""
+    return load_scenario(path, parts=(PLANT,))
+
+
+# The shipped files (package data beside the code). The Table II links live in one of them,
+# so code and tests take them from there instead of copying the numbers.
+SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "config"
+TABLE_II_SCENARIO = SHIPPED_CONFIG / "scenarios" / "fig9a_pd.yaml"
+
+
+def table_ii_plant() -> Plant:
+    """The paper's Table II links (B from Table I), as config/scenarios/fig9a_pd.yaml has them."""
+    return load_plant_part(TABLE_II_SCENARIO).plant
 
 
 def scenario_yaml(path: str | Path) -> str:

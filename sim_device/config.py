@@ -17,17 +17,13 @@ from typing import Literal
 
 from dedc_hil.config import (
     ConfigError,
-    ControllerCfg,
     DriveUnits,
-    ModelParams,
-    OpenLoop,
     Plant,
-    PlantLink,
     Scenario,
-    Trajectory,
     load,
-    load_scenario,
+    load_plant_part,
     rule,
+    table_ii_plant,
 )
 
 Mode = Literal["lockstep", "realtime"]
@@ -137,15 +133,6 @@ class Truth:
         return None
 
 
-TABLE_II = Plant(
-    links=(
-        PlantLink(K=0.0159, J=0.0005, B=0.001),
-        PlantLink(K=0.0259, J=0.0004, B=0.001),
-        PlantLink(K=0.0459, J=0.0003, B=0.001),
-    )
-)
-
-
 @dataclass(frozen=True)
 class SimConfig:
     node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1, max_len=127)
@@ -156,7 +143,7 @@ class SimConfig:
     heartbeat_ms: int = rule(100, ge=0, le=0xFFFF)  # 0x1017 at boot; 0 = no heartbeat
     scenario: str | None = None  # a scenario file; None = period_s + plant below, no loads
     period_s: float = rule(0.001, gt=0, le=1.0)  # used without a scenario
-    plant: Plant = TABLE_II  # used without a scenario
+    plant: Plant | None = None  # used without a scenario; None = Table II (table_ii_plant)
     drive: DriveUnits = DriveUnits(encoder_counts_per_rev=4096, rated_current_A=2.0)
     watchdog: Watchdog = Watchdog()
     checks: DriveChecks = DriveChecks()
@@ -208,29 +195,22 @@ def default_config() -> SimConfig:
 
 
 def build_scenario(cfg: SimConfig, scenario_path: str | Path | None = None) -> Scenario:
-    """The scenario the emulator runs: the file if any, else the config's own plant.
+    """The scenario the emulator runs (its plant part): the file if any, else the config's
+    own plant, or Table II without one, with no loads.
 
     A scenario without drive units (``drive: null``, an ideal measurement) gets the config's:
     a drive on a bus always has an encoder resolution and a rated current.
     """
     path = scenario_path if scenario_path is not None else cfg.scenario
     if path is not None:
-        scenario = load_scenario(path)
+        scenario = load_plant_part(path)
         where = str(path)
     else:
-        link = cfg.plant.links[0]
         scenario = Scenario(
             name="dedc-sim default plant",
             period_s=cfg.period_s,
             duration_s=3600.0,
-            plant=cfg.plant,
-            # The emulator runs no controller; the schema wants one, so a zero-current one.
-            controller=ControllerCfg(
-                desired_model=ModelParams(K=link.K, J=link.J, B=link.B),
-                current_limit_A=1.0,
-                open_loop=OpenLoop(current_A=0.0),
-            ),
-            trajectory=Trajectory(kind="hold"),
+            plant=cfg.plant if cfg.plant is not None else table_ii_plant(),
         )
         where = "sim config"
     if scenario.drive is None:
