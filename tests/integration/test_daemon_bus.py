@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
 
+from dedc_hil.config import load_scenario
 from dedc_hil.fieldbus.bus import (
     CAN_ERR_BUSOFF,
     BusOpenError,
@@ -169,11 +170,6 @@ def test_fig10_tool_runs_the_three_hil_scenarios(tmp_path):
     assert sag_a[0] < 0.01 and sag_a[1] > 0.2 and sag_a[2] > 0.2  # PD sags under the weights
     assert np.all(sag_c < 0.01)  # the DE carries them
     # D_hat = m g l cos(q) / K at q = 1 rad: 0, 0.165 and 0.279 kg on 5 cm levers.
-    expect = (
-        np.array([0.0, 0.165, 0.279])
-        * 9.80665
-        * 0.05
-        * np.cos(1.0)
-        / np.array([0.0159, 0.0259, 0.0459])
-    )
+    links = load_scenario(REPO / "config" / "scenarios" / "fig10c_consensus_de.yaml").plant.links
+    expect = np.array([x.mass_kg * 9.80665 * x.lever_m * np.cos(1.0) / x.K for x in links])
     assert np.allclose(c.d_hat[-1], expect, atol=0.02)

@@ -22,6 +22,7 @@ from sim_device.emulator import Emulator
 from sim_device.minimaster import MasterTimeout, MiniMaster
 from sim_device.truth import McapTruth
 from tests.integration.test_sim_physics import Rig, make_scenario
+from tests.unit.helpers import TABLE_II
 
 
 def cfg_with(*specs, **changes):
@@ -189,11 +190,7 @@ def test_drive_fault_at_time_t(name, code):
 
 def test_overcurrent_trip():
     checks = replace(default_config().checks, overcurrent_trip_syncs=5)
-    links = [
-        {"K": 0.0159, "J": 0.0005, "B": 0.001, "current_limit_A": 0.5},
-        {"K": 0.0259, "J": 0.0004, "B": 0.001},
-        {"K": 0.0459, "J": 0.0003, "B": 0.001},
-    ]
+    links = [dict(TABLE_II[0], current_limit_A=0.5), *TABLE_II[1:]]
     with Rig(make_scenario(links=links), cfg=replace(default_config(), checks=checks)) as rig:
         rows = run_cycles(rig, 10, torque=600)  # 1.2 A asked, 0.5 A allowed on link 1
         assert rows[-1][1].state is State402.FAULT

@@ -23,12 +23,8 @@ from sim_device.emulator import Emulator
 from sim_device.links import LinkBank
 from sim_device.minimaster import MiniMaster
 from sim_device.truth import MemoryTruth
+from tests.unit.helpers import TABLE_II
 
-TABLE_II = [
-    {"K": 0.0159, "J": 0.0005, "B": 0.001},
-    {"K": 0.0259, "J": 0.0004, "B": 0.001},
-    {"K": 0.0459, "J": 0.0003, "B": 0.001},
-]
 CPR = 4096
 I_RATED = 2.0
 

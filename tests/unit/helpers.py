@@ -7,12 +7,14 @@ from pathlib import Path
 
 import yaml
 
-from dedc_hil.config import Scenario, from_mapping
+from dedc_hil.config import Scenario, from_mapping, table_ii_plant
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "config" / "scenarios"
 EQ29 = {"num": [144.0, 306.0, 36.0], "den": [1.0, 150.0, 0.0]}
 TABLE1 = {"K": 0.0259, "J": 0.0005, "B": 0.001}
+# The paper's Table II links (B from Table I), read from the shipped scenario that states them.
+TABLE_II = [{"K": link.K, "J": link.J, "B": link.B} for link in table_ii_plant().links]
 
 
 def scenario_dict(name: str) -> dict:

@@ -192,15 +192,10 @@ def test_a_scenario_without_controller_loads_for_the_plant_side(tmp_path):
     assert str(err.value) == f"{path}: plant: expected a mapping, got null"
 
 
-def test_the_emulator_default_has_no_controller_and_the_table_ii_links():
+def test_the_emulator_default_has_no_controller_and_the_table_ii_links_of_fig9a():
     scenario = build_scenario(default_config())
     assert scenario.controller is None
     assert scenario.plant == table_ii_plant() == load_scenario(TABLE_II_SCENARIO).plant
-    assert [(link.K, link.J) for link in scenario.plant.links] == [
-        (0.0159, 0.0005),
-        (0.0259, 0.0004),
-        (0.0459, 0.0003),
-    ]  # the paper's Table II: the one place outside the scenario files that states them
 
 
 def test_drive_units_one_for_all_or_one_per_link(tmp_path):

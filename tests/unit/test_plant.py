@@ -21,12 +21,7 @@ from dedc_hil.config import Scenario, from_mapping
 from dedc_hil.control import units
 from sim_device.links import LinkBank
 from sim_device.plant import G_M_S2
-
-TABLE_II = [
-    {"K": 0.0159, "J": 0.0005, "B": 0.001},
-    {"K": 0.0259, "J": 0.0004, "B": 0.001},
-    {"K": 0.0459, "J": 0.0003, "B": 0.001},
-]
+from tests.unit.helpers import TABLE_II
 
 
 def scenario(links=None, period_s=0.001, drive=None, disturbances=()) -> Scenario:
@@ -115,7 +110,8 @@ def test_truth_record_holds_state_at_tk_and_input_over_the_period():
     assert rec1.k == 1 and rec1.t == pytest.approx(0.001)
     assert rec0.q.tolist() == [0.0, 0.0, 0.0]
     assert rec0.i.tolist() == [0.1, 0.2, 0.3]
-    q1, _ = closed_form(0.0159, 0.0005, 0.001, 0.1, 0.001)
+    link = TABLE_II[0]
+    q1, _ = closed_form(link["K"], link["J"], link["B"], 0.1, 0.001)
     assert rec1.q[0] == pytest.approx(q1, abs=1e-15)
     assert set(rec0.as_dict()) == {"t", "q", "dq", "i", "d_in", "d_out"}
 

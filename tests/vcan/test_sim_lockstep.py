@@ -13,12 +13,14 @@ import can
 import numpy as np
 import pytest
 
+from dedc_hil.config import table_ii_plant
 from dedc_hil.control import units
 from dedc_hil.fieldbus.cia402 import EmcyCode, State402
 from sim_device.minimaster import MiniMaster
 from tests.vcan.test_sim_interop import start_sim, stop_sim
 
-TABLE_II = [(0.0159, 0.0005, 0.001), (0.0259, 0.0004, 0.001), (0.0459, 0.0003, 0.001)]
+# dedc-sim without a scenario runs these links (config/sim.yaml: plant null).
+TABLE_II = [(link.K, link.J, link.B) for link in table_ii_plant().links]
 N_SYNCS = 5
 
 
