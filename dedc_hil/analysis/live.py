@@ -13,7 +13,7 @@ message per GIL hold (`time.sleep(0)` between), so the control thread waking fro
 never waits behind a burst, and it skips encoding while no client is subscribed.
 
 Use it as a context manager, and `tee(recorder)` to feed it from the same `put_*` calls that
-feed a `ThreadedRecorder` (or the `write_*` calls a simulate sink gets); see NOTES-live.md.
+feed a `ThreadedRecorder` (or the `write_*` calls a simulate sink gets); see docs/NOTES-live.md.
 """
 
 from __future__ import annotations

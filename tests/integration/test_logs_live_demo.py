@@ -1,7 +1,7 @@
 """`dedc-hil demo --live`: a Foxglove WebSocket client subscribed to /cycle during a demo run
 receives cycles byte-identical to the demo's log.
 
-Skipped until the daemon's `demo` command has the `--live` option (NOTES-live.md describes
+Skipped until the daemon's `demo` command has the `--live` option (docs/NOTES-live.md describes
 the integration); tests/unit/test_live.py covers the same path with a simulate run.
 """
 
