@@ -1,4 +1,4 @@
-"""A minimal lockstep CANopen master over raw python-can, for tests and tools/bench_sim.py.
+"""A minimal lockstep CANopen master over raw python-can, for tests and tools/bench/sim.py.
 
 Not the daemon: it knows the pre-defined connection set and the codecs of
 `dedc_hil.fieldbus.cia402`, nothing else. One cycle is SYNC, wait for every node's TPDO1,

@@ -20,7 +20,7 @@ keys, quotes and brackets are deleted (`bytes.translate`), and `np.loadtxt` pars
 columns asked for (it rounds like Python's float(), so values are bit-identical). Every row
 is checked to have the expected number of values, and the first, middle and last messages
 are compared with `json.loads`; payloads of any other shape or writer take the plain
-`json.loads` path. `LogScan(workers=N)` decodes in N processes. `tools/bench_inspect.py`
+`json.loads` path. `LogScan(workers=N)` decodes in N processes. `tools/bench/inspect_log.py`
 measures the result.
 
 `read_log` loads everything; `iter_cycles` yields `/cycle` in fixed-size batches in bounded

@@ -1,4 +1,4 @@
-"""tools/bench.py --smoke: every benchmark runs for a moment, so that none of them can rot.
+"""tools/bench --smoke: every benchmark runs for a moment, so that none of them can rot.
 
 Asserts that each one ran and produced figures, never how fast anything was (these machines
 stall for tens of ms now and then; timing lives in BENCHMARKS.md, not in tests). Benchmark 3
@@ -20,7 +20,7 @@ def test_every_benchmark_runs_briefly(tmp_path):
     out = tmp_path / "bench.json"
     env = {k: v for k, v in os.environ.items() if k != "DEDC_VCAN_RUNNER"}  # no guest here
     proc = subprocess.run(
-        [sys.executable, str(REPO / "tools" / "bench.py"), "--smoke", "--json", str(out)],
+        [sys.executable, str(REPO / "tools" / "bench"), "--smoke", "--json", str(out)],
         cwd=REPO,
         env=env,
         capture_output=True,

@@ -1,4 +1,4 @@
-"""Smoke test of tools/bench_sim.py (a benchmark, not a timed test: only that it runs)."""
+"""Smoke test of tools/bench/sim.py (a benchmark, not a timed test: only that it runs)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_bench_sim_runs_on_the_virtual_bus():
     p = subprocess.run(
-        [sys.executable, "tools/bench_sim.py", "--interface", "virtual", "--seconds", "0.2"]
+        [sys.executable, "tools/bench/sim.py", "--interface", "virtual", "--seconds", "0.2"]
         + ["--json"],
         cwd=ROOT,
         capture_output=True,

@@ -1,7 +1,7 @@
-"""Smoke test of tools/bench_sim.py on vcan0: two processes, a fraction of a second each.
+"""Smoke test of tools/bench/sim.py on vcan0: two processes, a fraction of a second each.
 
 Not a timed test (the figures of a short run on a shared machine mean little); the real
-measurement is `tools/bench_sim.py` run on its own.
+measurement is `tools/bench/sim.py` run on its own.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from tests.vcan.test_sim_interop import ROOT
 
 def test_bench_sim_runs_on_vcan0():
     p = subprocess.run(
-        [sys.executable, "tools/bench_sim.py", "--seconds", "0.3", "--rounds", "1", "--json"],
+        [sys.executable, "tools/bench/sim.py", "--seconds", "0.3", "--rounds", "1", "--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -13,7 +13,7 @@ side with `cyclictest` at the same period on the same machine.
    cyclictest is the rt-tests package: ``apt-get install -y rt-tests``; nothing is installed
    here, the benchmark says so when it is missing.
 
-    .venv/bin/python tools/bench_demo.py [--jitter-seconds 60]
+    .venv/bin/python tools/bench/demo.py [--jitter-seconds 60]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_stats import Section, ratio_text, verdict
+from stats import Section, ratio_text, verdict
 
 from dedc_hil import simulate
 from dedc_hil.runtime.demo import demo_scenario, run_demo
@@ -217,7 +217,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
 
 
 def main(argv=None) -> int:
-    from bench_stats import markdown
+    from stats import markdown
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jitter-seconds", type=float, default=60.0)

@@ -12,12 +12,12 @@ TPDO1, send every RPDO1):
 On socketcan the drives run in a second process, as they would; on python-can's ``virtual``
 interface (no processes can share it) in a thread of this one, for a smoke test only.
 
-    tools/bench_sim.py [--interface socketcan] [--channel vcan0] [--seconds 1] [--rounds 10]
+    tools/bench/sim.py [--interface socketcan] [--channel vcan0] [--seconds 1] [--rounds 10]
                        [--json] [--check] [--target 0.8]
 
 This is a benchmark, not a test: it prints the figures and exits 0 (``--check`` exits 1 when
 the emulator is below ``--target`` of the bare rate). Inside the vcan-vm guest run it as
-``../shared/vcan-vm/run ".venv/bin/python tools/bench_sim.py"``.
+``../shared/vcan-vm/run ".venv/bin/python tools/bench/sim.py"``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
             args.interface if args.interface == "virtual" else f"{args.interface} {args.channel}"
         )
         rounds = f", {args.rounds} rounds (medians)" if "bare_rounds" in result else ""
-        head = f"bench_sim: {args.nodes} drives, lockstep, {where}"
+        head = f"bench sim: {args.nodes} drives, lockstep, {where}"
         print(f"{head}, {args.seconds:g} s per side{rounds}")
         print(f"  frames per cycle: SYNC + {args.nodes} TPDO1 + {args.nodes} RPDO1")
         print(f"  bare python-can exchange : {result['bare_cycles_per_s']:8.1f} cycles/s")

@@ -24,7 +24,7 @@ Reference, in the same run: the same work written as straight-line code (struct 
 same `controller.step`, the same `put_cycle`) without the daemon's shell (FieldBus, CyclicIO,
 drive tracking, checks) - the floor a hand-written loop in Python would reach.
 
-    .venv/bin/python tools/bench_cycle.py [--cycles N] [--links 1,3,8,32]
+    .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from pathlib import Path
 import can
 import numpy as np
 import yaml
-from bench_stats import Section, Spread, ratio_text, verdict
+from stats import Section, Spread, ratio_text, verdict
 
 from dedc_hil import simulate
 from dedc_hil.compose import controller_params
@@ -54,7 +54,7 @@ from dedc_hil.runtime import rt
 from dedc_hil.runtime.demo import demo_config
 from dedc_hil.runtime.sdnotify import Notifier
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 STAGES = ("read", "checks", "convert", "step", "write", "record")
 WARMUP_CYCLES = 100  # first calls fill caches and numpy's dispatch tables: not steady state
@@ -363,7 +363,7 @@ def bench_scaling(links=(1, 3, 8, 32), n_cycles: int = 5000, paced: bool = False
 
 
 def main(argv=None) -> int:
-    from bench_stats import markdown
+    from stats import markdown
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=10_000)

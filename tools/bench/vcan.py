@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Benchmark 3: lockstep throughput on a real SocketCAN vcan0, master and drives as two
-processes. Needs vcan0; tools/bench.py runs it through $DEDC_VCAN_RUNNER where the host has
+processes. Needs vcan0; tools/bench runs it through $DEDC_VCAN_RUNNER where the host has
 none. Prints one ``BENCH_VCAN_JSON {...}`` line with the figures.
 
 Three masters, each for ``--seconds``, each against a separate drive process:
@@ -15,8 +15,8 @@ Three masters, each for ``--seconds``, each against a separate drive process:
   PDO map, the callbacks run on canopen's notifier thread), the same `controller.step`,
   RPDO1s by setting the mapped variables and `node.rpdo[1].transmit()`, the same recorder.
 
-    .venv/bin/python tools/bench_vcan.py [--seconds S] [--channel vcan0]
-    .venv/bin/python tools/bench_vcan.py responder --seconds S    (the bare drives, internal)
+    .venv/bin/python tools/bench/vcan.py [--seconds S] [--channel vcan0]
+    .venv/bin/python tools/bench/vcan.py responder --seconds S    (the bare drives, internal)
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 EDS = ROOT / "config" / "drive.eds"
 NODE_IDS = (1, 2, 3)

@@ -1,4 +1,4 @@
-"""What every benchmark of tools/bench.py returns: rows of figures, notes, and raw numbers.
+"""What every benchmark of tools/bench returns: rows of figures, notes, and raw numbers.
 
 A `Section` is one benchmark's result: rows for the figures table (dedc-hil's figure, the
 reference measured in the same run, their ratio, the target and whether it was met), notes

@@ -4,7 +4,7 @@
 Targets (issue 2): step median under 20 µs; a 5 s scenario at 1 kHz simulates in under 1 s.
 Prints figures; asserts nothing (speed targets live in benchmarks, not in tests).
 
-    .venv/bin/python tools/bench_core.py [--scenario FILE] [--steps N] [--repeat R]
+    .venv/bin/python tools/bench/core.py [--scenario FILE] [--steps N] [--repeat R]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from dedc_hil.config import load_scenario
 from dedc_hil.control import controller as ctl
 from sim_device.links import LinkBank
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def step_times_us(scenario, steps: int) -> np.ndarray:

@@ -15,7 +15,7 @@ Records are those of a `simulate` run of hil_fig9c (full-precision floats), with
 Reference, same run: the same payloads written with `mcap.writer.Writer` directly (zstd, same
 chunk size, synchronous, one thread) - what a user would do with the mcap library alone.
 
-    .venv/bin/python tools/bench_recorder.py [--seconds 60]
+    .venv/bin/python tools/bench/recorder.py [--seconds 60]
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_stats import Section, Spread, ratio_text, verdict
 from mcap.writer import CompressionType, Writer
+from stats import Section, Spread, ratio_text, verdict
 
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
@@ -36,7 +36,7 @@ from dedc_hil.recorder.writer import McapLog, ThreadedRecorder, encode_cycle
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.daemon_config import RecordCfg
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 RECORD = RecordCfg()  # the daemon's defaults: what `dedc-hil run` records with
 
@@ -227,7 +227,7 @@ def bench_recorder(seconds: float = 60.0) -> Section:
 
 
 def main(argv=None) -> int:
-    from bench_stats import markdown
+    from stats import markdown
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)

@@ -2,14 +2,14 @@
 """Every dedc-hil benchmark in one run, each next to its reference measured in the same run
 (issue #6). Prints the machine, the command, and a markdown figures table for BENCHMARKS.md.
 
-    .venv/bin/python tools/bench.py                    # the full run, ~8 minutes
-    .venv/bin/python tools/bench.py --smoke            # every benchmark for a fraction of a s
-    .venv/bin/python tools/bench.py --only 1,6 --json out.json
+    .venv/bin/python tools/bench                    # the full run, ~8 minutes
+    .venv/bin/python tools/bench --smoke            # every benchmark for a fraction of a s
+    .venv/bin/python tools/bench --only 1,6 --json out.json
 
-1 cycle cost on the host by stage (tools/bench_cycle.py)   5 realtime jitter vs cyclictest
-2 recorder (tools/bench_recorder.py)                       6 bus load (dedc_hil.fieldbus.busload)
-3 lockstep on vcan0, 3 masters (tools/bench_vcan.py)       7 scaling with N links (bench_cycle)
-4 in-process lockstep demo (tools/bench_demo.py)
+1 cycle cost on the host by stage (tools/bench/cycle.py)   5 realtime jitter vs cyclictest
+2 recorder (tools/bench/recorder.py)                       6 bus load (dedc_hil.fieldbus.busload)
+3 lockstep on vcan0, 3 masters (tools/bench/vcan.py)       7 scaling with N links (cycle.py)
+4 in-process lockstep demo (tools/bench/demo.py)
 
 Benchmark 3 needs a real SocketCAN vcan0: it runs here when the host has one, else through
 ``--vcan-runner CMD`` / $DEDC_VCAN_RUNNER (e.g. ../shared/vcan-vm/run, which runs CMD in a
@@ -32,11 +32,11 @@ import time
 from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parent
-ROOT = TOOLS.parent
+ROOT = TOOLS.parents[1]
 if str(TOOLS) not in sys.path:  # the helper modules sit beside this file
     sys.path.insert(0, str(TOOLS))
 
-from bench_stats import Section, markdown, ratio_text, verdict  # noqa: E402
+from stats import Section, markdown, ratio_text, verdict  # noqa: E402
 
 from dedc_hil.fieldbus import busload  # noqa: E402
 
@@ -141,10 +141,10 @@ def bench_busload(
 
 
 def bench_vcan(seconds: float, runner: str | None) -> Section:
-    from bench_vcan import MARK
+    from vcan import MARK
 
     s = Section("3", "Lockstep throughput on vcan0, two processes")
-    script = f"{shlex.quote(sys.executable)} tools/bench_vcan.py --seconds {seconds:g}"
+    script = f"{shlex.quote(sys.executable)} tools/bench/vcan.py --seconds {seconds:g}"
     if Path("/sys/class/net/vcan0").exists():
         where = "this host's vcan0"
         cmd = ["bash", "-c", f"cd {shlex.quote(str(ROOT))} && {script}"]
@@ -161,7 +161,7 @@ def bench_vcan(seconds: float, runner: str | None) -> Section:
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(MARK)]
     if not lines:
         tail = (proc.stdout + proc.stderr)[-600:]
-        s.skipped = f"bench_vcan gave no result (exit {proc.returncode}): {tail}"
+        s.skipped = f"tools/bench/vcan.py gave no result (exit {proc.returncode}): {tail}"
         return s
     r = json.loads(lines[-1][len(MARK) :])
     s.data = r
@@ -213,18 +213,18 @@ def bench_vcan(seconds: float, runner: str | None) -> Section:
 
 
 def run(selected: tuple[str, ...], smoke: bool, runner: str | None) -> list[Section]:
-    import bench_cycle
-    import bench_demo
-    import bench_recorder
+    import cycle
+    import demo
+    import recorder
 
     plan = {
-        "1": lambda: bench_cycle.bench_cycle_cost(300 if smoke else 10_000),
-        "2": lambda: bench_recorder.bench_recorder(0.3 if smoke else 60.0),
+        "1": lambda: cycle.bench_cycle_cost(300 if smoke else 10_000),
+        "2": lambda: recorder.bench_recorder(0.3 if smoke else 60.0),
         "3": lambda: bench_vcan(0.2 if smoke else 10.0, runner),
-        "4": lambda: bench_demo.bench_lockstep_demo(0.2 if smoke else None),
-        "5": lambda: bench_demo.bench_realtime_jitter(0.3 if smoke else 60.0),
+        "4": lambda: demo.bench_lockstep_demo(0.2 if smoke else None),
+        "5": lambda: demo.bench_realtime_jitter(0.3 if smoke else 60.0),
         "6": lambda: bench_busload(),
-        "7": lambda: bench_cycle.bench_scaling(n_cycles=300 if smoke else 5000),
+        "7": lambda: cycle.bench_scaling(n_cycles=300 if smoke else 5000),
     }
     if smoke and runner and not Path("/sys/class/net/vcan0").exists():
         plan["3"] = lambda: Section("3", "Lockstep throughput on vcan0", skipped="smoke: no vcan0")
@@ -259,7 +259,7 @@ def main(argv=None) -> int:
     started = time.monotonic()
     sections = run(selected, args.smoke, args.vcan_runner)
     wall_s = time.monotonic() - started
-    command = "tools/bench.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    command = "tools/bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     print(f"command: {command.strip()}")
     for key in ("date", "nproc", "cpu", "kernel", "python", "load_average"):
         print(f"{key}: {info[key]}")

@@ -1,6 +1,6 @@
 """How long `dedc-hil inspect` takes on a one-hour 1 kHz log, and how much memory it needs.
 
-    .venv/bin/python tools/bench_inspect.py [--hours 1.0] [--log /tmp/bench_1h.mcap] [--keep]
+    .venv/bin/python tools/bench/inspect_log.py [--hours 1.0] [--log /tmp/bench_1h.mcap] [--keep]
                                             [--truth] [--jobs N]
 
 Generates the log itself (unless --log names one that exists and --keep was given before):
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from dedc_hil import simulate  # noqa: E402
