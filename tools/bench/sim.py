@@ -125,6 +125,18 @@ def _drives_child(args: argparse.Namespace) -> int:
 # -- the master side -------------------------------------------------------------------------
 
 
+class CountingMaster(MiniMaster):
+    """The minimal master, counting every SYNC it puts on the bus (cycles and bring-up)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.syncs_sent = 0
+
+    def sync(self) -> None:
+        super().sync()
+        self.syncs_sent += 1
+
+
 def measure(master: MiniMaster, seconds: float, enable: bool) -> float:
     commands = None
     if enable:
@@ -200,18 +212,25 @@ def bench_socketcan(args: argparse.Namespace) -> dict:
     child += ["--nodes", str(args.nodes)]
     bare, emulator = [], []
     cpu: dict[str, list[float]] = {"bare": [], "emulator": []}
+    # Per phase, the SYNCs this master sent and the SYNCs the drive process says it received:
+    # two ends of the bus that must agree, or the figures count cycles that did not happen.
+    syncs: list[dict] = []
+
+    def phase(side: str, rates: list[float], enable: bool, next_word: str) -> None:
+        sent0 = master.syncs_sent
+        rates.append(measure(master, args.seconds, enable=enable))
+        proc.send_signal(signal.SIGUSR1)
+        seen = _expect(proc, next_word, cpu)
+        syncs.append({"side": side, "sent": master.syncs_sent - sent0, "seen": seen})
+
     with can.Bus(interface=args.interface, channel=args.channel) as bus:
-        master = MiniMaster(bus, node_ids, timeout_s=2.0)
+        master = CountingMaster(bus, node_ids, timeout_s=2.0)
         with drives_process(child, ready="bare") as proc:
             for _ in range(args.rounds):
                 time.sleep(0.05)
-                bare.append(measure(master, args.seconds, enable=False))
-                proc.send_signal(signal.SIGUSR1)
-                _expect(proc, "emulator", cpu)
+                phase("bare", bare, False, "emulator")
                 wait_for_bootups(bus, node_ids, 20.0)
-                emulator.append(measure(master, args.seconds, enable=True))
-                proc.send_signal(signal.SIGUSR1)
-                _expect(proc, "bare", cpu)
+                phase("emulator", emulator, True, "bare")
                 master.drain(0.1)
     paired = [e / b for b, e in zip(bare, emulator, strict=True)]
     return {
@@ -222,6 +241,7 @@ def bench_socketcan(args: argparse.Namespace) -> dict:
         "emulator_cpu_us_per_cycle": 1e6 * statistics.median(cpu["emulator"]),
         "bare_rounds": bare,
         "emulator_rounds": emulator,
+        "syncs": syncs,
     }
 
 
@@ -229,20 +249,27 @@ def _cpu_line(side: str, cpu_s: float, syncs: int) -> None:
     print(json.dumps({"side": side, "cpu_s": cpu_s, "syncs": syncs}), flush=True)
 
 
-def _expect(proc: subprocess.Popen, word: str, cpu: dict[str, list[float]] | None = None) -> None:
-    """Read the drive process's lines up to ``word``, collecting its CPU-per-SYNC reports."""
+def _expect(
+    proc: subprocess.Popen, word: str, cpu: dict[str, list[float]] | None = None
+) -> int | None:
+    """Read the drive process's lines up to ``word``, collecting its CPU-per-SYNC reports.
+
+    Returns the SYNC count of the last phase report read (None without one).
+    """
+    seen = None
     while True:
         line = proc.stdout.readline()
         if not line:
             raise RuntimeError(f"drive process ended, expected {word!r}")
         if line.startswith("{"):
             report = json.loads(line)
+            seen = report["syncs"]
             if cpu is not None and report["syncs"]:
                 cpu[report["side"]].append(report["cpu_s"] / report["syncs"])
             continue
         if word not in line:
             raise RuntimeError(f"drive process said {line!r}, expected {word!r}")
-        return
+        return seen
 
 
 def bench_virtual(args: argparse.Namespace) -> dict:
