@@ -29,7 +29,7 @@ from pathlib import Path
 
 import can
 import canopen
-from canopen.objectdictionary import ObjectDictionary, ODRecord, ODVariable
+from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError, ODRecord, ODVariable
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from dedc_hil.config import ConfigError
@@ -65,7 +65,9 @@ RPDO1_MAP = tuple(m.mapping_word for m in cia402.RPDO1_LAYOUT)
 TPDO_EVERY_SYNC = 1  # 0x1800:02 transmission type: on every SYNC
 SDO_TX_FIRST, SDO_TX_LAST = cia402.SDO_TX_BASE + 1, cia402.SDO_TX_BASE + 127
 # What canopen's SDO client raises on an answer it cannot parse (it has no error of its own).
-MALFORMED = (struct.error, ValueError, IndexError, KeyError, TypeError)
+# canopen decodes an answer of the wrong size for its object with ObjectDictionaryError (e.g. a
+# 1-byte expedited upload of a u16): malformed too, not a crash of the bring-up.
+MALFORMED = (struct.error, ValueError, IndexError, KeyError, TypeError, ObjectDictionaryError)
 
 
 class BringupError(RuntimeError):

@@ -17,7 +17,7 @@ import threading
 import can
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dedc_hil.compose import controller_params
@@ -178,6 +178,8 @@ def eds():
     max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(st.lists(sdo_answers, min_size=1, max_size=3))
+# Found by this test: a 1-byte expedited upload of the u16 0x6041 (canopen's ObjectDictionaryError)
+@example([b"OA`\x00\x00\x00\x00\x00"])
 def test_sdo_client_turns_any_answer_into_a_value_or_a_bringup_error(eds, answers):
     channel = f"fuzz-sdo-{next(_channels)}"
     bus = FieldBus(BusSettings(interface="virtual", channel=channel, node_ids=(2,)))
