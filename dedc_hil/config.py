@@ -310,17 +310,41 @@ class ControllerCfg:
 
 @dataclass(frozen=True)
 class Trajectory:
-    kind: Literal["min_jerk", "step", "sine", "hold"]
-    q0_rad: float = 0.0
+    """The reference; chirp, prbs and multisine are excitations added to a hold at q0_rad
+    from t0_s for duration_s (dedc_hil/control/trajectory.py has their formulas)."""
+
+    kind: Literal["min_jerk", "step", "sine", "hold", "chirp", "prbs", "multisine"]
+    q0_rad: float = 0.0  # start / hold position
     q1_rad: float = 0.0  # min_jerk target, step level
-    t0_s: float = rule(0.0, ge=0)  # start of the move / the step time
+    t0_s: float = rule(0.0, ge=0)  # start of the move / the step time / the excitation
     t1_s: float = rule(0.0, ge=0)  # end of the min_jerk move
-    amplitude_rad: float = 0.0  # sine
-    freq_hz: float = rule(0.0, ge=0)
+    amplitude_rad: float = 0.0  # sine, chirp, prbs; multisine: each component's by default
+    freq_hz: float = rule(0.0, ge=0)  # sine
+    f0_hz: float = rule(0.0, ge=0)  # chirp: from
+    f1_hz: float = rule(0.0, ge=0)  # chirp: to
+    duration_s: float | None = rule(None, gt=0)  # excitation length (chirp: required)
+    fade_s: float = rule(0.0, ge=0)  # excitation fade-in
+    clock_s: float = rule(0.0, ge=0)  # prbs clock period
+    seed: int = rule(1, ge=1, le=32767)  # prbs LFSR start state
+    freqs_hz: tuple[float, ...] = rule((), gt=0)  # multisine components
+    amplitudes_rad: tuple[float, ...] = ()  # multisine, one per component
+    phases_rad: tuple[float, ...] | None = None  # multisine; null = Schroeder's phases
 
     def check(self):
         if self.kind == "min_jerk" and not self.t1_s > self.t0_s:
             return ("t1_s", f"must be > t0_s for a min_jerk move, got {self.t1_s}")
+        if self.kind == "chirp" and self.duration_s is None:
+            return ("duration_s", "needed for a chirp (the sweep's length)")
+        if self.kind == "prbs" and not self.clock_s > 0:
+            return ("clock_s", f"must be > 0 for a prbs, got {self.clock_s}")
+        if self.kind == "multisine":
+            n = len(self.freqs_hz)
+            if n == 0:
+                return ("freqs_hz", "needs at least one frequency for a multisine")
+            for name in ("amplitudes_rad", "phases_rad"):
+                given = getattr(self, name)
+                if given and len(given) != n:
+                    return (name, f"has {len(given)} entries for {n} frequencies")
         return None
 
 
