@@ -1,6 +1,8 @@
-"""The log commands of `dedc-hil`: inspect, plot, replay, export (registered by dedc_hil.cli).
+"""The log commands of `dedc-hil`: inspect, plot, replay, export, identify (registered by
+dedc_hil.cli).
 
-Each handler returns an exit code (0 done; replay: 1 when a command differs) and raises
+Each handler returns an exit code (0 done; replay: 1 when a command differs; identify: 1 when
+a link cannot be identified) and raises
 ConfigError for bad input, which the CLI prints as one line with exit 2. A log argument is a
 file, a glob, or the `<stem>.mcap` name of a rotated set; a truncated log is read up to its
 last whole chunk, and every command says how many cycles it recovered.
@@ -83,6 +85,26 @@ def register(subparsers: Any) -> None:
         help="which /can frames go to the candump log (default both)",
     )
     p.set_defaults(func=cmd_export)
+
+    p = subparsers.add_parser(
+        "identify",
+        help="fit each link's K/J, B/J, c/J, m g l/J (95 %% intervals, free-run NRMSE) from a log",
+        description="Fit J q'' + B q' + c sign(q') + m g l cos(q) = K u per link from /cycle's q "
+        "and u (method: dedc_hil/analysis/identify.py). Exit 1 when a link cannot be identified.",
+    )
+    p.add_argument("log", help="MCAP log, glob, or <stem>.mcap of a rotated set")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--after", type=float, default=0.0, metavar="S", help="use cycles t >= S")
+    p.add_argument("--out", metavar="PLANT.yaml", help="write a scenario `plant:` fragment")
+    p.add_argument(
+        "--K",
+        metavar="K1[,K2,...]",
+        help="torque constant(s), N·m/A, one or one per link (default: the log's scenario)",
+    )
+    p.add_argument(
+        "--window", type=float, default=0.2, metavar="S", help="integration window (0.2 s)"
+    )
+    p.set_defaults(func=cmd_identify)
 
 
 # -- opening logs with one-line errors -------------------------------------------------------
@@ -206,4 +228,36 @@ def cmd_export(args: argparse.Namespace) -> int:
     note = _recovered_note(result.files)
     if note:
         print(f"export: {note}")
+    return EXIT_OK
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from dedc_hil.analysis import identify
+
+    K = None
+    if args.K:
+        try:
+            K = [float(v) for v in args.K.split(",")]
+        except ValueError:
+            raise ConfigError(
+                f"--K: expected numbers separated by commas, got {args.K!r}"
+            ) from None
+        if not all(k > 0 for k in K):
+            raise ConfigError(f"--K: must be > 0, got {args.K}")
+    if not args.window > 0:
+        raise ConfigError(f"--window: must be > 0, got {args.window}")
+    if args.out and not Path(args.out).parent.is_dir():
+        raise ConfigError(f"--out: folder {Path(args.out).parent} does not exist")
+    settings = identify.Settings(window_s=args.window, hop_s=args.window / 4, after_s=args.after)
+    paths = _resolve(args.log)
+    result = _guarded(identify.identify_log, args.log, paths, settings, K)
+    _emit(json.dumps(result.as_dict(), indent=2) if args.json else identify.format_table(result))
+    if not result.ok:
+        for f in result.links:
+            if f.problem is not None:
+                print(f"dedc-hil identify: {f.problem}", file=sys.stderr)
+        return EXIT_DIFFERENT
+    if args.out:
+        Path(args.out).write_text(identify.plant_fragment(result))
+        print(f"identify: plant -> {args.out}", file=sys.stderr if args.json else sys.stdout)
     return EXIT_OK

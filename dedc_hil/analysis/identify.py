@@ -37,9 +37,11 @@ start; ``nrmse = rms(q_sim - q) / rms(q - mean(q))`` over the validation part.
 
 Refusals (one line per link, no numbers): a link whose position range in the fit part is
 below ``MIN_RANGE_RAD`` (never moved); more than ``MAX_SATURATED_FRACTION`` of the fit cycles
-saturated (the current that flowed is not known from u); too few usable windows; a regressor
-whose column-scaled condition number exceeds ``MAX_CONDITION`` (the log does not excite the
-link enough to separate inertia, friction and gravity, e.g. a hold without excitation).
+saturated (the current that flowed is not known from u); too few usable windows; fewer than
+``MIN_MOVING_FRACTION`` of the windows in which q moves by more than ``MIN_RANGE_RAD`` (a hold
+without excitation: a settling transient at the start is not enough); a regressor whose
+column-scaled condition number exceeds ``MAX_CONDITION`` (the excitation does not separate
+inertia, friction and gravity).
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ MIN_RANGE_RAD = 1e-3
 MAX_SATURATED_FRACTION = 0.01
 MAX_CONDITION = 1e3
 MIN_WINDOWS = 20
+MIN_MOVING_FRACTION = 0.25  # of the windows, each moving by more than MIN_RANGE_RAD
 
 
 @dataclass(frozen=True)
@@ -184,11 +187,11 @@ def usable_cycles(seq: np.ndarray, bad: np.ndarray) -> np.ndarray:
 def regression(
     q: np.ndarray, u: np.ndarray, linked: np.ndarray, m: int, hop: int, period_s: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(y, X, starts) of the windows of m periods every hop cycles over which ``linked`` holds
+    """(y, X, moving: q moved by > MIN_RANGE_RAD) of the windows of m periods every hop cycles over which ``linked`` holds
     (cycle k usable and contiguous with k - 1) for every cycle after the first."""
     n = q.shape[0]
     if n < m + 2:
-        return np.zeros(0), np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+        return np.zeros(0), np.zeros((0, 4)), np.zeros(0, dtype=bool)
     w2, w1, area = window_weights(m, period_s)
     broken = np.concatenate(([0], np.cumsum(~linked[1:])))  # breaks up to each cycle
     starts = np.arange(1, n - m - 1, hop)
@@ -200,11 +203,12 @@ def regression(
     qw = q[idx]
     sign = np.sign(q[idx[:, :-1] + 1] - q[idx[:, :-1] - 1])
     y = qw @ w2
+    moving = np.ptp(qw, axis=1) > MIN_RANGE_RAD
     X = np.column_stack(
         (qw @ w1, u[idx[:, :-1]] @ area, -(sign @ area), -(np.cos(qw[:, :-1]) @ area))
     )
     # columns: B/J, K/J, c/J, mgl/J -> reorder to PARAMS
-    return y, X[:, [1, 0, 2, 3]], starts
+    return y, X[:, [1, 0, 2, 3]], moving
 
 
 def least_squares(y: np.ndarray, X: np.ndarray, lag: int) -> tuple[np.ndarray, np.ndarray]:
@@ -321,7 +325,7 @@ def identify_arrays(
             )
             continue
         linked = usable_cycles(seq[:split], bad[:split])
-        y, X, _ = regression(q[:split, j], u[:split, j], linked, m, hop, period_s)
+        y, X, moving = regression(q[:split, j], u[:split, j], linked, m, hop, period_s)
         fit.n_windows = int(y.shape[0])
         if fit.n_windows < MIN_WINDOWS:
             fit.problem = (
@@ -329,12 +333,19 @@ def identify_arrays(
                 f"(need {MIN_WINDOWS}; gaps, held TPDOs or saturation break them): log too short"
             )
             continue
+        if moving.mean() < MIN_MOVING_FRACTION:
+            fit.problem = (
+                f"link {j + 1}: not excited: q moves by more than {MIN_RANGE_RAD} rad in only "
+                f"{int(moving.sum())} of {fit.n_windows} windows (need "
+                f"{100 * MIN_MOVING_FRACTION:.0f} %); a hold without excitation?"
+            )
+            continue
         fit.condition = condition_number(X)
         if not fit.condition <= MAX_CONDITION:
             fit.problem = (
                 f"link {j + 1}: the regressor is ill-conditioned (condition {fit.condition:.3g} "
-                f"> {MAX_CONDITION:g}): the log does not excite the link enough to separate "
-                "inertia, friction and gravity (a hold without excitation?)"
+                f"> {MAX_CONDITION:g}): the excitation does not separate inertia, friction "
+                "and gravity; sweep q wider and over more frequencies"
             )
             continue
         fit.theta, fit.cov = least_squares(y, X, lag)
