@@ -187,8 +187,9 @@ def usable_cycles(seq: np.ndarray, bad: np.ndarray) -> np.ndarray:
 def regression(
     q: np.ndarray, u: np.ndarray, linked: np.ndarray, m: int, hop: int, period_s: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(y, X, moving: q moved by > MIN_RANGE_RAD) of the windows of m periods every hop cycles over which ``linked`` holds
-    (cycle k usable and contiguous with k - 1) for every cycle after the first."""
+    """(y, X, moving) of the windows of m periods every hop cycles over which ``linked``
+    (cycle k usable and contiguous with k - 1) holds for every cycle after the first;
+    ``moving``: q moved by more than MIN_RANGE_RAD within the window."""
     n = q.shape[0]
     if n < m + 2:
         return np.zeros(0), np.zeros((0, 4)), np.zeros(0, dtype=bool)
