@@ -54,10 +54,11 @@ import numpy as np
 import yaml
 
 from dedc_hil.control.link import link_zoh, zoh_step
+from dedc_hil.plant.physics import G_M_S2
 
 SCHEMA = "dedc-hil.identify/1"
 PARAMS = ("K_over_J", "B_over_J", "coulomb_over_J", "gravity_over_J")
-G_M_S2 = 9.80665  # as the emulator's plant
+
 PHI_ORDER = 4
 Z95 = 1.959964
 MIN_RANGE_RAD = 1e-3
