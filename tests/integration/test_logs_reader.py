@@ -32,7 +32,7 @@ from mcap.stream_reader import StreamReader
 
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario, scenario_yaml
-from dedc_hil.recorder import reader, schemas
+from dedc_hil.recorder import json_columns, mcap_walk, reader, schemas
 from dedc_hil.recorder.reader import Cycles, iter_cycles, read_log
 from dedc_hil.recorder.writer import McapLog
 from tests.unit.helpers import SCENARIOS
@@ -216,7 +216,7 @@ def test_fast_decoder_equals_json_loads(batch: tuple[int, list[dict[str, Any]]])
 
     payloads = [encode_cycle(r) for r in records]
     # The writer's payloads always take the fast path: the json fallback must not run.
-    with mock.patch.object(reader, "_decode_list", side_effect=AssertionError("fallback")):
+    with mock.patch.object(json_columns, "decode_list", side_effect=AssertionError("fallback")):
         got = Cycles.from_payloads(payloads, list(range(len(records))))
     reference = Cycles.from_messages([json.loads(p) for p in payloads], list(range(len(records))))
     for f in dataclasses.fields(Cycles):
@@ -296,13 +296,13 @@ def test_rotated_simulate_log_reads_as_one(tmp_path: Path, simulated) -> None:
 def test_chunks_are_found_by_their_message_indexes_and_checked(simulated, tmp_path: Path):
     path, trace = simulated
     walks = []
-    real_walk = reader._FileWalk._walk_chunk
+    real_walk = mcap_walk.FileWalk._walk_chunk
 
     def counting_walk(self, data):
         walks.append(len(data))
         return real_walk(self, data)
 
-    with mock.patch.object(reader._FileWalk, "_walk_chunk", counting_walk):
+    with mock.patch.object(mcap_walk.FileWalk, "_walk_chunk", counting_walk):
         data = read_log(path)
     # Only the first chunk is walked: it holds the Schema and Channel records.
     assert len(walks) == 1 and data.files[0].chunks > 5
@@ -318,7 +318,7 @@ def test_chunks_are_found_by_their_message_indexes_and_checked(simulated, tmp_pa
     forged = tmp_path / "forged.mcap"
     forged.write_bytes(bytes(blob))
     walks.clear()
-    with mock.patch.object(reader._FileWalk, "_walk_chunk", counting_walk):
+    with mock.patch.object(mcap_walk.FileWalk, "_walk_chunk", counting_walk):
         data = read_log(forged)
     assert len(walks) == 2 and not data.truncated
     assert np.array_equal(bits(data.cycles.u), bits(trace.cycle["u"]))
