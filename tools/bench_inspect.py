@@ -32,8 +32,9 @@ sys.path.insert(0, str(ROOT))
 
 from dedc_hil import simulate  # noqa: E402
 from dedc_hil.config import load_scenario, scenario_yaml  # noqa: E402
+from dedc_hil.recorder.encoding import encode_cycle, encode_truth  # noqa: E402
 from dedc_hil.recorder.schemas import CYCLE, TRUTH, LogLevel  # noqa: E402
-from dedc_hil.recorder.writer import McapLog, encode_cycle, encode_truth  # noqa: E402
+from dedc_hil.recorder.writer import McapLog  # noqa: E402
 
 SCENARIO = ROOT / "config" / "scenarios" / "fig9c_consensus_de.yaml"
 PERIOD_NS = 1_000_000

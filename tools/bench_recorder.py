@@ -6,7 +6,7 @@ the daemon's record settings (queue 8192, 0.5 s chunks, 768 KiB, zstd), for ``--
 - writer thread: CPU time (`time.thread_time_ns` inside the thread) and wall time of every
   `McapLog.write_message` call, plus the final `finish()`, divided by the records written;
 - disk: file size / records;
-- control thread: the time of each `put_cycle` (JSON encode + `put_nowait`), the queue high
+- control thread: the time of each `write_cycle` (JSON encode + `put_nowait`), the queue high
   water mark (largest depth right after a put) and drops: it never blocks, by construction.
 
 Records are those of a `simulate` run of hil_fig9c (full-precision floats), with realtime's
@@ -32,7 +32,8 @@ from mcap.writer import CompressionType, Writer
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
 from dedc_hil.recorder import schemas
-from dedc_hil.recorder.writer import McapLog, ThreadedRecorder, encode_cycle
+from dedc_hil.recorder.encoding import encode_cycle
+from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.daemon_config import RecordCfg
 
@@ -102,7 +103,7 @@ def run_threaded(records: list[dict], n_cycles: int, path: Path, period_ns: int)
         tick = clock.wait_next()
         late_ns[k] = tick.late_ns
         t0 = now()
-        recorder.put_cycle(records[k % len(records)], tick.seq * period_ns)
+        recorder.write_cycle(records[k % len(records)], tick.seq * period_ns)
         put_us[k] = (now() - t0) / 1000.0
     recorder.finish(timeout_s=60.0)
     written = log.message_counts[schemas.CYCLE.topic]
@@ -193,7 +194,7 @@ def bench_recorder(seconds: float = 60.0) -> Section:
         "",
     )
     s.add(
-        "control thread: put_cycle (encode + put_nowait)",
+        "control thread: write_cycle (encode + put_nowait)",
         r["put_us"].text("µs"),
         "",
         "",

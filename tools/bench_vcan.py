@@ -276,7 +276,7 @@ def run_canopen(channel: str, seconds: float, tmp: Path) -> dict:
                 state = ctl.initial_state(p, y)
             state, out = ctl.step(p, state, y)
             torques = out.target_torque.tolist()
-            recorder.put_cycle(out.as_record(seq, scenario.period_s), seq * period_ns)
+            recorder.write_cycle(out.as_record(seq, scenario.period_s), seq * period_ns)
             seq += 1
         elapsed = time.monotonic() - started
     finally:

@@ -1,5 +1,7 @@
-"""Recorder room: MCAP schemas, the log writer (sync and threaded) and the reader."""
+"""Recorder room: MCAP schemas, one sink interface (the log writer, sync and threaded, and
+the live view in `recorder.live`) and the reader."""
 
+from dedc_hil.recorder.encoding import encode_json
 from dedc_hil.recorder.reader import (
     CanFrame,
     Cycles,
@@ -19,7 +21,8 @@ from dedc_hil.recorder.reader import (
     resolve_paths,
 )
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.recorder.writer import McapLog, RecorderState, ThreadedRecorder, encode_json
+from dedc_hil.recorder.sink import RecordSink, Tee
+from dedc_hil.recorder.writer import McapLog, RecorderState, ThreadedRecorder
 
 __all__ = [
     "CanFrame",
@@ -30,7 +33,9 @@ __all__ = [
     "LogLevel",
     "LogScan",
     "McapLog",
+    "RecordSink",
     "RecorderState",
+    "Tee",
     "ThreadedRecorder",
     "Truth",
     "encode_json",

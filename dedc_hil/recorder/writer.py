@@ -1,8 +1,7 @@
 """MCAP log writer: `McapLog` (synchronous) and `ThreadedRecorder` (bounded queue + thread).
 
-Payloads are compact JSON from `encode_json`: Python's float repr round-trips float64
-exactly, so a value read back from the log is bit-identical to the value the controller
-used, which `replay` depends on. Non-finite numbers are refused (JSON has none).
+Both are `sink.RecordSink`s (`write_cycle`, `write_truth`, `write_event`, `write_can`);
+payloads are compact JSON from `encoding`.
 
 Sizes, measured by tests/unit/test_recorder.py::test_cycle_message_size_and_default_chunking
 (3 links, full-precision random floats, no realtime fields): a /cycle payload is ~670 bytes,
@@ -17,7 +16,6 @@ straight to the OS (not fsync'ed: a power cut can lose more).
 from __future__ import annotations
 
 import errno
-import json
 import threading
 from collections.abc import Callable
 from enum import Enum
@@ -25,19 +23,11 @@ from pathlib import Path
 from queue import Full, Queue
 from typing import IO, Any
 
-import numpy as np
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from dedc_hil.recorder import schemas
-from dedc_hil.recorder.schemas import (
-    CAN,
-    CHANNELS,
-    CYCLE,
-    EVENTS,
-    TRUTH,
-    ChannelSpec,
-    LogLevel,
-)
+from dedc_hil.recorder.schemas import CHANNELS, ChannelSpec, LogLevel
+from dedc_hil.recorder.sink import Encoder, RecordSink
 
 DEFAULT_CHUNK_SIZE = 768 * 1024
 DEFAULT_CHUNK_SPAN_S = 1.0
@@ -53,127 +43,6 @@ class RecorderState(Enum):
     RECORDING = "recording"
     FINISHED = "finished"
     FAILED = "failed"
-
-
-# -- encoding -------------------------------------------------------------------------------
-
-
-def _json_default(obj: Any) -> Any:
-    # np.float64 subclasses float and is encoded natively; everything else numpy lands here.
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
-
-
-def _non_finite_path(obj: Any, path: str = "") -> str | None:
-    if isinstance(obj, dict):
-        for key, value in obj.items():
-            found = _non_finite_path(value, f"{path}.{key}" if path else str(key))
-            if found is not None:
-                return found
-        return None
-    if isinstance(obj, np.ndarray):
-        obj = obj.tolist()
-    if isinstance(obj, list | tuple):
-        for index, value in enumerate(obj):
-            found = _non_finite_path(value, f"{path}[{index}]")
-            if found is not None:
-                return found
-        return None
-    if isinstance(obj, float | np.floating) and not np.isfinite(obj):
-        return f"{path} = {obj}"
-    return None
-
-
-def encode_json(obj: Any) -> bytes:
-    """Deterministic compact JSON bytes; numpy arrays and scalars become plain lists/numbers.
-
-    Raises ValueError for NaN or infinity: callers guarantee finiteness, and a silent null
-    would break replay.
-    """
-    try:
-        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
-    except ValueError as exc:
-        where = _non_finite_path(obj)
-        raise ValueError(f"non-finite number in record: {where or exc}") from exc
-    return text.encode()
-
-
-def _ordered(
-    record: dict[str, Any], fields: tuple[str, ...], required: tuple[str, ...], spec: ChannelSpec
-) -> dict[str, Any]:
-    # Re-keying in schema order makes the bytes independent of how the caller built the dict.
-    missing = [name for name in required if name not in record]
-    unknown = record.keys() - fields
-    if missing or unknown:
-        raise ValueError(
-            f"{spec.topic} record: missing {sorted(missing)}, unknown {sorted(unknown)}"
-        )
-    return {name: record[name] for name in fields if name in record}
-
-
-def encode_cycle(record: dict[str, Any]) -> bytes:
-    return encode_json(_ordered(record, schemas.CYCLE_FIELDS, schemas.CYCLE_REQUIRED, CYCLE))
-
-
-def encode_truth(record: dict[str, Any]) -> bytes:
-    return encode_json(_ordered(record, schemas.TRUTH_FIELDS, schemas.TRUTH_REQUIRED, TRUTH))
-
-
-def encode_event(
-    level: int,
-    message: str,
-    log_time_ns: int,
-    name: str = "dedc_hil",
-    file: str = "",
-    line: int = 0,
-) -> bytes:
-    sec, nsec = divmod(int(log_time_ns), _NS_PER_S)
-    return encode_json(
-        {
-            "timestamp": {"sec": sec, "nsec": nsec},
-            "level": int(LogLevel(level)),
-            "message": message,
-            "name": name,
-            "file": file,
-            "line": line,
-        }
-    )
-
-
-def encode_can(
-    t_s: float,
-    can_id: int,
-    data: bytes,
-    *,
-    ext: bool = False,
-    direction: str = "rx",
-    error: bool = False,
-) -> bytes:
-    max_id = schemas.CAN_EFF_MAX_ID if ext else schemas.CAN_SFF_MAX_ID
-    if not 0 <= can_id <= max_id:
-        raise ValueError(f"CAN id {can_id:#x} out of range for {'29' if ext else '11'}-bit")
-    if len(data) > schemas.CAN_MAX_DATA_BYTES:
-        raise ValueError(f"CAN payload of {len(data)} bytes exceeds {schemas.CAN_MAX_DATA_BYTES}")
-    if direction not in schemas.CAN_DIRECTIONS:
-        raise ValueError(f"CAN direction must be one of {schemas.CAN_DIRECTIONS}: {direction!r}")
-    return encode_json(
-        {
-            "t": float(t_s),
-            "id": int(can_id),
-            "ext": bool(ext),
-            "dlc": len(data),
-            "data": bytes(data).hex(),
-            "dir": direction,
-            "error": bool(error),
-        }
-    )
 
 
 # -- file plumbing ----------------------------------------------------------------------------
@@ -220,7 +89,7 @@ class _WriteThroughStream:
 # -- synchronous writer -------------------------------------------------------------------------
 
 
-class McapLog:
+class McapLog(RecordSink):
     """A dedc-hil MCAP log, written in the caller's thread.
 
     Like `mcap.writer.Writer`: construct, `start()`, write, `finish()`; or use it as a
@@ -316,38 +185,9 @@ class McapLog:
 
     # writing
 
-    def write_cycle(self, record: dict[str, Any], log_time_ns: int) -> None:
-        self.write_message(CYCLE, encode_cycle(record), log_time_ns)
-
-    def write_truth(self, record: dict[str, Any], log_time_ns: int) -> None:
-        self.write_message(TRUTH, encode_truth(record), log_time_ns)
-
-    def write_event(
-        self,
-        level: int,
-        message: str,
-        log_time_ns: int,
-        name: str = "dedc_hil",
-        file: str = "",
-        line: int = 0,
-    ) -> None:
-        self.write_message(
-            EVENTS, encode_event(level, message, log_time_ns, name, file, line), log_time_ns
-        )
-
-    def write_can(
-        self,
-        t_s: float,
-        can_id: int,
-        data: bytes,
-        log_time_ns: int,
-        *,
-        ext: bool = False,
-        direction: str = "rx",
-        error: bool = False,
-    ) -> None:
-        payload = encode_can(t_s, can_id, data, ext=ext, direction=direction, error=error)
-        self.write_message(CAN, payload, log_time_ns)
+    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+        self.write_message(spec, encode(), log_time_ns)
+        return True
 
     def write_message(self, spec: ChannelSpec, data: bytes, log_time_ns: int) -> None:
         """Write an already encoded payload; the one path every write goes through."""
@@ -443,10 +283,10 @@ class McapLog:
 _STOP = object()
 
 
-class ThreadedRecorder:
+class ThreadedRecorder(RecordSink):
     """Puts records on a bounded queue from the control thread; a thread writes them.
 
-    `put_*` never block: they encode in the caller's thread (so a bad record raises where it
+    `write_*` never block: they encode in the caller's thread (so a bad record raises where it
     was made, and the caller may reuse its arrays), then `put_nowait`; on a full queue the
     record is dropped and counted. The writer thread reports drops as an /events WARNING
     before the next record it writes. An OSError from the disk (or any other error in the
@@ -522,37 +362,10 @@ class ThreadedRecorder:
     def __exit__(self, *exc_info: object) -> None:
         self.finish()
 
-    def put_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        return self._put(CYCLE, encode_cycle(record), log_time_ns)
-
-    def put_truth(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        return self._put(TRUTH, encode_truth(record), log_time_ns)
-
-    def put_event(
-        self,
-        level: int,
-        message: str,
-        log_time_ns: int,
-        name: str = "dedc_hil",
-        file: str = "",
-        line: int = 0,
-    ) -> bool:
-        payload = encode_event(level, message, log_time_ns, name, file, line)
-        return self._put(EVENTS, payload, log_time_ns)
-
-    def put_can(
-        self,
-        t_s: float,
-        can_id: int,
-        data: bytes,
-        log_time_ns: int,
-        *,
-        ext: bool = False,
-        direction: str = "rx",
-        error: bool = False,
-    ) -> bool:
-        payload = encode_can(t_s, can_id, data, ext=ext, direction=direction, error=error)
-        return self._put(CAN, payload, log_time_ns)
+    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+        # Encoded here, in the caller's thread: a bad record raises where it was made, and
+        # the caller may reuse its arrays once the call returns.
+        return self._put(spec, encode(), log_time_ns)
 
     def _put(self, spec: ChannelSpec, data: bytes, log_time_ns: int) -> bool:
         """True if queued, False if dropped."""

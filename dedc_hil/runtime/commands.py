@@ -101,13 +101,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return int(report.exit_code)
 
 
+@contextlib.contextmanager
 def _live_view(address: str | None):
-    """A started LiveView for --live (ConfigError, exit 2, for a busy port), else nothing."""
+    """A started LiveView for --live (ConfigError, exit 2, for a bad address or a busy port),
+    else None."""
     if address is None:
-        return contextlib.nullcontext()
-    from dedc_hil.analysis.live import LiveView, parse_address
+        yield None
+        return
+    from dedc_hil.recorder.live import LiveView, LiveViewError, parse_address
 
-    return LiveView(*parse_address(address))
+    try:
+        view = LiveView(*parse_address(address)).start()
+    except LiveViewError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        yield view
+    finally:
+        view.stop()
 
 
 def _run_summary(report, plan) -> str:

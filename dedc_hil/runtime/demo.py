@@ -109,7 +109,7 @@ def run_demo(
     interface: str = "virtual",
     channel: str = DEMO_CHANNEL,
     duration_s: float | None = None,
-    live=None,  # a started analysis.live.LiveView, or None
+    live=None,  # a started recorder.live.LiveView, or None
     base_config: DaemonConfig | None = None,  # daemon settings instead of the schema's defaults
 ) -> tuple[dm.Report, str]:
     """Run the demo; returns the daemon's report and the printed summary."""

@@ -212,7 +212,7 @@ def _expected(records: list[dict[str, Any]], name: str, fill: Any, dtype: Any) -
 @given(cycle_batches())
 def test_fast_decoder_equals_json_loads(batch: tuple[int, list[dict[str, Any]]]) -> None:
     n_links, records = batch
-    from dedc_hil.recorder.writer import encode_cycle
+    from dedc_hil.recorder.encoding import encode_cycle
 
     payloads = [encode_cycle(r) for r in records]
     # The writer's payloads always take the fast path: the json fallback must not run.

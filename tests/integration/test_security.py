@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from dedc_hil.analysis.live import parse_address
 from dedc_hil.config import ConfigError
+from dedc_hil.recorder.live import parse_address
 from dedc_hil.runtime import daemon as dm
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
 from sim_device.control import ControlServer, request
@@ -60,7 +60,7 @@ def test_only_unix_sockets_in_the_code_and_tcp_only_in_the_live_view():
         if families - {"AF_UNIX"}:
             inet[str(path.relative_to(REPO))] = families
     assert inet == {}, inet  # the live view's listener lives in foxglove-sdk, not here
-    live = (REPO / "dedc_hil" / "analysis" / "live.py").read_text()
+    live = (REPO / "dedc_hil" / "recorder" / "live.py").read_text()
     assert "foxglove" in live
 
 

@@ -22,10 +22,12 @@ import pytest
 pytest.importorskip("foxglove")
 
 from dedc_hil import simulate  # noqa: E402
-from dedc_hil.analysis.live import LiveView, parse_address  # noqa: E402
-from dedc_hil.config import ConfigError, load_scenario, scenario_yaml  # noqa: E402
+from dedc_hil.config import load_scenario, scenario_yaml  # noqa: E402
+from dedc_hil.recorder.encoding import encode_cycle  # noqa: E402
+from dedc_hil.recorder.live import LiveView, LiveViewError, parse_address  # noqa: E402
 from dedc_hil.recorder.reader import read_log  # noqa: E402
-from dedc_hil.recorder.schemas import CYCLE  # noqa: E402
+from dedc_hil.recorder.schemas import CYCLE, ChannelSpec  # noqa: E402
+from dedc_hil.recorder.sink import RecordSink  # noqa: E402
 from dedc_hil.recorder.writer import McapLog  # noqa: E402
 from tests.unit.helpers import SCENARIOS  # noqa: E402
 
@@ -174,6 +176,15 @@ class FoxgloveClient:
 # -- tests ------------------------------------------------------------------------------------
 
 
+CYCLE_RECORD = {
+    "seq": 0,
+    "t": 0.0,
+    **{name: [0.5, -0.25] for name in ("q", "dq", "q_ref", "dq_ref", "u_pd", "u_cons")},
+    **{name: [0.5, -0.25] for name in ("u_outer", "d_hat", "u")},
+    "saturated": [False, True],
+}
+
+
 def log_payloads(path: Path, topic: str) -> dict[int, tuple[int, bytes]]:
     """seq -> (log time, payload bytes) as mcap's own reader finds them in the log."""
     from mcap.reader import make_reader
@@ -205,9 +216,9 @@ def test_parse_address() -> None:
     assert parse_address("9000") == ("127.0.0.1", 9000)
     assert parse_address("0.0.0.0:8766") == ("0.0.0.0", 8766)
     assert parse_address("localhost") == ("localhost", 8765)
-    with pytest.raises(ConfigError, match="port"):
+    with pytest.raises(LiveViewError, match="port"):
         parse_address("host:http")
-    with pytest.raises(ConfigError, match="65535"):
+    with pytest.raises(LiveViewError, match="65535"):
         parse_address("70000")
 
 
@@ -222,7 +233,7 @@ def test_a_simulate_run_streams_cycles_that_match_its_log(tmp_path: Path) -> Non
         assert advertised["schemaName"] == "dedc_hil.Cycle" and advertised["encoding"] == "json"
         assert json.loads(advertised["schema"]) == CYCLE.schema  # the log's own schema
         client.subscribe("/cycle", 7)
-        time.sleep(0.3)  # the subscription reaches the server before the run starts
+        assert live.wait_watched("/cycle", timeout_s=10)  # subscribed before the run starts
 
         def run() -> None:
             with McapLog(out, metadata(scenario_path)) as log:
@@ -249,31 +260,25 @@ def test_a_simulate_run_streams_cycles_that_match_its_log(tmp_path: Path) -> Non
 
 
 def test_puts_never_wait_and_drops_are_counted(monkeypatch: pytest.MonkeyPatch) -> None:
-    import dedc_hil.analysis.live as live_mod
+    import dedc_hil.recorder.sink as sink_mod
 
-    real = live_mod.encode_cycle
+    real = sink_mod.encode_cycle
 
     def slow_encode(record: dict[str, Any]) -> bytes:
         time.sleep(0.005)  # a publisher far behind the loop
         return real(record)
 
-    monkeypatch.setattr(live_mod, "encode_cycle", slow_encode)
-    record = {
-        "seq": 0,
-        "t": 0.0,
-        **{name: [0.5, -0.25] for name in ("q", "dq", "q_ref", "dq_ref", "u_pd", "u_cons")},
-        **{name: [0.5, -0.25] for name in ("u_outer", "d_hat", "u")},
-        "saturated": [False, True],
-    }
+    monkeypatch.setattr(sink_mod, "encode_cycle", slow_encode)
+    record = CYCLE_RECORD
     with LiveView(port=0, queue_size=16) as live:
         client = connect(live, {"/cycle"})
         client.subscribe("/cycle", 1)
-        time.sleep(0.3)
+        assert live.wait_watched("/cycle", timeout_s=10)
         longest = 0.0
         started = time.perf_counter()
         for k in range(3000):
             t0 = time.perf_counter()
-            assert live.put_cycle({**record, "seq": k}, k * 1_000_000)
+            assert live.write_cycle({**record, "seq": k}, k * 1_000_000)
             longest = max(longest, time.perf_counter() - t0)
         elapsed = time.perf_counter() - started
         got = client.messages(lambda m: len(m) >= 5, timeout_s=5)
@@ -285,28 +290,31 @@ def test_puts_never_wait_and_drops_are_counted(monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_tee_forwards_and_passes_the_rest_through() -> None:
-    class Recorder:
+    class Recorder(RecordSink):
+        """Takes events, drops cycles, and remembers the payloads."""
+
         dropped = 3
 
         def __init__(self) -> None:
-            self.calls: list[str] = []
+            self.calls: list[tuple[str, bytes]] = []
 
-        def put_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
-            self.calls.append("cycle")
-            return False
-
-        def put_event(self, level: int, message: str, log_time_ns: int, *a: Any) -> bool:
-            self.calls.append(message)
-            return True
+        def _offer(self, spec: ChannelSpec, encode: Any, log_time_ns: int) -> bool:
+            self.calls.append((spec.topic, encode()))
+            return spec.topic == "/events"
 
     recorder = Recorder()
     live = LiveView(port=0)  # not started: offers are refused, nothing blocks
     tee = live.tee(recorder)
-    assert tee.put_cycle({}, 0) is False and tee.put_event(2, "hello", 0) is True
-    assert recorder.calls == ["cycle", "hello"] and tee.dropped == 3
+    record = CYCLE_RECORD
+    assert tee.write_cycle(record, 0) is False and tee.write_event(2, "hello", 0) is True
+    assert tee.write_can(0.0, 0x181, b"\x01", 0) is False  # the view does not serve /can
+    assert [topic for topic, _ in recorder.calls] == ["/cycle", "/events", "/can"]
+    assert recorder.calls[0][1] == encode_cycle(record)  # the recorder's own bytes
+    assert json.loads(recorder.calls[1][1])["message"] == "hello"
+    assert tee.dropped == 3 and live.dropped == 0  # attributes are the recorder's
 
 
 def test_a_busy_port_is_one_clear_error() -> None:
     with LiveView(port=0) as first:
-        with pytest.raises(ConfigError, match="cannot serve"):
+        with pytest.raises(LiveViewError, match="cannot serve"):
             LiveView(port=first.port).start()

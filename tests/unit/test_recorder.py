@@ -16,15 +16,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from dedc_hil.recorder import reader, schemas, writer
+from dedc_hil.recorder import encoding, reader, schemas
+from dedc_hil.recorder.encoding import encode_cycle
 from dedc_hil.recorder.reader import FileStatus, iter_cycles, read_log
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.recorder.writer import (
-    McapLog,
-    RecorderState,
-    ThreadedRecorder,
-    encode_cycle,
-)
+from dedc_hil.recorder.writer import McapLog, RecorderState, ThreadedRecorder
 
 METADATA = {
     "version": "0.1.0",
@@ -203,9 +199,9 @@ def test_record_fields_are_checked_and_bytes_do_not_depend_on_key_order() -> Non
     with pytest.raises(ValueError, match="unknown"):
         encode_cycle({**record, "extra": 1.0})
     with pytest.raises(ValueError):
-        writer.encode_can(0.0, 0x800, b"")  # 12 bits in an 11-bit id
+        encoding.encode_can(0.0, 0x800, b"")  # 12 bits in an 11-bit id
     with pytest.raises(ValueError):
-        writer.encode_can(0.0, 0x100, b"", direction="sideways")
+        encoding.encode_can(0.0, 0x100, b"", direction="sideways")
 
 
 def test_metadata_must_carry_the_contract_keys(tmp_path: Path) -> None:
@@ -440,13 +436,13 @@ def test_threaded_disk_failure_is_contained(tmp_path: Path) -> None:
     rec = ThreadedRecorder(log, queue_size=10_000, on_failure=failures.append)
     rec.start()
     records = make_cycles(2000)
-    accepted = sum(rec.put_cycle(r, r["seq"] * PERIOD_NS) for r in records)
+    accepted = sum(rec.write_cycle(r, r["seq"] * PERIOD_NS) for r in records)
     deadline = time.monotonic() + 10
     while rec.failed is None and time.monotonic() < deadline:
         time.sleep(0.01)
     assert isinstance(rec.failed, OSError) and rec.failed.errno == errno.ENOSPC
     before = rec.dropped
-    assert rec.put_cycle(records[0], 0) is False
+    assert rec.write_cycle(records[0], 0) is False
     assert rec.dropped == before + 1
     assert rec.finish(timeout_s=10)
 
@@ -477,7 +473,7 @@ def test_threaded_puts_never_block_and_drops_are_reported(tmp_path: Path) -> Non
     results = []
     for r in records[:300]:
         t0 = time.perf_counter()
-        results.append(rec.put_cycle(r, r["seq"] * PERIOD_NS))
+        results.append(rec.write_cycle(r, r["seq"] * PERIOD_NS))
         worst_put_s = max(worst_put_s, time.perf_counter() - t0)
     assert streams[0].stalled.wait(5)
     assert worst_put_s < 0.05  # the writer is stuck, yet no put waited for it
@@ -486,7 +482,7 @@ def test_threaded_puts_never_block_and_drops_are_reported(tmp_path: Path) -> Non
     assert dropped_while_stalled >= 300 - 8 - 3  # queue + the few the writer took
     streams[0].gate.set()
     for r in records[300:]:
-        results.append(rec.put_cycle(r, r["seq"] * PERIOD_NS))
+        results.append(rec.write_cycle(r, r["seq"] * PERIOD_NS))
         time.sleep(0.0005)  # a paced producer the writer keeps up with
     assert rec.finish(timeout_s=10)
 
@@ -506,7 +502,7 @@ def test_threaded_recorder_matches_sync_log_byte_for_byte(tmp_path: Path) -> Non
     write_cycles(tmp_path / "sync.mcap", records)
     with ThreadedRecorder(McapLog(tmp_path / "thr.mcap", METADATA), queue_size=4096) as rec:
         for r in records:
-            assert rec.put_cycle(r, r["seq"] * PERIOD_NS)
+            assert rec.write_cycle(r, r["seq"] * PERIOD_NS)
     assert rec.dropped == 0 and rec.failed is None
     assert (tmp_path / "sync.mcap").read_bytes() == (tmp_path / "thr.mcap").read_bytes()
 
@@ -514,10 +510,10 @@ def test_threaded_recorder_matches_sync_log_byte_for_byte(tmp_path: Path) -> Non
 def test_puts_before_start_raise_and_after_finish_drop(tmp_path: Path) -> None:
     rec = ThreadedRecorder(McapLog(tmp_path / "x.mcap", METADATA))
     with pytest.raises(RuntimeError):
-        rec.put_event(LogLevel.INFO, "too early", 0)
+        rec.write_event(LogLevel.INFO, "too early", 0)
     rec.start()
     rec.finish()
-    assert rec.put_event(LogLevel.INFO, "too late", 0) is False and rec.dropped == 1
+    assert rec.write_event(LogLevel.INFO, "too late", 0) is False and rec.dropped == 1
 
 
 # -- rotation ---------------------------------------------------------------------------------

@@ -4,16 +4,18 @@
 topics and JSON Schemas (/cycle, /sim/truth, /events), so Foxglove shows a run as it happens
 with the same panels and field names as its MCAP log.
 
-It never slows the control thread. `put_cycle` and friends do one `deque.append` (no lock,
-no encoding, no syscall): the deque is bounded, so when the publisher thread falls behind
-the oldest records fall out, counted in `dropped`; nothing ever waits. The publisher thread
-encodes (the recorder's encoder: same bytes as the log) and hands messages to foxglove's
-server, which queues per client and drops the oldest for a slow client. It publishes one
-message per GIL hold (`time.sleep(0)` between), so the control thread waking from its sleep
-never waits behind a burst, and it skips encoding while no client is subscribed.
+It is a `sink.RecordSink` that never slows the control thread. `write_cycle` and friends
+do one `deque.append` (no lock, no encoding, no syscall): the deque is bounded, so when the
+publisher thread falls behind the oldest records fall out, counted in `dropped`; nothing
+ever waits. The publisher thread encodes (the recorder's encoder: same bytes as the log)
+and hands messages to foxglove's server, which queues per client and drops the oldest for
+a slow client. It publishes one message per GIL hold (`time.sleep(0)` between), so the
+control thread waking from its sleep never waits behind a burst, and it skips encoding
+while no client is subscribed.
 
-Use it as a context manager, and `tee(recorder)` to feed it from the same `put_*` calls that
-feed a `ThreadedRecorder` (or the `write_*` calls a simulate sink gets); see NOTES-live.md.
+Use it as a context manager, and `tee(sink)` to feed it from the same calls that feed a
+`ThreadedRecorder` or an `McapLog`; see NOTES-live.md. /can is not served (`write_can`
+returns False).
 """
 
 from __future__ import annotations
@@ -22,19 +24,22 @@ import itertools
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
-from dedc_hil.config import ConfigError
 from dedc_hil.recorder import schemas
-from dedc_hil.recorder.schemas import CYCLE, EVENTS, TRUTH, ChannelSpec, LogLevel
-from dedc_hil.recorder.writer import encode_cycle, encode_event, encode_truth
+from dedc_hil.recorder.schemas import CYCLE, EVENTS, TRUTH, ChannelSpec
+from dedc_hil.recorder.sink import Encoder, RecordSink, Tee
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 DEFAULT_QUEUE = 4096  # records; ~4 s at 1 kHz before the oldest fall out
 POLL_S = 0.005  # publisher sleep when idle: latency to Foxglove, not load on the loop
 LIVE_TOPICS = (CYCLE, TRUTH, EVENTS)
+_SERVED = frozenset(spec.topic for spec in LIVE_TOPICS)
+
+
+class LiveViewError(ValueError):
+    """A bad --live address or a port the server cannot bind; one line, for the CLI."""
 
 
 def parse_address(text: str | None) -> tuple[str, int]:
@@ -47,13 +52,13 @@ def parse_address(text: str | None) -> tuple[str, int]:
     try:
         number = int(port)
     except ValueError:
-        raise ConfigError(f"--live: port must be a number, got {port!r}") from None
+        raise LiveViewError(f"--live: port must be a number, got {port!r}") from None
     if not 0 <= number <= 65535:
-        raise ConfigError(f"--live: port must be 0..65535, got {number}")
+        raise LiveViewError(f"--live: port must be 0..65535, got {number}")
     return host or DEFAULT_HOST, number
 
 
-class LiveView:
+class LiveView(RecordSink):
     """A Foxglove WebSocket server fed without blocking; see the module docstring."""
 
     def __init__(
@@ -73,14 +78,14 @@ class LiveView:
         self.max_rate_hz = max_rate_hz
         self._min_gap_ns = 0 if not max_rate_hz else round(1e9 / max_rate_hz)
         self._last_cycle_ns: int | None = None
-        self._queue: deque[tuple[ChannelSpec, Callable[..., bytes], tuple, int]] = deque(
-            maxlen=queue_size
-        )
+        self._queue: deque[tuple[ChannelSpec, Encoder, int]] = deque(maxlen=queue_size)
         self._offered = itertools.count()  # next() is atomic: several threads may put
         self._offered_n = 0
         self.published = 0
         self.unwatched = 0  # records dropped because no client subscribed to the topic
         self._stop = threading.Event()
+        # Set by the server when a client subscribes to the topic (cleared when none is left).
+        self._watched = {spec.topic: threading.Event() for spec in LIVE_TOPICS}
         self._thread: threading.Thread | None = None
         self._server: Any = None
         self._channels: dict[str, Any] = {}
@@ -93,7 +98,7 @@ class LiveView:
         try:
             import foxglove
         except ImportError:
-            raise ConfigError(
+            raise LiveViewError(
                 "--live needs the foxglove-sdk package (pip install 'dedc-hil[live]')"
             ) from None
         # A private context, so several views (tests) never share channels. It must live as
@@ -111,15 +116,23 @@ class LiveView:
             )
         try:
             self._server = foxglove.start_server(
-                name=self.name, host=self.host, port=self.requested_port, context=context
+                name=self.name,
+                host=self.host,
+                port=self.requested_port,
+                context=context,
+                server_listener=_subscription_listener(self._watched, self._channels),
             )
         except Exception as exc:  # the SDK raises its own error types for a busy port
-            raise ConfigError(
+            raise LiveViewError(
                 f"--live: cannot serve on {self.host}:{self.requested_port}: {exc}"
             ) from None
         self._thread = threading.Thread(target=self._run, name="dedc-hil-live", daemon=True)
         self._thread.start()
         return self
+
+    def wait_watched(self, topic: str, timeout_s: float) -> bool:
+        """Wait until a client is subscribed to `topic`; False if none is after `timeout_s`."""
+        return self._watched[topic].wait(timeout_s)
 
     @property
     def port(self) -> int:
@@ -160,41 +173,23 @@ class LiveView:
 
     # -- the producer side: never blocks --
 
-    def put_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        """Offer a /cycle record (a dict the caller will not change again)."""
-        if self._min_gap_ns:
+    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+        if spec.topic not in _SERVED:
+            return False  # /can
+        if spec is CYCLE and self._min_gap_ns:
             last = self._last_cycle_ns
             if last is not None and 0 <= log_time_ns - last < self._min_gap_ns:
                 return False
             self._last_cycle_ns = log_time_ns
-        return self._offer(CYCLE, encode_cycle, (record,), log_time_ns)
-
-    def put_truth(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        return self._offer(TRUTH, encode_truth, (record,), log_time_ns)
-
-    def put_event(
-        self,
-        level: int,
-        message: str,
-        log_time_ns: int,
-        name: str = "dedc_hil",
-        file: str = "",
-        line: int = 0,
-    ) -> bool:
-        args = (int(LogLevel(level)), message, log_time_ns, name, file, line)
-        return self._offer(EVENTS, encode_event, args, log_time_ns)
-
-    def _offer(
-        self, spec: ChannelSpec, encode: Callable[..., bytes], args: tuple, log_time_ns: int
-    ) -> bool:
         if self._thread is None:
             return False
         self._offered_n = next(self._offered) + 1
-        self._queue.append((spec, encode, args, int(log_time_ns)))
+        self._queue.append((spec, encode, int(log_time_ns)))
         return True
 
-    def tee(self, sink: Any) -> LiveTee:
-        return LiveTee(sink, self)
+    def tee(self, sink: RecordSink) -> Tee:
+        """A sink that feeds `sink` and then this view from the same calls."""
+        return Tee(sink, self)
 
     # -- the publisher thread --
 
@@ -202,7 +197,7 @@ class LiveView:
         queue, channels = self._queue, self._channels
         while not self._stop.is_set():
             try:
-                spec, encode, args, log_time_ns = queue.popleft()
+                spec, encode, log_time_ns = queue.popleft()
             except IndexError:
                 self._stop.wait(POLL_S)
                 continue
@@ -211,7 +206,7 @@ class LiveView:
                 if not channel.has_sinks():
                     self.unwatched += 1
                     continue
-                channel.log(encode(*args), log_time=log_time_ns)
+                channel.log(encode(), log_time=log_time_ns)
             except Exception as exc:  # a bad record must not end the view; count it
                 self.failed = exc
                 self.unwatched += 1
@@ -220,43 +215,18 @@ class LiveView:
             time.sleep(0)  # hand the GIL back after every message
 
 
-class LiveTee:
-    """Feeds a sink and a LiveView from the same calls; anything else goes to the sink.
+def _subscription_listener(watched: dict[str, threading.Event], channels: dict[str, Any]) -> Any:
+    """A foxglove ServerListener that keeps `watched` (topic -> Event) up to date."""
+    from foxglove.websocket import ServerListener
 
-    `put_*` (ThreadedRecorder) and `write_*` (McapLog, a simulate sink) are forwarded to the
-    sink first, then offered to the view; the sink's return value is returned.
-    """
+    class Subscriptions(ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            if channel.topic in watched:
+                watched[channel.topic].set()
 
-    def __init__(self, sink: Any, live: LiveView) -> None:
-        self._sink = sink
-        self._live = live
+        def on_unsubscribe(self, client: Any, channel: Any) -> None:
+            ours = channels.get(channel.topic)
+            if channel.topic in watched and (ours is None or not ours.has_sinks()):
+                watched[channel.topic].clear()
 
-    def put_cycle(self, record: dict[str, Any], log_time_ns: int) -> Any:
-        ok = self._sink.put_cycle(record, log_time_ns)
-        self._live.put_cycle(record, log_time_ns)
-        return ok
-
-    def put_truth(self, record: dict[str, Any], log_time_ns: int) -> Any:
-        ok = self._sink.put_truth(record, log_time_ns)
-        self._live.put_truth(record, log_time_ns)
-        return ok
-
-    def put_event(self, level: int, message: str, log_time_ns: int, *args: Any, **kw: Any) -> Any:
-        ok = self._sink.put_event(level, message, log_time_ns, *args, **kw)
-        self._live.put_event(level, message, log_time_ns, *args, **kw)
-        return ok
-
-    def write_cycle(self, record: dict[str, Any], log_time_ns: int) -> None:
-        self._sink.write_cycle(record, log_time_ns)
-        self._live.put_cycle(record, log_time_ns)
-
-    def write_truth(self, record: dict[str, Any], log_time_ns: int) -> None:
-        self._sink.write_truth(record, log_time_ns)
-        self._live.put_truth(record, log_time_ns)
-
-    def write_event(self, level: int, message: str, log_time_ns: int, *args: Any) -> None:
-        self._sink.write_event(level, message, log_time_ns, *args)
-        self._live.put_event(level, message, log_time_ns, *args)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._sink, name)
+    return Subscriptions()

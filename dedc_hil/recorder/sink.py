@@ -1,0 +1,90 @@
+"""One interface for everything records go to: `RecordSink`.
+
+The MCAP file writer (`writer.McapLog`, in the caller's thread), the threaded recorder
+(`writer.ThreadedRecorder`, a bounded queue in front of a writer thread) and the live view
+(`live.LiveView`, Foxglove over WebSocket) take the same calls: `write_cycle`,
+`write_truth`, `write_event`, `write_can`, each returning True if the record was taken and
+False if it was dropped (a full queue, a view nobody watches, a topic the sink does not
+carry). As in python-can's `BusABC`, the public methods live here once; each sink only
+implements `_offer(spec, encode, log_time_ns)`, where `encode()` returns the payload bytes.
+A sink decides when to call it: the file writer and the recorder at once, in the caller's
+thread (so a bad record raises where it was made), the live view later, in its publisher
+thread (so the control thread never pays for it). `Tee` feeds several sinks from one call.
+"""
+
+from __future__ import annotations
+
+import functools
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any
+
+from dedc_hil.recorder.encoding import encode_can, encode_cycle, encode_event, encode_truth
+from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH, ChannelSpec, LogLevel
+
+Encoder = Callable[[], bytes]
+
+
+class RecordSink(ABC):
+    """Where records go; see the module docstring. Records must not change after a write."""
+
+    def write_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
+        return self._offer(CYCLE, functools.partial(encode_cycle, record), log_time_ns)
+
+    def write_truth(self, record: dict[str, Any], log_time_ns: int) -> bool:
+        return self._offer(TRUTH, functools.partial(encode_truth, record), log_time_ns)
+
+    def write_event(
+        self,
+        level: int,
+        message: str,
+        log_time_ns: int,
+        name: str = "dedc_hil",
+        file: str = "",
+        line: int = 0,
+    ) -> bool:
+        # The level is checked here, in the caller's thread, whenever the sink encodes.
+        encode = functools.partial(
+            encode_event, int(LogLevel(level)), message, log_time_ns, name, file, line
+        )
+        return self._offer(EVENTS, encode, log_time_ns)
+
+    def write_can(
+        self,
+        t_s: float,
+        can_id: int,
+        data: bytes,
+        log_time_ns: int,
+        *,
+        ext: bool = False,
+        direction: str = "rx",
+        error: bool = False,
+    ) -> bool:
+        encode = functools.partial(
+            encode_can, t_s, can_id, data, ext=ext, direction=direction, error=error
+        )
+        return self._offer(CAN, encode, log_time_ns)
+
+    @abstractmethod
+    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+        """Take one record of topic `spec` (payload `encode()`); False if it was dropped."""
+
+
+class Tee(RecordSink):
+    """Feeds `primary` and then each of `others` from the same calls.
+
+    Returns what `primary` returned; anything else (`dropped`, `finish`, ...) is `primary`'s.
+    """
+
+    def __init__(self, primary: RecordSink, *others: RecordSink) -> None:
+        self._primary = primary
+        self._others = others
+
+    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+        taken = self._primary._offer(spec, encode, log_time_ns)
+        for sink in self._others:
+            sink._offer(spec, encode, log_time_ns)
+        return taken
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._primary, name)
