@@ -69,6 +69,14 @@ class RecordSink(ABC):
     def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
         """Take one record of topic `spec` (payload `encode()`); False if it was dropped."""
 
+    # TEMPORARY, for the issue-11 merge only: dedc_hil/runtime/daemon.py and
+    # sim_device/truth.py (rewritten on other branches) still call put_*. Revert this commit
+    # once they call write_* (the renames are listed in the branch's report).
+    put_cycle = write_cycle
+    put_truth = write_truth
+    put_event = write_event
+    put_can = write_can
+
 
 class Tee(RecordSink):
     """Feeds `primary` and then each of `others` from the same calls.
