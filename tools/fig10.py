@@ -17,8 +17,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("fig10a_pd", "fig10b_consensus", "fig10c_consensus_de")
 TITLES = (
@@ -38,6 +36,7 @@ def main(argv=None) -> int:
     args.out_dir.mkdir(parents=True, exist_ok=True)
 
     from dedc_hil.analysis import figures
+    from dedc_hil.analysis.metrics import ControlMetrics
     from dedc_hil.recorder.reader import read_log
     from dedc_hil.runtime.demo import DEMO_CHANNEL, run_demo
 
@@ -64,14 +63,13 @@ def main(argv=None) -> int:
     fig.savefig(png, dpi=110)
     for path, log in zip(paths, logs, strict=True):
         c = log.cycles
-        spread = np.max(c.q, axis=1) - np.min(c.q, axis=1)
-        err = np.sqrt(np.mean((c.q - c.q_ref) ** 2, axis=0))
+        m = ControlMetrics.of(c)
         print(
             f"{Path(path).stem}: {len(c.seq)} cycles; final q "
             + " ".join(f"{v:.3f}" for v in c.q[-1])
-            + f" rad; rms error {' '.join(f'{v:.3f}' for v in err)} rad; "
-            f"max spread {spread.max():.3f} rad; final D_hat "
-            + " ".join(f"{v:+.3f}" for v in c.d_hat[-1])
+            + f" rad; rms error {' '.join(f'{v:.3f}' for v in m.tracking.rms)} rad; "
+            f"max spread {m.disagreement.worst_rad:.3f} rad; final D_hat "
+            + " ".join(f"{v:+.3f}" for v in m.d_hat_final)
             + " A"
         )
     print(f"fig10: {png}")

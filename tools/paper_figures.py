@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dedc_hil.analysis import figures
+from dedc_hil.analysis.metrics import ControlMetrics
 from dedc_hil.cli import main as cli_main
 from dedc_hil.recorder.reader import read_log
 
@@ -52,16 +53,15 @@ def main(argv=None) -> int:
     for name, fig in draw.items():
         fig.savefig(args.out_dir / name, dpi=110)
         print(f"wrote {args.out_dir / name}")
-    a = logs["fig7a_estimation"].cycles
-    print(f"fig7a: D_hat at 5 s = {a.d_hat[-1, 0]:.4f} A (D_in/K = {0.02 / 0.0259:.4f} A)")
+    a = ControlMetrics.of(logs["fig7a_estimation"].cycles)
+    print(f"fig7a: D_hat at 5 s = {a.d_hat_final[0]:.4f} A (D_in/K = {0.02 / 0.0259:.4f} A)")
     for name in SCENARIOS[3:]:
         c = logs[name].cycles
-        err = c.q - c.q_ref
-        spread = np.ptp(c.q, axis=1)
+        m = ControlMetrics.of(c, after_s=1.5)
         print(
             f"{name}: final q = {np.array2string(c.q[-1], precision=4)} rad, "
-            f"max |q - q_ref| after 1.5 s = {np.abs(err[c.t >= 1.5]).max():.4f} rad, "
-            f"max disagreement after 1.5 s = {spread[c.t >= 1.5].max():.4f} rad"
+            f"max |q - q_ref| after 1.5 s = {m.tracking_after.max_abs.max():.4f} rad, "
+            f"max disagreement after 1.5 s = {m.disagreement_after.worst_rad:.4f} rad"
         )
     return 0
 

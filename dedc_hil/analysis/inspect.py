@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from dedc_hil.analysis.metrics import ControlMetrics, Running
 from dedc_hil.config import ConfigError, Scenario, from_mapping
 from dedc_hil.recorder.reader import (
     Cycles,
@@ -49,8 +50,6 @@ MAX_LISTED_EVENTS = 100
 _HIST_MIN_US = 1e-3
 _HIST_RATIO = 1.001
 _HIST_BINS = int(math.ceil(math.log(1e9 / _HIST_MIN_US) / math.log(_HIST_RATIO))) + 2
-# Pairwise disagreement is computed in blocks of at most this many (row, pair) values.
-_PAIR_BLOCK = 1 << 21
 
 REPORT_DOC = """\
 `dedc-hil inspect LOG --json` prints one JSON object (format "dedc-hil.inspect/1"):
@@ -121,36 +120,7 @@ def settle_time_s(scenario: Scenario) -> float:
     return 0.0
 
 
-# -- running statistics (pure: fold batches in, read a dict out) --------------------------------
-
-
-@dataclass
-class _Running:
-    """max |x|, sum of x^2 and count, per column."""
-
-    n: int = 0
-    max_abs: np.ndarray | None = None
-    sum_sq: np.ndarray | None = None
-
-    def add(self, x: np.ndarray) -> None:
-        if x.shape[0] == 0:
-            return
-        m = np.abs(x).max(axis=0)
-        s = np.einsum("ij,ij->j", x, x)
-        if self.max_abs is None:
-            self.max_abs, self.sum_sq = m, s
-        else:
-            self.max_abs = np.maximum(self.max_abs, m)
-            self.sum_sq = self.sum_sq + s
-        self.n += x.shape[0]
-
-    def max_list(self, width: int) -> list[float | None]:
-        return [None] * width if self.max_abs is None else _floats(self.max_abs)
-
-    def rms_list(self, width: int) -> list[float | None]:
-        if self.sum_sq is None:
-            return [None] * width
-        return _floats(np.sqrt(self.sum_sq / self.n))
+# -- running statistics (pure: fold batches in, read a dict out) -------------------------------
 
 
 class LogHistogram:
@@ -213,46 +183,29 @@ class CycleStats:
     missing: int = 0
     backwards: int = 0
     gap_list: list[dict[str, int]] = field(default_factory=list)
-    tracking: _Running = field(default_factory=_Running)
-    tracking_after: _Running = field(default_factory=_Running)
-    u: _Running = field(default_factory=_Running)
-    saturated: np.ndarray | None = None
+    control: ControlMetrics = field(init=False)
     missed: np.ndarray | None = None
     missed_cycles: int = 0
-    pair_max: np.ndarray | None = None
-    pair_sum_sq: np.ndarray | None = None
-    pair_final: np.ndarray | None = None
-    d_hat_final: np.ndarray | None = None
     late: LogHistogram = field(default_factory=LogHistogram)
     exec_: LogHistogram = field(default_factory=LogHistogram)
     exec_over_period: int = 0
     has_timing: bool = False
 
+    def __post_init__(self) -> None:
+        self.control = ControlMetrics(after_s=self.after_s, period_s=self.period_s)
+
     def add(self, c: Cycles) -> None:
         n = len(c)
         if n == 0:
             return
+        self.control.add(c)  # checks the link count stays the same
         if self.n_links is None:
             self.n_links = c.n_links
-            self._pairs = np.array(
-                [(i, j) for i in range(c.n_links) for j in range(i + 1, c.n_links)],
-                dtype=np.int64,
-            ).reshape(-1, 2)
-            self.saturated = np.zeros(c.n_links, dtype=np.int64)
             self.missed = np.zeros(c.n_links, dtype=np.int64)
-        elif c.n_links != self.n_links:
-            raise ValueError(f"/cycle changes from {self.n_links} to {c.n_links} links")
         self._add_sequence(c)
-        err = c.q_ref - c.q
-        self.tracking.add(err)
-        self.tracking_after.add(err[c.t >= self.after_s])
-        self.u.add(c.u)
-        self.saturated += c.saturated.sum(axis=0)
         if c.missed is not None:
             self.missed += c.missed.sum(axis=0)
             self.missed_cycles += int(c.missed.any(axis=1).sum())
-        self._add_pairs(c.q)
-        self.d_hat_final = c.d_hat[-1].copy()
         for hist, values in ((self.late, c.late_us), (self.exec_, c.exec_us)):
             if values is not None:
                 self.has_timing = True
@@ -280,21 +233,6 @@ class CycleStats:
         self.last_seq = int(seq[-1])
         self.t_last_s = float(c.t[-1])
         self.log_time_last_ns = int(c.log_time_ns[-1])
-
-    def _add_pairs(self, q: np.ndarray) -> None:
-        pairs = self._pairs
-        if pairs.shape[0] == 0:
-            return
-        if self.pair_max is None:
-            self.pair_max = np.zeros(pairs.shape[0])
-            self.pair_sum_sq = np.zeros(pairs.shape[0])
-        rows = max(1, _PAIR_BLOCK // pairs.shape[0])
-        for start in range(0, q.shape[0], rows):
-            block = q[start : start + rows]
-            d = block[:, pairs[:, 0]] - block[:, pairs[:, 1]]
-            self.pair_max = np.maximum(self.pair_max, np.abs(d).max(axis=0))
-            self.pair_sum_sq += np.einsum("ij,ij->j", d, d)
-        self.pair_final = np.abs(q[-1, pairs[:, 0]] - q[-1, pairs[:, 1]])
 
     # -- the report sections --
 
@@ -324,13 +262,14 @@ class CycleStats:
             return None
         n = self.n_links
         period = self.period_s
-        track_max, track_rms = self.tracking.max_list(n), self.tracking.rms_list(n)
-        after_max = self.tracking_after.max_list(n)
-        after_rms = self.tracking_after.rms_list(n)
-        u_max = self.u.max_list(n)
+        m = self.control
+        track_max, track_rms = m.tracking.max_list(n), m.tracking.rms_list(n)
+        after_max = m.tracking_after.max_list(n)
+        after_rms = m.tracking_after.rms_list(n)
+        u_max = m.u.max_list(n)
         per_link = []
         for j in range(n):
-            sat = int(self.saturated[j])
+            sat = int(m.saturated[j])
             per_link.append(
                 {
                     "link": j + 1,
@@ -338,7 +277,7 @@ class CycleStats:
                     "tracking_rms_rad": track_rms[j],
                     "tracking_after_max_rad": after_max[j],
                     "tracking_after_rms_rad": after_rms[j],
-                    "d_hat_final_A": float(self.d_hat_final[j]),
+                    "d_hat_final_A": float(m.d_hat_final[j]),
                     "u_max_A": u_max[j],
                     "saturated_cycles": sat,
                     "saturated_s": None if period is None else sat * period,
@@ -346,15 +285,16 @@ class CycleStats:
                 }
             )
         pairs = []
-        if self.pair_max is not None:
-            rms = np.sqrt(self.pair_sum_sq / self.count)
-            for k, (i, j) in enumerate(self._pairs.tolist()):
+        d = m.disagreement
+        if d.max_abs is not None:
+            rms = d.rms
+            for k, (i, j) in enumerate(d.pairs.tolist()):
                 pairs.append(
                     {
                         "links": [i + 1, j + 1],
-                        "max_rad": float(self.pair_max[k]),
+                        "max_rad": float(d.max_abs[k]),
                         "rms_rad": float(rms[k]),
-                        "final_rad": float(self.pair_final[k]),
+                        "final_rad": float(d.final[k]),
                     }
                 )
         return {
@@ -373,9 +313,9 @@ class TruthStats:
     t_first_s: float | None = None
     t_last_s: float | None = None
     q_final: np.ndarray | None = None
-    i: _Running = field(default_factory=_Running)
-    d_in: _Running = field(default_factory=_Running)
-    d_out: _Running = field(default_factory=_Running)
+    i: Running = field(default_factory=Running)
+    d_in: Running = field(default_factory=Running)
+    d_out: Running = field(default_factory=Running)
 
     def add(self, tr: Truth) -> None:
         if len(tr) == 0:
@@ -399,15 +339,11 @@ class TruthStats:
             "t_first_s": self.t_first_s,
             "t_last_s": self.t_last_s,
             "n_links": n,
-            "q_final_rad": _floats(self.q_final),
+            "q_final_rad": [float(x) for x in self.q_final],
             "i_max_A": self.i.max_list(n),
             "d_in_max_Nm": self.d_in.max_list(n),
             "d_out_max_rad": self.d_out.max_list(n),
         }
-
-
-def _floats(a: np.ndarray) -> list[float]:
-    return [float(x) for x in a]
 
 
 # -- report assembly --------------------------------------------------------------------------

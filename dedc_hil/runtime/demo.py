@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from dedc_hil.analysis.metrics import ControlMetrics
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.recorder.reader import read_log
@@ -172,19 +173,16 @@ def summary(report: dm.Report, scenario: Scenario, mode: str, interface: str, ch
         f"{int(c.seq[-1]) if n else '-'}, {rate:.0f} cycles/s while cycling"
     )
     if n:
-        err = c.q - c.q_ref
-        rms = np.sqrt(np.mean(err**2, axis=0))
-        peak = np.max(np.abs(err), axis=0)
-        spread = np.max(c.q, axis=1) - np.min(c.q, axis=1)
-        k_max = int(np.argmax(spread))
+        m = ControlMetrics.of(c)
         lines.append("  tracking error q - q_ref per link (rad):")
-        lines.append("    rms " + "  ".join(f"{v:.3e}" for v in rms))
-        lines.append("    max " + "  ".join(f"{v:.3e}" for v in peak))
+        lines.append("    rms " + "  ".join(f"{v:.3e}" for v in m.tracking.rms))
+        lines.append("    max " + "  ".join(f"{v:.3e}" for v in m.tracking.max_abs))
+        d = m.disagreement
         lines.append(
-            f"  max disagreement max_ij |q_i - q_j|: {spread[k_max]:.3e} rad at "
-            f"t = {c.t[k_max]:.3f} s"
+            f"  max disagreement max_ij |q_i - q_j|: {d.worst_rad:.3e} rad at "
+            f"t = {d.worst_t_s:.3f} s"
         )
-        lines.append("  final D_hat per link (A): " + "  ".join(f"{v:+.5f}" for v in c.d_hat[-1]))
+        lines.append("  final D_hat per link (A): " + "  ".join(f"{v:+.5f}" for v in m.d_hat_final))
     d = scenario.drive
     step_rad = 2 * np.pi / d.encoder_counts_per_rev
     lines.append(
