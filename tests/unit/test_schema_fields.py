@@ -1,24 +1,52 @@
-"""The /cycle and /sim/truth field lists of `recorder.schemas` are the only ones.
+"""The /cycle and /sim/truth fields: what a real run writes, what the published JSON Schemas
+declare and what the reader's column classes hold are the same names.
 
-Two places have to spell the names out and are checked here instead: the controller's
-`CycleOutput.as_record` (dedc_hil.control stays pure and does not import the recorder) and
-the attributes of the reader's column classes.
+The schemas' `properties` are written out by hand (with their descriptions), so they are a
+second spelling to check against: the messages a `simulate` run really writes (through the
+same encoders as the log) must validate and carry exactly the schema's fields, and the
+reader's columns must be the schema's properties. The controller's `CycleOutput.as_record`
+spells the names once more (dedc_hil.control stays pure and does not import the recorder).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import sys
+from typing import Any
 
+import jsonschema
 import numpy as np
+import pytest
 
 from dedc_hil import simulate
 from dedc_hil.control.controller import CycleOutput
 from dedc_hil.recorder import schemas
 from dedc_hil.recorder.reader import Cycles, Truth
+from dedc_hil.recorder.schemas import CYCLE, TRUTH
+from dedc_hil.recorder.sink import RecordSink
+from tests.unit.helpers import scenario
 
 N_LINKS = 3
+
+
+class Collect(RecordSink):
+    """Keeps the payload bytes a sink would write, by topic."""
+
+    def __init__(self) -> None:
+        self.payloads: dict[str, list[bytes]] = {}
+
+    def _offer(self, spec: schemas.ChannelSpec, encode: Any, log_time_ns: int) -> bool:
+        self.payloads.setdefault(spec.topic, []).append(encode())
+        return True
+
+
+@pytest.fixture(scope="module")
+def simulated() -> dict[str, list[dict[str, Any]]]:
+    sink = Collect()
+    simulate.run(scenario("fig9c_consensus_de", duration_s=0.5), sink)
+    return {topic: [json.loads(p) for p in raw] for topic, raw in sink.payloads.items()}
 
 
 def _output() -> CycleOutput:
@@ -30,7 +58,6 @@ def _output() -> CycleOutput:
 
 def test_as_record_keys_are_the_schema_required_fields_in_order():
     record = _output().as_record(7, 0.001)
-    assert list(record) == list(schemas.CYCLE_REQUIRED)
     assert list(record) == schemas.CYCLE_SCHEMA["required"]
 
 
@@ -56,9 +83,28 @@ def _columns(cls: type) -> list[str]:
     return [f.name for f in dataclasses.fields(cls) if f.name != "log_time_ns"]
 
 
-def test_reader_columns_are_the_schema_fields_in_order():
-    assert _columns(Cycles) == list(schemas.CYCLE_FIELDS)
-    assert sorted(_columns(Truth)) == sorted(schemas.TRUTH_FIELDS)  # seq is last: optional
+def test_reader_columns_are_the_schema_properties_in_order():
+    assert _columns(Cycles) == list(CYCLE.schema["properties"])
+    assert sorted(_columns(Truth)) == sorted(TRUTH.schema["properties"])  # seq last: optional
+    # The reader's wire layout (key order of the fast path) is the schema's too.
+    assert list(schemas.CYCLE_FIELDS) == list(CYCLE.schema["properties"])
+
+
+@pytest.mark.parametrize("spec", [CYCLE, TRUTH], ids=lambda s: s.topic)
+def test_a_simulate_run_writes_messages_with_exactly_the_schema_fields(simulated, spec):
+    messages = simulated[spec.topic]
+    assert len(messages) == 500
+    validator = jsonschema.Draft202012Validator(spec.schema)
+    declared = list(spec.schema["properties"])
+    for obj in messages:
+        validator.validate(obj)
+        # simulate has no realtime fields and no held TPDOs: the required ones, in the
+        # schema's order (the order the reader's fast path relies on).
+        assert list(obj) == [name for name in declared if name in spec.schema["required"]]
+    first = messages[0]
+    assert all(len(first[name]) == N_LINKS for name in first if isinstance(first[name], list))
+    with pytest.raises(jsonschema.ValidationError):
+        validator.validate({**first, "unknown": 1.0})  # the schema is closed
 
 
 def test_cycle_output_carries_every_per_link_field_of_the_schema():
