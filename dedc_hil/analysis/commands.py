@@ -136,7 +136,8 @@ def _emit(text: str) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from dedc_hil.analysis.inspect import format_table, inspect_log
+    from dedc_hil.analysis.inspect import inspect_log
+    from dedc_hil.analysis.inspect_table import format_table
 
     if args.jobs < 0:
         raise ConfigError(f"--jobs: must be >= 0, got {args.jobs}")
