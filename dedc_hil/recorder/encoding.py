@@ -112,7 +112,6 @@ def encode_can(
     t_s: float,
     can_id: int,
     data: bytes,
-    *,
     ext: bool = False,
     direction: str = "rx",
     error: bool = False,

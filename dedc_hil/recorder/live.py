@@ -78,7 +78,7 @@ class LiveView(RecordSink):
         self.max_rate_hz = max_rate_hz
         self._min_gap_ns = 0 if not max_rate_hz else round(1e9 / max_rate_hz)
         self._last_cycle_ns: int | None = None
-        self._queue: deque[tuple[ChannelSpec, Encoder, int]] = deque(maxlen=queue_size)
+        self._queue: deque[tuple[ChannelSpec, Encoder, tuple, int]] = deque(maxlen=queue_size)
         self._offered = itertools.count()  # next() is atomic: several threads may put
         self._offered_n = 0
         self.published = 0
@@ -173,7 +173,7 @@ class LiveView(RecordSink):
 
     # -- the producer side: never blocks --
 
-    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+    def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
         if spec.topic not in _SERVED:
             return False  # /can
         if spec is CYCLE and self._min_gap_ns:
@@ -184,7 +184,7 @@ class LiveView(RecordSink):
         if self._thread is None:
             return False
         self._offered_n = next(self._offered) + 1
-        self._queue.append((spec, encode, int(log_time_ns)))
+        self._queue.append((spec, encode, args, int(log_time_ns)))
         return True
 
     def tee(self, sink: RecordSink) -> Tee:
@@ -197,7 +197,7 @@ class LiveView(RecordSink):
         queue, channels = self._queue, self._channels
         while not self._stop.is_set():
             try:
-                spec, encode, log_time_ns = queue.popleft()
+                spec, encode, args, log_time_ns = queue.popleft()
             except IndexError:
                 self._stop.wait(POLL_S)
                 continue
@@ -206,7 +206,7 @@ class LiveView(RecordSink):
                 if not channel.has_sinks():
                     self.unwatched += 1
                     continue
-                channel.log(encode(), log_time=log_time_ns)
+                channel.log(encode(*args), log_time=log_time_ns)
             except Exception as exc:  # a bad record must not end the view; count it
                 self.failed = exc
                 self.unwatched += 1

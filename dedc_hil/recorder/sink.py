@@ -6,7 +6,8 @@ The MCAP file writer (`writer.McapLog`, in the caller's thread), the threaded re
 `write_truth`, `write_event`, `write_can`, each returning True if the record was taken and
 False if it was dropped (a full queue, a view nobody watches, a topic the sink does not
 carry). As in python-can's `BusABC`, the public methods live here once; each sink only
-implements `_offer(spec, encode, log_time_ns)`, where `encode()` returns the payload bytes.
+implements `_offer(spec, encode, args, log_time_ns)`, where `encode(*args)` returns the
+payload bytes.
 A sink decides when to call it: the file writer and the recorder at once, in the caller's
 thread (so a bad record raises where it was made), the live view later, in its publisher
 thread (so the control thread never pays for it). `Tee` feeds several sinks from one call.
@@ -14,7 +15,6 @@ thread (so the control thread never pays for it). `Tee` feeds several sinks from
 
 from __future__ import annotations
 
-import functools
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
@@ -22,17 +22,17 @@ from typing import Any
 from dedc_hil.recorder.encoding import encode_can, encode_cycle, encode_event, encode_truth
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH, ChannelSpec, LogLevel
 
-Encoder = Callable[[], bytes]
+Encoder = Callable[..., bytes]
 
 
 class RecordSink(ABC):
     """Where records go; see the module docstring. Records must not change after a write."""
 
     def write_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        return self._offer(CYCLE, functools.partial(encode_cycle, record), log_time_ns)
+        return self._offer(CYCLE, encode_cycle, (record,), log_time_ns)
 
     def write_truth(self, record: dict[str, Any], log_time_ns: int) -> bool:
-        return self._offer(TRUTH, functools.partial(encode_truth, record), log_time_ns)
+        return self._offer(TRUTH, encode_truth, (record,), log_time_ns)
 
     def write_event(
         self,
@@ -44,10 +44,8 @@ class RecordSink(ABC):
         line: int = 0,
     ) -> bool:
         # The level is checked here, in the caller's thread, whenever the sink encodes.
-        encode = functools.partial(
-            encode_event, int(LogLevel(level)), message, log_time_ns, name, file, line
-        )
-        return self._offer(EVENTS, encode, log_time_ns)
+        args = (int(LogLevel(level)), message, log_time_ns, name, file, line)
+        return self._offer(EVENTS, encode_event, args, log_time_ns)
 
     def write_can(
         self,
@@ -60,14 +58,13 @@ class RecordSink(ABC):
         direction: str = "rx",
         error: bool = False,
     ) -> bool:
-        encode = functools.partial(
-            encode_can, t_s, can_id, data, ext=ext, direction=direction, error=error
-        )
-        return self._offer(CAN, encode, log_time_ns)
+        # Positional: a tuple is the cheapest thing to build per frame (a run logs thousands
+        # of frames a second).
+        return self._offer(CAN, encode_can, (t_s, can_id, data, ext, direction, error), log_time_ns)
 
     @abstractmethod
-    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
-        """Take one record of topic `spec` (payload `encode()`); False if it was dropped."""
+    def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
+        """Take one record of topic `spec` (payload `encode(*args)`); False if dropped."""
 
     # TEMPORARY, for the issue-11 merge only: dedc_hil/runtime/daemon.py and
     # sim_device/truth.py (rewritten on other branches) still call put_*. Revert this commit
@@ -88,10 +85,10 @@ class Tee(RecordSink):
         self._primary = primary
         self._others = others
 
-    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
-        taken = self._primary._offer(spec, encode, log_time_ns)
+    def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
+        taken = self._primary._offer(spec, encode, args, log_time_ns)
         for sink in self._others:
-            sink._offer(spec, encode, log_time_ns)
+            sink._offer(spec, encode, args, log_time_ns)
         return taken
 
     def __getattr__(self, name: str) -> Any:

@@ -185,8 +185,8 @@ class McapLog(RecordSink):
 
     # writing
 
-    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
-        self.write_message(spec, encode(), log_time_ns)
+    def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
+        self.write_message(spec, encode(*args), log_time_ns)
         return True
 
     def write_message(self, spec: ChannelSpec, data: bytes, log_time_ns: int) -> None:
@@ -362,10 +362,10 @@ class ThreadedRecorder(RecordSink):
     def __exit__(self, *exc_info: object) -> None:
         self.finish()
 
-    def _offer(self, spec: ChannelSpec, encode: Encoder, log_time_ns: int) -> bool:
+    def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
         # Encoded here, in the caller's thread: a bad record raises where it was made, and
         # the caller may reuse its arrays once the call returns.
-        return self._put(spec, encode(), log_time_ns)
+        return self._put(spec, encode(*args), log_time_ns)
 
     def _put(self, spec: ChannelSpec, data: bytes, log_time_ns: int) -> bool:
         """True if queued, False if dropped."""

@@ -298,8 +298,8 @@ def test_tee_forwards_and_passes_the_rest_through() -> None:
         def __init__(self) -> None:
             self.calls: list[tuple[str, bytes]] = []
 
-        def _offer(self, spec: ChannelSpec, encode: Any, log_time_ns: int) -> bool:
-            self.calls.append((spec.topic, encode()))
+        def _offer(self, spec: ChannelSpec, encode: Any, args: tuple, log_time_ns: int) -> bool:
+            self.calls.append((spec.topic, encode(*args)))
             return spec.topic == "/events"
 
     recorder = Recorder()

@@ -37,8 +37,8 @@ class Collect(RecordSink):
     def __init__(self) -> None:
         self.payloads: dict[str, list[bytes]] = {}
 
-    def _offer(self, spec: schemas.ChannelSpec, encode: Any, log_time_ns: int) -> bool:
-        self.payloads.setdefault(spec.topic, []).append(encode())
+    def _offer(self, spec: schemas.ChannelSpec, encode: Any, args: tuple, log_time_ns: int) -> bool:
+        self.payloads.setdefault(spec.topic, []).append(encode(*args))
         return True
 
 
