@@ -69,7 +69,7 @@ class McapTruth(TruthSink):
     def write(self, record: TruthRecord, log_time_ns: int) -> None:
         row = record.as_dict()
         row["seq"] = record.k
-        self._recorder.put_truth(row, log_time_ns)
+        self._recorder.write_truth(row, log_time_ns)
 
     def finish(self) -> None:
         if not self._started:

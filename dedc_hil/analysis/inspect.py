@@ -1,10 +1,11 @@
 """`dedc-hil inspect`: the figures of a log, as a table for people and JSON for scripts.
 
 One streaming pass (`recorder.reader.LogScan`) decodes only the /cycle columns the figures
-need and folds each batch into running sums (`CycleStats`, `TruthStats`), so memory does not
-grow with the length of the log; /can is counted, never decoded. The report is a plain dict
-whose shape is documented in `REPORT_DOC` and versioned by its "format" key; scripts may rely
-on it, the table (`format_table`) is for reading.
+need and folds each batch into running sums (`CycleStats`, `TruthStats`; the control figures
+are `metrics.ControlMetrics`), so memory does not grow with the length of the log; /can is
+counted, never decoded. The report is a plain dict whose shape is documented in `REPORT_DOC`
+and versioned by its "format" key; scripts may rely on it, the table
+(`inspect_table.format_table`) is for reading.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from dedc_hil.analysis.metrics import ControlMetrics, Running
 from dedc_hil.config import ConfigError, Scenario, from_mapping
 from dedc_hil.recorder.reader import (
     Cycles,
@@ -49,8 +51,6 @@ MAX_LISTED_EVENTS = 100
 _HIST_MIN_US = 1e-3
 _HIST_RATIO = 1.001
 _HIST_BINS = int(math.ceil(math.log(1e9 / _HIST_MIN_US) / math.log(_HIST_RATIO))) + 2
-# Pairwise disagreement is computed in blocks of at most this many (row, pair) values.
-_PAIR_BLOCK = 1 << 21
 
 REPORT_DOC = """\
 `dedc-hil inspect LOG --json` prints one JSON object (format "dedc-hil.inspect/1"):
@@ -121,36 +121,7 @@ def settle_time_s(scenario: Scenario) -> float:
     return 0.0
 
 
-# -- running statistics (pure: fold batches in, read a dict out) --------------------------------
-
-
-@dataclass
-class _Running:
-    """max |x|, sum of x^2 and count, per column."""
-
-    n: int = 0
-    max_abs: np.ndarray | None = None
-    sum_sq: np.ndarray | None = None
-
-    def add(self, x: np.ndarray) -> None:
-        if x.shape[0] == 0:
-            return
-        m = np.abs(x).max(axis=0)
-        s = np.einsum("ij,ij->j", x, x)
-        if self.max_abs is None:
-            self.max_abs, self.sum_sq = m, s
-        else:
-            self.max_abs = np.maximum(self.max_abs, m)
-            self.sum_sq = self.sum_sq + s
-        self.n += x.shape[0]
-
-    def max_list(self, width: int) -> list[float | None]:
-        return [None] * width if self.max_abs is None else _floats(self.max_abs)
-
-    def rms_list(self, width: int) -> list[float | None]:
-        if self.sum_sq is None:
-            return [None] * width
-        return _floats(np.sqrt(self.sum_sq / self.n))
+# -- running statistics (pure: fold batches in, read a dict out) -------------------------------
 
 
 class LogHistogram:
@@ -213,46 +184,29 @@ class CycleStats:
     missing: int = 0
     backwards: int = 0
     gap_list: list[dict[str, int]] = field(default_factory=list)
-    tracking: _Running = field(default_factory=_Running)
-    tracking_after: _Running = field(default_factory=_Running)
-    u: _Running = field(default_factory=_Running)
-    saturated: np.ndarray | None = None
+    control: ControlMetrics = field(init=False)
     missed: np.ndarray | None = None
     missed_cycles: int = 0
-    pair_max: np.ndarray | None = None
-    pair_sum_sq: np.ndarray | None = None
-    pair_final: np.ndarray | None = None
-    d_hat_final: np.ndarray | None = None
     late: LogHistogram = field(default_factory=LogHistogram)
     exec_: LogHistogram = field(default_factory=LogHistogram)
     exec_over_period: int = 0
     has_timing: bool = False
 
+    def __post_init__(self) -> None:
+        self.control = ControlMetrics(after_s=self.after_s, period_s=self.period_s)
+
     def add(self, c: Cycles) -> None:
         n = len(c)
         if n == 0:
             return
+        self.control.add(c)  # checks the link count stays the same
         if self.n_links is None:
             self.n_links = c.n_links
-            self._pairs = np.array(
-                [(i, j) for i in range(c.n_links) for j in range(i + 1, c.n_links)],
-                dtype=np.int64,
-            ).reshape(-1, 2)
-            self.saturated = np.zeros(c.n_links, dtype=np.int64)
             self.missed = np.zeros(c.n_links, dtype=np.int64)
-        elif c.n_links != self.n_links:
-            raise ValueError(f"/cycle changes from {self.n_links} to {c.n_links} links")
         self._add_sequence(c)
-        err = c.q_ref - c.q
-        self.tracking.add(err)
-        self.tracking_after.add(err[c.t >= self.after_s])
-        self.u.add(c.u)
-        self.saturated += c.saturated.sum(axis=0)
         if c.missed is not None:
             self.missed += c.missed.sum(axis=0)
             self.missed_cycles += int(c.missed.any(axis=1).sum())
-        self._add_pairs(c.q)
-        self.d_hat_final = c.d_hat[-1].copy()
         for hist, values in ((self.late, c.late_us), (self.exec_, c.exec_us)):
             if values is not None:
                 self.has_timing = True
@@ -280,21 +234,6 @@ class CycleStats:
         self.last_seq = int(seq[-1])
         self.t_last_s = float(c.t[-1])
         self.log_time_last_ns = int(c.log_time_ns[-1])
-
-    def _add_pairs(self, q: np.ndarray) -> None:
-        pairs = self._pairs
-        if pairs.shape[0] == 0:
-            return
-        if self.pair_max is None:
-            self.pair_max = np.zeros(pairs.shape[0])
-            self.pair_sum_sq = np.zeros(pairs.shape[0])
-        rows = max(1, _PAIR_BLOCK // pairs.shape[0])
-        for start in range(0, q.shape[0], rows):
-            block = q[start : start + rows]
-            d = block[:, pairs[:, 0]] - block[:, pairs[:, 1]]
-            self.pair_max = np.maximum(self.pair_max, np.abs(d).max(axis=0))
-            self.pair_sum_sq += np.einsum("ij,ij->j", d, d)
-        self.pair_final = np.abs(q[-1, pairs[:, 0]] - q[-1, pairs[:, 1]])
 
     # -- the report sections --
 
@@ -324,13 +263,14 @@ class CycleStats:
             return None
         n = self.n_links
         period = self.period_s
-        track_max, track_rms = self.tracking.max_list(n), self.tracking.rms_list(n)
-        after_max = self.tracking_after.max_list(n)
-        after_rms = self.tracking_after.rms_list(n)
-        u_max = self.u.max_list(n)
+        m = self.control
+        track_max, track_rms = m.tracking.max_list(n), m.tracking.rms_list(n)
+        after_max = m.tracking_after.max_list(n)
+        after_rms = m.tracking_after.rms_list(n)
+        u_max = m.u.max_list(n)
         per_link = []
         for j in range(n):
-            sat = int(self.saturated[j])
+            sat = int(m.saturated[j])
             per_link.append(
                 {
                     "link": j + 1,
@@ -338,7 +278,7 @@ class CycleStats:
                     "tracking_rms_rad": track_rms[j],
                     "tracking_after_max_rad": after_max[j],
                     "tracking_after_rms_rad": after_rms[j],
-                    "d_hat_final_A": float(self.d_hat_final[j]),
+                    "d_hat_final_A": float(m.d_hat_final[j]),
                     "u_max_A": u_max[j],
                     "saturated_cycles": sat,
                     "saturated_s": None if period is None else sat * period,
@@ -346,15 +286,16 @@ class CycleStats:
                 }
             )
         pairs = []
-        if self.pair_max is not None:
-            rms = np.sqrt(self.pair_sum_sq / self.count)
-            for k, (i, j) in enumerate(self._pairs.tolist()):
+        d = m.disagreement
+        if d.max_abs is not None:
+            rms = d.rms
+            for k, (i, j) in enumerate(d.pairs.tolist()):
                 pairs.append(
                     {
                         "links": [i + 1, j + 1],
-                        "max_rad": float(self.pair_max[k]),
+                        "max_rad": float(d.max_abs[k]),
                         "rms_rad": float(rms[k]),
-                        "final_rad": float(self.pair_final[k]),
+                        "final_rad": float(d.final[k]),
                     }
                 )
         return {
@@ -373,9 +314,9 @@ class TruthStats:
     t_first_s: float | None = None
     t_last_s: float | None = None
     q_final: np.ndarray | None = None
-    i: _Running = field(default_factory=_Running)
-    d_in: _Running = field(default_factory=_Running)
-    d_out: _Running = field(default_factory=_Running)
+    i: Running = field(default_factory=Running)
+    d_in: Running = field(default_factory=Running)
+    d_out: Running = field(default_factory=Running)
 
     def add(self, tr: Truth) -> None:
         if len(tr) == 0:
@@ -399,15 +340,11 @@ class TruthStats:
             "t_first_s": self.t_first_s,
             "t_last_s": self.t_last_s,
             "n_links": n,
-            "q_final_rad": _floats(self.q_final),
+            "q_final_rad": [float(x) for x in self.q_final],
             "i_max_A": self.i.max_list(n),
             "d_in_max_Nm": self.d_in.max_list(n),
             "d_out_max_rad": self.d_out.max_list(n),
         }
-
-
-def _floats(a: np.ndarray) -> list[float]:
-    return [float(x) for x in a]
 
 
 # -- report assembly --------------------------------------------------------------------------
@@ -557,125 +494,3 @@ def _report(
         "control": cycles.control_section(),
         "truth": truth.section(),
     }
-
-
-# -- the table ----------------------------------------------------------------------------------
-
-
-def _g(x: float | None, unit: str = "", digits: int = 4) -> str:
-    if x is None:
-        return "-"
-    return f"{x:.{digits}g}{unit}"
-
-
-def _size(n: int) -> str:
-    return f"{n / 1e6:.1f} MB" if n >= 1e5 else f"{n} B"
-
-
-def recovery_lines(report: dict[str, Any]) -> list[str]:
-    """What a truncated log gave up, one line per damaged file (empty when all complete)."""
-    lines = []
-    for f in report["files"]:
-        if not f["complete"]:
-            lines.append(
-                f"TRUNCATED {f['path']}: readable to byte {f['good_bytes']} of {f['size_bytes']}"
-                f" ({f['chunks']} whole chunks): {f['error'] or 'no footer'}"
-            )
-    if lines:
-        c = report["cycles"]
-        upto = "" if not c["count"] else f", up to seq {c['last_seq']} (t = {c['t_last_s']:.3f} s)"
-        lines.append(f"recovered {c['count']} cycles{upto}")
-    return lines
-
-
-def format_table(report: dict[str, Any]) -> str:
-    out: list[str] = []
-    add = out.append
-    files = report["files"]
-    complete = sum(f["complete"] for f in files)
-    size = sum(f["size_bytes"] for f in files)
-    where = files[0]["path"] if len(files) == 1 else f"{files[0]['path']} .. ({len(files)} files)"
-    add(f"log        {where}, {_size(size)}, {complete}/{len(files)} complete")
-    meta = report["metadata"] or {}
-    add(
-        f"scenario   {meta.get('scenario', '-')}   mode {meta.get('mode', '-')}   "
-        f"dedc-hil {meta.get('version', '-')}"
-    )
-    out.extend(recovery_lines(report))
-    c = report["cycles"]
-    if c["count"]:
-        add(
-            f"cycles     {c['count']} (seq {c['first_seq']}..{c['last_seq']}), "
-            f"{c['n_links']} links, {_g(c['duration_s'], ' s', 6)}"
-        )
-    else:
-        add("cycles     none")
-    r = report["rate"]
-    add(
-        f"rate       nominal {_g(r['nominal_hz'], ' Hz', 6)} (period {_g(r['period_s'], ' s')})"
-        f", measured {_g(r['measured_hz'], ' Hz', 6)} (log time {r['log_time']})"
-    )
-    tm = report["timing"]
-    if tm:
-        for name, label in (("late_us", "lateness"), ("exec_us", "execution")):
-            s = tm[name]
-            add(
-                f"{label:<10} p50 {_g(s['p50'], ' us')}  p99 {_g(s['p99'], ' us')}  "
-                f"max {_g(s['max'], ' us')}  ({s['count']} cycles)"
-            )
-        o = tm["overruns"]
-        add(
-            f"overruns   {o['events']} events, {o['skipped_cycles']} cycles skipped, "
-            f"{o['exec_over_period']} cycles with exec > period"
-        )
-    g = report["seq_gaps"]
-    if g["count"] or g["backwards"]:
-        first = g["first"][0] if g["first"] else None
-        where = f" (first after seq {first['after_seq']})" if first else ""
-        add(
-            f"seq gaps   {g['count']} gaps, {g['missing_cycles']} cycles missing, "
-            f"{g['backwards']} backwards{where}"
-        )
-    else:
-        add("seq gaps   none")
-    m = report["missed_tpdo"]
-    if m["cycles"]:
-        links = ", ".join(f"link {j + 1}: {n}" for j, n in enumerate(m["per_link"]))
-        add(f"missed     TPDO held in {m['cycles']} cycles ({links})")
-    else:
-        add("missed     no TPDO missed")
-    add("topics     " + "  ".join(f"{t} {n}" for t, n in report["topics"].items()))
-    ev = report["events"]
-    levels = ", ".join(f"{k} {v}" for k, v in ev["by_level"].items()) or "none"
-    add(f"events     {ev['count']} ({levels}), {ev['faults']} faults")
-    for e in ev["listed"]:
-        add(f"  {e['t_s']:10.3f} s  {e['level']:<7} {e['name']}: {e['message']}")
-    if ev["more"]:
-        add(f"  ... {ev['more']} more")
-    ctl = report["control"]
-    if ctl:
-        add(f"control    (after = t >= {ctl['after_s']:g} s)")
-        add("  link  track max  track rms  after max  after rms  D_hat final  |u| max  saturated")
-        for p in ctl["per_link"]:
-            add(
-                f"  {p['link']:<4}  {_g(p['tracking_max_rad']):>9}  {_g(p['tracking_rms_rad']):>9}"
-                f"  {_g(p['tracking_after_max_rad']):>9}  {_g(p['tracking_after_rms_rad']):>9}"
-                f"  {_g(p['d_hat_final_A'], ' A'):>11}  {_g(p['u_max_A'], ' A'):>7}"
-                f"  {_g(p['saturated_s'], ' s')} ({100 * p['saturated_fraction']:.1f} %)"
-            )
-        add("  (tracking error q_ref - q in rad)")
-        if ctl["pairs"]:
-            add("  pair  disagree max  rms        final  (|q_i - q_j|, rad)")
-            for p in ctl["pairs"]:
-                i, j = p["links"]
-                add(
-                    f"  {i}-{j:<3} {_g(p['max_rad']):>12}  {_g(p['rms_rad']):>9}  "
-                    f"{_g(p['final_rad']):>9}"
-                )
-    tr = report["truth"]
-    if tr:
-        add(
-            f"truth      {tr['count']} samples, t {_g(tr['t_first_s'])}..{_g(tr['t_last_s'])} s,"
-            f" final q {', '.join(_g(x) for x in tr['q_final_rad'])} rad"
-        )
-    return "\n".join(out)
