@@ -1,7 +1,11 @@
 """`dedc-hil design`: DE controller design by affine parameterisation (PAPER.md Section IV).
 
-Without any model or design option it designs the paper's eq. (29) case. Bad requests print
-one line ``dedc-hil design: <problem>`` on stderr and return 2.
+Without any plant or design option it designs the paper's eq. (29) case. The plant G = G1 G2
+comes from ``--g1/--g2`` (NUM/DEN comma lists, highest power first), the link family
+(``--K --J --B``) or a scenario link linearised at ``--linearise-at Q0``; the desired model G*
+from ``--model-g1/--model-g2``, the scenario's ``controller.desired_model``, or the plant.
+Bad requests print one line per failed condition, ``dedc-hil design: <problem>``, on stderr
+and return 2.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import json
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -21,9 +26,27 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 DEFAULT_RATE_HZ = 1000.0
 DEFAULT_MIN_RATE_HZ = 1.0
+JSON_SCHEMA = "dedc-hil.design/2"
 
 # The options that describe a design; if none is given the paper's eq. (29) case is used.
-_DESIGN_OPTIONS = ("K", "J", "B", "cancel", "integrator", "poles", "char_poly")
+_DESIGN_OPTIONS = (
+    "K",
+    "J",
+    "B",
+    "g1",
+    "g2",
+    "model_g1",
+    "model_g2",
+    "linearise_at",
+    "scenario",
+    "link",
+    "cancel",
+    "integrator",
+    "Ac",
+    "poles",
+    "char_poly",
+    "margin",
+)
 
 
 class UsageError(Exception):
@@ -35,27 +58,53 @@ def register(subparsers) -> argparse.ArgumentParser:
         "design",
         help="DE controller design by affine parameterisation (paper Section IV)",
         description=(
-            "Design C(s) of the disturbance estimator for G* = K/(s (J s + B)) by pole placement "
-            "(Diophantine equation, Theorem 1). With no model option: the paper's eq. (29)."
+            "Design C(s) of the disturbance estimator for a plant G = G1 G2 by pole placement "
+            "(Diophantine eqs. 19-20, C by eq. 21, Theorem 1, Remark 4.1). "
+            "With no plant or design option: the paper's eq. (29)."
         ),
     )
-    parser.add_argument("--K", help="torque constant of the desired model, Nm/A (Table I)")
-    parser.add_argument("--J", help="inertia of the desired model, kg m^2 (Table I)")
-    parser.add_argument("--B", help="viscous friction of the desired model, Nm s/rad (Table I)")
+    plant = parser.add_argument_group("plant G = G1 G2 (one of three forms)")
+    plant.add_argument("--g1", help='G1 as NUM/DEN, highest power first, e.g. "0.0259/1"')
+    plant.add_argument("--g2", help='G2 as NUM/DEN, e.g. "1/0.0004,0.001,-0.068"')
+    plant.add_argument("--K", help="link family G = K/(s (J s + B)): torque constant, Nm/A")
+    plant.add_argument("--J", help="link family: inertia, kg m^2 (Table I)")
+    plant.add_argument("--B", help="link family: viscous friction, Nm s/rad (Table I)")
+    plant.add_argument(
+        "--linearise-at",
+        metavar="Q0",
+        help="a scenario link (mass on a lever) linearised at Q0 rad: "
+        "G2 = 1/(J s^2 + B s - m g l sin Q0); needs --scenario",
+    )
+    plant.add_argument("--scenario", help="scenario YAML for --linearise-at")
+    plant.add_argument("--link", help="1-based link of --scenario (default 1)")
+    model = parser.add_argument_group("desired model G* (default: the scenario's, or G)")
+    model.add_argument("--model-g1", help="G1* as NUM/DEN")
+    model.add_argument("--model-g2", help="G2* as NUM/DEN")
     parser.add_argument(
         "--cancel",
         action="append",
-        help="stable pole(s) of G* that C cancels, e.g. -2 (comma list or repeated)",
+        help="desirable pole(s) or zero(s) of G that C cancels, e.g. -2 (comma list or "
+        "repeated), or 'desirable' for every desirable pole (the paper's A_d)",
     )
     parser.add_argument(
         "--integrator", action="store_true", help="put an integrator in A_c (C has a pole at 0)"
+    )
+    parser.add_argument(
+        "--Ac", help='fixed factor A_c(s) of den C, e.g. "1,0" (times --integrator)'
     )
     wanted = parser.add_mutually_exclusive_group()
     wanted.add_argument(
         "--poles", help='wanted closed-loop poles, e.g. "-0.1253,-74.94+42.72j,-74.94-42.72j"'
     )
     wanted.add_argument(
-        "--char-poly", help='wanted E(s), highest power first, e.g. "1,150,7459.2,932.4"'
+        "--E",
+        "--char-poly",
+        dest="char_poly",
+        help='wanted E(s), highest power first, e.g. "1,150,7459.2,932.4"',
+    )
+    parser.add_argument(
+        "--margin",
+        help="stability margin sigma >= 0: desirable roots have Re s < -sigma (default 0)",
     )
     parser.add_argument(
         "--rate", default=str(DEFAULT_RATE_HZ), help="cycle rate for the discrete check, Hz"
@@ -66,6 +115,10 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="low bound of the slowest-stable-rate scan, Hz",
     )
     parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.add_argument("--plot", metavar="FILE.png", help="Bode |S|, |T|, |C G|; shaping error")
+    parser.add_argument(
+        "--out", metavar="FILE.yaml", help="write the scenario's controller.de section"
+    )
     parser.set_defaults(func=run)
     # argparse takes "-0.1253,-74.94+42.72j" for an unknown option because only plain
     # numbers count as negative numbers; let anything starting "-<digit>" be a value.
@@ -76,16 +129,20 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dedc_hil.config import ConfigError
+
     try:
         request = _request_from_args(args)
-        design = de.design_link_de(
-            request["K"],
-            request["J"],
-            request["B"],
+        design = de.design_de(
+            request["plant"],
+            model=request["model"],
             cancel=request["cancel"],
-            integrator=request["integrator"],
+            cancel_desirable=request["cancel_desirable"],
+            fixed_roots=request["fixed_roots"],
+            a_c=request["a_c"],
             poles=request["poles"],
             char_poly=request["char_poly"],
+            margin_sigma=request["margin"],
         )
         rate_hz = _positive(args.rate, "--rate")
         min_rate_hz = _positive(args.min_rate, "--min-rate")
@@ -93,10 +150,16 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--min-rate ({min_rate_hz:g} Hz) must be below --rate")
         discrete = design.discrete(rate_hz)
         slowest = design.slowest_stable_rate(rate_hz, low_hz=min_rate_hz)
-    except (UsageError, de.DesignError) as exc:
+        if args.out:
+            write_de_section(Path(args.out), design, request["case"])
+        if args.plot:
+            plot_design(design, Path(args.plot))
+    except de.DesignError as exc:
+        return _fail(*exc.problems)
+    except (UsageError, ConfigError) as exc:
         return _fail(str(exc))
     if args.json:
-        print(json.dumps(_as_json(request, design, discrete, slowest), indent=2))
+        print(json.dumps(as_json(request, design, discrete, slowest), indent=2))
     else:
         print(_as_text(request, design, discrete, slowest))
     return EXIT_OK
@@ -110,28 +173,115 @@ def _request_from_args(args: argparse.Namespace) -> dict:
     if not any(getattr(args, name) not in (None, False) for name in _DESIGN_OPTIONS):
         return {
             "case": "paper eq. (29): Table I link, cancel s = -2, integrator, paper E(s)",
-            "K": de.TABLE_I_K_NM_PER_A,
-            "J": de.TABLE_I_J_KGM2,
-            "B": de.TABLE_I_B_NMS_PER_RAD,
+            "plant": de.link_plant(
+                de.TABLE_I_K_NM_PER_A, de.TABLE_I_J_KGM2, de.TABLE_I_B_NMS_PER_RAD
+            ),
+            "model": None,
             "cancel": list(de.PAPER_EQ29_CANCEL),
-            "integrator": True,
+            "cancel_desirable": False,
+            "fixed_roots": [0.0],
+            "a_c": None,
             "poles": None,
             "char_poly": list(de.PAPER_EQ29_CHAR_POLY),
+            "margin": 0.0,
         }
     if args.poles is None and args.char_poly is None:
-        raise UsageError("give the wanted closed-loop poles with --poles or --char-poly")
+        raise UsageError("give the wanted closed-loop poles with --poles or --E (--char-poly)")
+    case, plant, scenario_model = _plant_from_args(args)
+    model = _model_from_args(args)
+    cancel_items = [item for text in args.cancel or () for item in text.split(",") if item.strip()]
+    wants_desirable = [item for item in cancel_items if item.strip().lower() == "desirable"]
     return {
-        "case": "command line",
-        "K": _number(args.K, "--K", de.TABLE_I_K_NM_PER_A),
-        "J": _number(args.J, "--J", de.TABLE_I_J_KGM2),
-        "B": _number(args.B, "--B", de.TABLE_I_B_NMS_PER_RAD),
-        "cancel": [c for text in args.cancel or () for c in _complex_list(text, "--cancel")],
-        "integrator": bool(args.integrator),
+        "case": case,
+        "plant": plant,
+        "model": model if model is not None else scenario_model,
+        "cancel": [
+            _complex(item, "--cancel") for item in cancel_items if item not in wants_desirable
+        ],
+        "cancel_desirable": bool(wants_desirable),
+        "fixed_roots": [0.0] if args.integrator else [],
+        "a_c": None if args.Ac is None else _real_list(args.Ac, "--Ac"),
         "poles": None if args.poles is None else _complex_list(args.poles, "--poles"),
-        "char_poly": None
-        if args.char_poly is None
-        else [_real(c, "--char-poly") for c in _complex_list(args.char_poly, "--char-poly")],
+        "char_poly": None if args.char_poly is None else _real_list(args.char_poly, "--E"),
+        "margin": 0.0 if args.margin is None else _non_negative(args.margin, "--margin"),
     }
+
+
+def _plant_from_args(args) -> tuple[str, de.Plant, de.Rational | None]:
+    forms = [
+        name
+        for name, given in (
+            ("--g1/--g2", args.g1 is not None or args.g2 is not None),
+            ("--K/--J/--B", any(getattr(args, n) is not None for n in ("K", "J", "B"))),
+            ("--linearise-at", args.linearise_at is not None),
+        )
+        if given
+    ]
+    if len(forms) > 1:
+        raise UsageError(f"choose one form of the plant, not {' and '.join(forms)}")
+    if (args.scenario is not None or args.link is not None) and args.linearise_at is None:
+        raise UsageError("--scenario and --link go with --linearise-at Q0")
+    if forms == ["--g1/--g2"]:
+        plant = de.Plant(_rational(args.g1 or "1/1", "--g1"), _rational(args.g2 or "1/1", "--g2"))
+        return "command line: G1, G2 given", plant, None
+    if forms == ["--linearise-at"]:
+        return _linearised_scenario_link(args)
+    k = _number(args.K, "--K", de.TABLE_I_K_NM_PER_A)
+    j = _number(args.J, "--J", de.TABLE_I_J_KGM2)
+    b = _number(args.B, "--B", de.TABLE_I_B_NMS_PER_RAD)
+    return f"command line: link K = {k:g}, J = {j:g}, B = {b:g}", de.link_plant(k, j, b), None
+
+
+def _linearised_scenario_link(args) -> tuple[str, de.Plant, de.Rational]:
+    from dedc_hil.config import load_scenario
+
+    if args.scenario is None:
+        raise UsageError("--linearise-at needs --scenario FILE (and --link N)")
+    q0_rad = _real(_complex(args.linearise_at, "--linearise-at"), "--linearise-at")
+    scenario = load_scenario(args.scenario)
+    n = 1 if args.link is None else int(_real(_complex(args.link, "--link"), "--link"))
+    if not 1 <= n <= scenario.n_links:
+        raise UsageError(f"--link {n}: {args.scenario} has links 1..{scenario.n_links}")
+    link = scenario.plant.links[n - 1]
+    plant = de.linearised_link(link.K, link.J, link.B, link.mass_kg, link.lever_m, q0_rad)
+    desired = scenario.controller.desired_model
+    desired = desired[n - 1] if isinstance(desired, tuple) else desired
+    model = de.link_plant(desired.K, desired.J, desired.B).g
+    case = (
+        f"{args.scenario} link {n} (K = {link.K:g}, J = {link.J:g}, B = {link.B:g}, "
+        f"{link.mass_kg:g} kg on {link.lever_m:g} m) linearised at q0 = {q0_rad:g} rad; "
+        f"G* = its desired_model (K = {desired.K:g}, J = {desired.J:g}, B = {desired.B:g})"
+    )
+    return case, plant, model
+
+
+def _model_from_args(args) -> de.Rational | None:
+    if args.model_g1 is None and args.model_g2 is None:
+        return None
+    g1 = _rational(args.model_g1 or "1/1", "--model-g1")
+    g2 = _rational(args.model_g2 or "1/1", "--model-g2")
+    return g1 * g2
+
+
+def _rational(text: str, option: str) -> de.Rational:
+    num_text, slash, den_text = text.partition("/")
+    num = _real_list(num_text, option)
+    den = _real_list(den_text, option) if slash else [1.0]
+    try:
+        return de.Rational.of(num, den, option)
+    except de.DesignError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _real_list(text: str, option: str) -> list[float]:
+    return [_real(c, option) for c in _complex_list(text, option)]
+
+
+def _non_negative(text: str, option: str) -> float:
+    value = _real(_complex(str(text), option), option)
+    if not (np.isfinite(value) and value >= 0):
+        raise UsageError(f"{option} must be a number >= 0, got {text!r}")
+    return value
 
 
 def _number(text: str | None, option: str, default: float) -> float:
@@ -172,8 +322,9 @@ def _argparse_error(message: str):
     sys.exit(_fail(message))
 
 
-def _fail(problem: str) -> int:
-    print(f"{PROG}: {problem}", file=sys.stderr)
+def _fail(*problems: str) -> int:
+    for problem in problems:
+        print(f"{PROG}: {problem}", file=sys.stderr)
     return EXIT_USAGE
 
 
@@ -182,13 +333,19 @@ def _fail(problem: str) -> int:
 
 
 def _as_text(request, design: de.DEDesign, discrete, slowest) -> str:
-    k, j, b = request["K"], request["J"], request["B"]
     zeros, poles, gain = design.zpk()
+    plant = design.plant
+    g = plant.g
     lines = [
         "DE controller design by affine parameterisation (paper Section IV)",
         f"case             : {request['case']}",
-        f"model G*(s)      : {k:g} / ({format_poly([j, b, 0.0])})"
-        f" = {format_factored(design.model_num[0], [], np.roots(design.model_den))}",
+        f"plant G1(s)      : {format_ratio(plant.g1)}",
+        f"plant G2(s)      : {format_ratio(plant.g2)}",
+        "plant G(s)       : "
+        + format_factored(design.plant_num[0], de_roots(g.num), de_roots(g.den)),
+        "model G*(s)      : "
+        + ("= G (matched)" if design.shaping_error is None else format_ratio(design.model)),
+        f"desirable region : Re s < {-design.margin_sigma:g}",
         f"wanted E(s)      : {format_poly(design.e_poly)}",
         f"wanted poles     : {format_roots(design.wanted_poles)}",
         f"cancelled        : {format_roots(design.cancelled_poles) or 'none'}"
@@ -202,21 +359,85 @@ def _as_text(request, design: de.DEDesign, discrete, slowest) -> str:
         f"C(s) numerator   : {format_poly(design.num)}",
         f"C(s) denominator : {format_poly(design.den)}",
         f"C(s) factored    : {format_factored(gain, zeros, poles)}",
-        f"Q(s) = C/(1+G*C) : ({format_poly(design.q_num)}) / ({format_poly(design.q_den)})",
-        f"closed-loop poles of 1 + C G* (continuous): {format_roots(design.closed_loop_poles)}",
+        f"Q(s) = C/(1+G C) : ({format_poly(design.q_num)}) / ({format_poly(design.q_den)})",
+        f"closed-loop poles of 1 + C G (continuous): {format_roots(design.closed_loop_poles)}",
         "",
-        "checks:",
+        "checks (roots coincide within "
+        f"{de.COINCIDE_REL_TOL:g} relative; on the boundary within {de.AXIS_REL_TOL:g}):",
     ]
     lines += [f"  [{'pass' if c.passed else 'FAIL'}] {c.name}: {c.detail}" for c in design.checks]
+    lines += ["", "sensitivities (poles; peak over w >= 0):"]
+    for key, r in design.sensitivities.items():
+        lines.append(f"  {key:4}= {r.equation}: {_stability_text(r)}; peak {_peak_text(r)}")
+        lines.append(f"        poles {format_roots(r.poles) or 'none'}")
+    m = design.margins
     lines += [
         "",
-        f"discrete at {discrete.rate_hz:g} Hz (C by Tustin, G* by exact ZOH):",
+        "margins of the loop C G:",
+        f"  gain margin  : {_gain_margin_text(m)}",
+        f"  phase margin : {_phase_margin_text(m)}",
+        f"  min |1 + C G|: {m.stability_margin:.4g} (= 1/Ms)",
+        "",
+        "shaping error (23) E/U = (G* - G)/(1 + G C): " + _shaping_text(design.shaping_error),
+        "",
+        f"discrete at {discrete.rate_hz:g} Hz (C by Tustin, G by exact ZOH):",
         f"  poles in z : {format_roots(discrete.poles, digits=8)}",
         f"  max |z|    : {discrete.max_abs_z:.8f}",
         f"  stable     : {'yes' if discrete.stable else 'no'}",
         f"slowest stable rate: {format_slowest(slowest)}",
     ]
     return "\n".join(lines)
+
+
+def de_roots(poly) -> np.ndarray:
+    return np.roots(poly) if len(poly) > 1 else np.zeros(0)
+
+
+def format_ratio(r: de.Rational) -> str:
+    num, den = format_poly(r.num), format_poly(r.den)
+    if len(r.den) == 1 and r.den[0] == 1.0:
+        return num
+    return f"{num if len(r.num) == 1 else f'({num})'} / ({den})"
+
+
+def _stability_text(r: de.Response) -> str:
+    if r.stable:
+        return "stable"
+    if r.model_poles.size and r.stable_except_model_poles:
+        return f"stable apart from the poles of G* ({format_roots(r.model_poles)})"
+    return "NOT stable"
+
+
+def _peak_text(r: de.Response) -> str:
+    if r.peak is None:
+        return f"unbounded (pole at w = {r.peak_rad_s:g} rad/s)"
+    where = "w -> inf" if r.peak_rad_s == float("inf") else f"w = {r.peak_rad_s:.4g} rad/s"
+    return f"{r.peak:.4g} ({20 * np.log10(r.peak):.2f} dB) at {where}"
+
+
+def _gain_margin_text(m: de.Margins) -> str:
+    if not np.isfinite(m.gain):
+        return "inf (C G never crosses the negative real axis)"
+    return f"{m.gain:.4g} ({m.gain_db:.2f} dB) at {m.phase_crossover_rad_s:.4g} rad/s" + (
+        " (below 1: the loop goes unstable if the gain falls by this factor)" if m.gain < 1 else ""
+    )
+
+
+def _phase_margin_text(m: de.Margins) -> str:
+    if not np.isfinite(m.phase_deg):
+        return "inf (|C G| never crosses 1)"
+    return f"{m.phase_deg:.2f} deg at {m.gain_crossover_rad_s:.4g} rad/s"
+
+
+def _shaping_text(e: de.Response | None) -> str:
+    if e is None:
+        return "0 (G = G*)"
+    dc = e.at(0.0) if e.stable else None
+    return (
+        f"{_stability_text(e)}, peak {_peak_text(e)}"
+        + (f", step response settles at {dc.real:.4g}" if dc is not None else "")
+        + f"; poles {format_roots(e.poles)}"
+    )
 
 
 def format_slowest(slowest: de.SlowestStableRate) -> str:
@@ -287,6 +508,8 @@ def format_roots(roots, digits: int = 6) -> str:
 
 
 def _format_complex(z: complex, digits: int) -> str:
+    if abs(z) <= 1e-9:
+        return "0"  # a computed integrator (1e-12 from rounding) reads as what it is
     if abs(z.imag) <= 1e-9 * max(1.0, abs(z)):
         return f"{z.real:.{digits}g}"
     sign = "+" if z.imag >= 0 else "-"
@@ -297,33 +520,90 @@ def _pairs(roots) -> list[list[float]]:
     return [[float(r.real), float(r.imag)] for r in np.asarray(roots, dtype=complex)]
 
 
-def _as_json(request, design: de.DEDesign, discrete, slowest) -> dict:
-    zeros, poles, gain = design.zpk()
+def _number_or_inf(x: float | None):
+    """JSON has no infinity: write it as the string "inf" (null stays null)."""
+    if x is None:
+        return None
+    return float(x) if np.isfinite(x) else "inf"
+
+
+def _response_json(r: de.Response) -> dict:
     return {
+        "equation": r.equation,
+        "num": r.num.tolist(),
+        "den": r.den.tolist(),
+        "poles": _pairs(r.poles),
+        "stable": r.stable,
+        "model_poles": _pairs(r.model_poles),
+        "stable_except_model_poles": r.stable_except_model_poles,
+        "peak": _number_or_inf(r.peak),
+        "peak_rad_s": _number_or_inf(r.peak_rad_s),
+    }
+
+
+def as_json(request, design: de.DEDesign, discrete, slowest) -> dict:
+    zeros, poles, gain = design.zpk()
+    checks = {c.name: c.passed for c in design.checks}
+    m = design.margins
+    return {
+        "schema": JSON_SCHEMA,
+        "C": {"num": design.num.tolist(), "den": design.den.tolist()},
+        "closed_loop_poles": _pairs(design.closed_loop_poles),
+        "theorem1": {
+            "i": checks["Theorem 1 (i)"],
+            "ii": checks["Theorem 1 (ii)"],
+            "iii": checks["Theorem 1 (iii)"],
+        },
+        "remark41": checks["Remark 4.1"],
+        "margins": {
+            "gain": _number_or_inf(m.gain),
+            "gain_db": _number_or_inf(m.gain_db),
+            "phase_crossover_rad_s": m.phase_crossover_rad_s,
+            "phase_deg": _number_or_inf(m.phase_deg),
+            "gain_crossover_rad_s": m.gain_crossover_rad_s,
+            "stability_margin": m.stability_margin,
+            "all_gains": list(m.all_gains),
+            "all_phases_deg": list(m.all_phases_deg),
+        },
+        "sensitivities": {k: _response_json(r) for k, r in design.sensitivities.items()},
+        "shaping_error": None
+        if design.shaping_error is None
+        else _response_json(design.shaping_error),
         "case": request["case"],
-        "model": {"K": request["K"], "J": request["J"], "B": request["B"]},
         "complex_format": "[re, im]",
+        "plant": {
+            "g1": {"num": design.plant.g1.num.tolist(), "den": design.plant.g1.den.tolist()},
+            "g2": {"num": design.plant.g2.num.tolist(), "den": design.plant.g2.den.tolist()},
+            "poles": _pairs(de_roots(design.plant_den)),
+            "zeros": _pairs(de_roots(design.plant_num)),
+        },
+        "model": {"num": design.model.num.tolist(), "den": design.model.den.tolist()},
+        "margin_sigma": design.margin_sigma,
+        "tolerances": {
+            "coincide_rel": de.COINCIDE_REL_TOL,
+            "boundary_rel": de.AXIS_REL_TOL,
+            "identity_rel": de.IDENTITY_REL_TOL,
+            "cancel_match_rel": de.MATCH_REL_TOL,
+        },
         "cancelled_poles": _pairs(design.cancelled_poles),
         "cancelled_zeros": _pairs(design.cancelled_zeros),
-        "fixed_roots": _pairs(design.fixed_roots),
+        "A_c": design.a_c.tolist(),
         "wanted_poles": _pairs(design.wanted_poles),
-        "e_poly": design.e_poly.tolist(),
-        "c_num": design.num.tolist(),
-        "c_den": design.den.tolist(),
-        "c_gain": gain,
-        "c_zeros": _pairs(zeros),
-        "c_poles": _pairs(poles),
-        "c_factored": format_factored(gain, zeros, poles),
-        "q_num": design.q_num.tolist(),
-        "q_den": design.q_den.tolist(),
-        "closed_loop_poles": _pairs(design.closed_loop_poles),
+        "E": design.e_poly.tolist(),
+        "L": design.l_poly.tolist(),
+        "P": design.p_poly.tolist(),
+        "C_gain": gain,
+        "C_zeros": _pairs(zeros),
+        "C_poles": _pairs(poles),
+        "C_factored": format_factored(gain, zeros, poles),
+        "Q": {"num": design.q_num.tolist(), "den": design.q_den.tolist()},
         "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in design.checks],
         "discrete": {
             "rate_hz": discrete.rate_hz,
             "c_num": discrete.c_num.tolist(),
             "c_den": discrete.c_den.tolist(),
-            "model_num": discrete.model_num.tolist(),
-            "model_den": discrete.model_den.tolist(),
+            "plant_num": discrete.plant_num.tolist(),
+            "plant_den": discrete.plant_den.tolist(),
             "poles": _pairs(discrete.poles),
             "max_abs_z": discrete.max_abs_z,
             "stable": discrete.stable,
@@ -337,3 +617,66 @@ def _as_json(request, design: de.DEDesign, discrete, slowest) -> dict:
             "stable_islands_below": slowest.stable_islands_below,
         },
     }
+
+
+# ---------------------------------------------------------------------------------------------
+# files: the scenario section and the plot
+
+
+def write_de_section(path: Path, design: de.DEDesign, case: str) -> None:
+    """``de: {compensate: true, C: {num, den}}`` as config/scenarios/*.yaml write it."""
+    if not path.parent.is_dir():
+        raise UsageError(f"--out: folder {path.parent} does not exist")
+    zeros, poles, gain = design.zpk()
+    num = ", ".join(repr(float(c)) for c in design.num)
+    den = ", ".join(repr(float(c)) for c in design.den)
+    text = (
+        "# controller.de of a scenario (paste under controller:), written by dedc-hil design\n"
+        f"# case: {case}\n"
+        f"# closed-loop poles of 1 + C G: {format_roots(design.closed_loop_poles)}\n"
+        "de:\n"
+        "  compensate: true       # U' = U + D_hat\n"
+        f"  C: {{num: [{num}], den: [{den}]}}"
+        f"   # {format_factored(gain, zeros, poles)}\n"
+    )
+    try:
+        path.write_text(text)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot write {path}: {exc.strerror or exc}") from None
+
+
+def plot_design(design: de.DEDesign, path: Path) -> None:
+    """Bode magnitudes of S, T and C G; the step response of the shaping error (23)."""
+    from matplotlib.figure import Figure  # lazily: the service never draws
+    from scipy import signal
+
+    if not path.parent.is_dir():
+        raise UsageError(f"--plot: folder {path.parent} does not exist")
+    g = design.plant.g
+    loop_num, loop_den = np.polymul(design.num, g.num), np.polymul(design.den, g.den)
+    w = de.sensitivities.frequency_grid(loop_num, loop_den)
+    fig = Figure(figsize=(10, 4.5), layout="constrained")
+    bode, step = fig.subplots(1, 2)
+    curves = (
+        ("|S| = |1/(1 + C G)|", design.sensitivities["So"].num, design.sensitivities["So"].den),
+        ("|T| = |C G/(1 + C G)|", design.sensitivities["T"].num, design.sensitivities["T"].den),
+        ("|C G|", loop_num, loop_den),
+    )
+    for label, num, den in curves:
+        with np.errstate(divide="ignore"):
+            mag = 20 * np.log10(np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w)))
+        bode.semilogx(w, mag, label=label)
+    bode.axhline(0.0, color="0.6", lw=0.8)
+    bode.set(xlabel="w (rad/s)", ylabel="dB", title="DE loop 1 + C G")
+    bode.legend()
+    error = design.shaping_error
+    if error is None:
+        step.text(0.5, 0.5, "G = G*: no shaping error", ha="center", va="center")
+        step.set_axis_off()
+    else:
+        slowest = min((abs(p.real) for p in error.poles if p.real < 0), default=1.0)
+        t = np.linspace(0.0, min(10.0 / slowest, 1e3), 2000)
+        t, y = signal.step((error.num, error.den), T=t)
+        step.plot(t, y)
+        step.set(xlabel="t (s)", ylabel="E (rad) per unit step of U", title="shaping error (23)")
+    fig.savefig(path, dpi=110)

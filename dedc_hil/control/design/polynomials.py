@@ -110,15 +110,19 @@ def common_roots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     by ~sqrt(eps)) is matched twice without a loose tolerance.
     """
     shared: list[complex] = []
+    a = np.asarray(a, dtype=float)
     rest = np.asarray(b, dtype=float)
-    for r in roots(a):
-        if r.imag < -AXIS_REL_TOL * max(1.0, abs(r)):
-            continue  # taken with its conjugate
-        if degree(rest) < 1 or not vanishes(rest, r):
+    for r0 in roots(a):
+        if r0.imag < -AXIS_REL_TOL * max(1.0, abs(r0)) or degree(rest) < 1:
+            continue  # a complex root is taken with its conjugate
+        # np.roots splits a multiple root by ~sqrt(eps); Newton on the polynomial where the
+        # root is simple finds it exactly, so try the root polished on each side
+        found = [
+            r for r in (_polish(rest, r0), _polish(a, r0)) if vanishes(rest, r) and vanishes(a, r)
+        ]
+        if not found:
             continue
-        # polish on the polynomial where the root is simple (steeper at r): there it is exact
-        a_float = np.asarray(a, dtype=float)
-        r = _polish(a_float if _steepness(a_float, r) > _steepness(rest, r) else rest, r)
+        r = found[0]
         factor = _root_factor(r)
         deflated = quotient(rest, factor)
         if deflated is None:
@@ -141,13 +145,6 @@ def _polish(poly: np.ndarray, r: complex, steps: int = 4) -> complex:
             break
         r = r - step
     return complex(r)
-
-
-def _steepness(poly: np.ndarray, r: complex) -> float:
-    """|p'(r)| against the size of p's terms: large at a simple root, ~0 at a multiple one."""
-    powers = max(abs(r), 1.0) ** np.arange(len(poly) - 1, -1, -1)
-    size = float(np.sum(np.abs(poly) * powers))
-    return abs(np.polyval(np.polyder(poly), r)) * max(abs(r), 1.0) / size if size else 0.0
 
 
 def _root_factor(r: complex) -> np.ndarray:

@@ -61,7 +61,7 @@ def theorem1_checks(
     char = loop_polynomial(plant, c_num, c_den)
     q_num, q_den = reduce(np.polymul(c_num, g.den), char)
     s_num, _ = reduce(np.polymul(g.den, c_den), char)
-    region = f"Re s < -{sigma:g}" if sigma else "Re s < 0"
+    region = f"Re s < {-sigma:g}"
 
     bad_q = [p for p in roots(q_den) if not is_desirable(p, sigma)]
     check_i = Check(
