@@ -345,7 +345,7 @@ def _as_text(request, design: de.DEDesign, discrete, slowest) -> str:
         + format_factored(design.plant_num[0], de_roots(g.num), de_roots(g.den)),
         "model G*(s)      : "
         + ("= G (matched)" if design.shaping_error is None else format_ratio(design.model)),
-        f"desirable region : Re s < {-design.margin_sigma:g}",
+        f"desirable region : {de.region_text(design.margin_sigma)}",
         f"wanted E(s)      : {format_poly(design.e_poly)}",
         f"wanted poles     : {format_roots(design.wanted_poles)}",
         f"cancelled        : {format_roots(design.cancelled_poles) or 'none'}"

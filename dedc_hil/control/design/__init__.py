@@ -30,6 +30,7 @@ from dedc_hil.control.design.polynomials import (
     IDENTITY_REL_TOL,
     MATCH_REL_TOL,
     DesignError,
+    region_text,
 )
 from dedc_hil.control.design.sensitivities import Margins, Response, loop_margins, responses
 from dedc_hil.control.design.synthesis import (
@@ -77,6 +78,7 @@ __all__ = [
     "linearised_link",
     "loop_margins",
     "paper_eq29_design",
+    "region_text",
     "responses",
     "slowest_stable_rate",
     "solve_diophantine",

@@ -83,6 +83,10 @@ def is_desirable(root: complex, sigma: float) -> bool:
     return root.real < -sigma - AXIS_REL_TOL * max(1.0, abs(root))
 
 
+def region_text(sigma: float) -> str:
+    return "Re s < 0" if sigma == 0 else f"Re s < -{sigma:g}"
+
+
 def split(poly: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Roots of ``poly`` as (desirable, undesirable) for the margin sigma."""
     rs = roots(poly)

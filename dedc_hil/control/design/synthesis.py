@@ -64,6 +64,7 @@ from dedc_hil.control.design.polynomials import (
     is_desirable,
     nearest,
     quotient,
+    region_text,
     roots,
     same_poly,
     trim_leading,
@@ -215,7 +216,7 @@ def design_de(
     bad = [p for p in wanted if not is_desirable(p, sigma)]
     if bad:
         problems.append(
-            f"Theorem 1 (i): E(s) must have its zeros in the desirable region Re s < {-sigma:g}"
+            f"Theorem 1 (i): E(s) must have its zeros in the desirable region {region_text(sigma)}"
             f" (Q(s) stable), but the wanted pole(s) {fmt_list(bad)} are not"
         )
     requested = as_roots(cancel, "cancel")
@@ -336,7 +337,7 @@ def _split_cancellations(cancel, plant_poles, plant_zeros, sigma, problems):
             else:
                 problems.append(
                     f"Theorem 1 (ii)/(iii): cannot cancel the pole of G(s) at s = {fmt(pole)}: "
-                    f"it is undesirable (not Re s < {-sigma:g}), so it must stay a zero of Q(s) "
+                    f"it is undesirable (not {region_text(sigma)}), so it must stay a zero of Q(s) "
                     "and of 1 - Q(s)G(s) (unstable pole-zero cancellation, Remark 4.1)"
                 )
             continue
@@ -348,7 +349,7 @@ def _split_cancellations(cancel, plant_poles, plant_zeros, sigma, problems):
             else:
                 problems.append(
                     f"Theorem 1 (i): cannot cancel the zero of G(s) at s = {fmt(zero)}: it is "
-                    f"undesirable (not Re s < {-sigma:g}) and would become a pole of Q(s) "
+                    f"undesirable (not {region_text(sigma)}) and would become a pole of Q(s) "
                     "(unstable pole-zero cancellation, Remark 4.1)"
                 )
             continue

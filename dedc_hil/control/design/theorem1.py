@@ -35,6 +35,7 @@ from dedc_hil.control.design.polynomials import (
     from_roots,
     is_desirable,
     reduce,
+    region_text,
     roots,
     split,
     strip_zeros,
@@ -61,7 +62,7 @@ def theorem1_checks(
     char = loop_polynomial(plant, c_num, c_den)
     q_num, q_den = reduce(np.polymul(c_num, g.den), char)
     s_num, _ = reduce(np.polymul(g.den, c_den), char)
-    region = f"Re s < {-sigma:g}"
+    region = region_text(sigma)
 
     bad_q = [p for p in roots(q_den) if not is_desirable(p, sigma)]
     check_i = Check(
