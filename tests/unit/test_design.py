@@ -36,10 +36,10 @@ def loop_poles(c_num, c_den) -> np.ndarray:
 @pytest.mark.parametrize(
     "wanted", [{"poles": ROUNDED_POLES}, {"char_poly": EXACT_CHAR_POLY}], ids=["poles", "char"]
 )
-def test_eq29_reproduced_to_0p1_percent(wanted):
+def test_eq29_reproduced_to_0p01_percent(wanted):
     design = eq29_from(**wanted)
-    assert design.num == pytest.approx(EQ29_NUM, rel=1e-3)
-    assert design.den == pytest.approx(EQ29_DEN, rel=1e-3, abs=1e-9)
+    assert design.num == pytest.approx(EQ29_NUM, rel=1e-4)
+    assert design.den == pytest.approx(EQ29_DEN, rel=1e-4, abs=1e-9)
     assert EQ29_NUM == pytest.approx([144.0, 306.0, 36.0])
 
 
@@ -185,7 +185,7 @@ def test_eq29_stable_at_1khz_and_unstable_at_10hz():
 def test_zoh_model_has_the_exact_discrete_poles():
     check = de.paper_eq29_design().discrete(1000.0)
     np.testing.assert_allclose(
-        np.sort(np.roots(check.model_den).real), [np.exp(-2.0 * 1e-3), 1.0], rtol=1e-12
+        np.sort(np.roots(check.plant_den).real), [np.exp(-2.0 * 1e-3), 1.0], rtol=1e-12
     )
 
 
@@ -274,8 +274,11 @@ def test_cli_json(capsys):
     )
     assert code == 0
     report = json.loads(out)
-    assert report["c_num"] == pytest.approx([144.0, 306.0, 36.0])
-    assert report["c_den"] == pytest.approx([1.0, 150.0, 0.0])
+    assert report["schema"] == "dedc-hil.design/2"
+    assert report["C"]["num"] == pytest.approx([144.0, 306.0, 36.0])
+    assert report["C"]["den"] == pytest.approx([1.0, 150.0, 0.0])
+    assert report["theorem1"] == {"i": True, "ii": True, "iii": True}
+    assert report["remark41"] is True
     assert report["discrete"]["stable"] is True
     assert 1.0 < report["slowest_stable_rate"]["rate_hz"] < 1000.0
     assert all(check["passed"] for check in report["checks"])
@@ -290,7 +293,7 @@ def test_cli_json(capsys):
         (["--cancel", "-2", "--integrator", "--poles", "-1,-3"], "at least 3"),
         (["--K", "abc", "--poles", "-1,-2,-3"], "--K"),
         (["--J", "-1", "--poles", "-1,-2,-3"], "J must be > 0"),
-        (["--integrator"], "--poles or --char-poly"),
+        (["--integrator"], "--poles or --E"),
         (["--rate", "-5"], "--rate"),
     ],
 )

@@ -235,6 +235,8 @@ def design_de(
     extra = np.array([1.0]) if a_c is None else as_poly(a_c, "A_c")
     a_c_poly = np.polymul(fixed, extra / extra[0])
 
+    if problems:  # the degree count below depends on what is cancelled: report these first
+        raise DesignError(*problems)
     a_s, b_s = from_roots(cancelled_poles), from_roots(cancelled_zeros)
     a_rest = quotient(ap, a_s)
     b_rest = quotient(bp, b_s)
