@@ -53,8 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-from dedc_hil.control.link import link_zoh, zoh_step
-from dedc_hil.plant.physics import G_M_S2
+from dedc_hil.control.link import G_M_S2, link_zoh, zoh_step
 
 SCHEMA = "dedc-hil.identify/1"
 PARAMS = ("K_over_J", "B_over_J", "coulomb_over_J", "gravity_over_J")

@@ -12,6 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, signal
 
+# Standard gravity (m/s^2): the one value the plant's m g l cos q, the design's linearisation
+# and the identification's m g l all use.
+G_M_S2 = 9.80665
+
 
 @dataclass(frozen=True)
 class LinkParams:

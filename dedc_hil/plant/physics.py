@@ -19,9 +19,7 @@ import numpy as np
 from scipy import linalg
 
 from dedc_hil.config import PlantLink
-from dedc_hil.control.link import LinkZoh, link_zoh_bank, zoh_step
-
-G_M_S2 = 9.80665
+from dedc_hil.control.link import G_M_S2, LinkZoh, link_zoh_bank, zoh_step
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,7 @@ from dedc_hil.control.design.polynomials import (
     frozen,
     roots,
 )
-
-# Standard gravity, as the plant physics uses it (sim_device/plant.py).
-G_M_S2 = 9.80665
+from dedc_hil.control.link import G_M_S2
 
 
 @dataclass(frozen=True, eq=False)
