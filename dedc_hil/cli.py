@@ -8,15 +8,13 @@ import sys
 from pathlib import Path
 
 from dedc_hil import __version__
-from dedc_hil.config import ConfigError
-
-EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
+from dedc_hil.config import ConfigError, ExitCode
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2 (argparse's own default is the same code)
         print(f"{self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
+        raise SystemExit(ExitCode.USAGE)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -37,7 +35,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     with McapLog(out, metadata) as log:
         simulate.run(scenario, log, progress=True)
     print(f"simulate: {scenario.name}: {scenario.n_cycles} cycles -> {out}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as exc:
         print(f"dedc-hil {args.command}: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.USAGE
     except KeyboardInterrupt:
         return 130
 

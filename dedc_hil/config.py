@@ -14,6 +14,7 @@ import math
 import types
 import typing
 from dataclasses import dataclass, field
+from enum import IntEnum
 from pathlib import Path
 from typing import Any, Literal
 
@@ -415,3 +416,24 @@ def load_scenario(path: str | Path) -> Scenario:
 def scenario_yaml(path: str | Path) -> str:
     """The file's text, for the log's metadata record (the config the run really used)."""
     return Path(path).read_text()
+
+
+# -- shared by every room (config is the leaf each of them may import) ----------------------
+
+
+def to_plain(obj: Any) -> Any:
+    """``dataclasses.asdict`` output with tuples as lists, so ``yaml.safe_dump`` writes it
+    as plain YAML that ``load`` reads back (a tuple would need a Python tag)."""
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple | list):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+class ExitCode(IntEnum):
+    """Process exit codes of every command (DESIGN.md, command line)."""
+
+    OK = 0  # done
+    FAULT = 1  # runtime fault (drive or bus); for replay: the commands differ
+    USAGE = 2  # bad usage or config: one line naming file, field and problem

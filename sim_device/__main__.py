@@ -19,9 +19,8 @@ import sys
 import threading
 from pathlib import Path
 
-from dedc_hil.config import ConfigError
+from dedc_hil.config import ConfigError, ExitCode, to_plain
 
-EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 DEFAULT_CONFIG = "config/sim.yaml"
 log = logging.getLogger("sim_device")
 
@@ -29,7 +28,7 @@ log = logging.getLogger("sim_device")
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         print(f"{self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
+        raise SystemExit(ExitCode.USAGE)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,7 +89,7 @@ def _truth_sink(cfg, scenario, args):
 
     from dedc_hil import __version__
 
-    config_text = yaml.safe_dump(_plain(dataclasses.asdict(cfg)), sort_keys=False)
+    config_text = yaml.safe_dump(to_plain(dataclasses.asdict(cfg)), sort_keys=False)
     metadata = {
         "version": __version__,
         "config": config_text,
@@ -98,14 +97,6 @@ def _truth_sink(cfg, scenario, args):
         "mode": cfg.mode,
     }
     return McapTruth(cfg.truth.path, metadata)
-
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_plain(v) for v in obj]
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg, scenario = _load(args)
     except ConfigError as exc:
         print(f"dedc-sim: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.USAGE
 
     import can
 
@@ -131,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"dedc-sim: cannot open {cfg.interface} channel {cfg.channel}: {exc}", file=sys.stderr
         )
-        return EXIT_FAULT
+        return ExitCode.FAULT
     try:
         emu = Emulator(cfg, scenario, bus, truth=_truth_sink(cfg, scenario, args))
         on_usr1 = cfg.faults.on_sigusr1
@@ -158,16 +149,16 @@ def main(argv: list[str] | None = None) -> int:
             timer.cancel()
     except ConfigError as exc:
         print(f"dedc-sim: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return ExitCode.USAGE
     except OSError as exc:
         print(f"dedc-sim: {exc}", file=sys.stderr)
-        return EXIT_FAULT
+        return ExitCode.FAULT
     finally:
         bus.shutdown()
     if emu.state == EmulatorState.FAILED:
         print(f"dedc-sim: runtime fault: {emu.failure}", file=sys.stderr)
-        return EXIT_FAULT
-    return EXIT_OK
+        return ExitCode.FAULT
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

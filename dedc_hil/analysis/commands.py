@@ -15,9 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dedc_hil.config import ConfigError
-
-EXIT_OK, EXIT_DIFFERENT = 0, 1
+from dedc_hil.config import ConfigError, ExitCode
 
 
 def register(subparsers: Any) -> None:
@@ -143,7 +141,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     paths = _resolve(args.log)
     report = _guarded(inspect_log, args.log, paths, after_s=args.after, workers=args.jobs)
     _emit(json.dumps(report, indent=2) if args.json else format_table(report))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -165,7 +163,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         truth = f", {log.n_truth} truth samples" if log.n_truth else ""
         print(f"plot: {spec}: {log.n_cycles} cycles{truth}" + (f"; {note}" if note else ""))
     print(f"plot: -> {out}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -178,7 +176,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         replay_log, args.log, paths, scenario=scenario, config_source=args.config or None
     )
     _emit(json.dumps(result.as_dict(), indent=2) if args.json else format_result(result))
-    return EXIT_OK if result.matched else EXIT_DIFFERENT
+    return ExitCode.OK if result.matched else ExitCode.FAULT
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -206,4 +204,4 @@ def cmd_export(args: argparse.Namespace) -> int:
     note = _recovered_note(result.files)
     if note:
         print(f"export: {note}")
-    return EXIT_OK
+    return ExitCode.OK

@@ -14,11 +14,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from dedc_hil.config import ExitCode
 from dedc_hil.control import design as de
 
 PROG = "dedc-hil design"
-EXIT_OK = 0
-EXIT_USAGE = 2
 DEFAULT_RATE_HZ = 1000.0
 DEFAULT_MIN_RATE_HZ = 1.0
 
@@ -99,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(_as_json(request, design, discrete, slowest), indent=2))
     else:
         print(_as_text(request, design, discrete, slowest))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 # ---------------------------------------------------------------------------------------------
@@ -174,7 +173,7 @@ def _argparse_error(message: str):
 
 def _fail(problem: str) -> int:
     print(f"{PROG}: {problem}", file=sys.stderr)
-    return EXIT_USAGE
+    return ExitCode.USAGE
 
 
 # ---------------------------------------------------------------------------------------------

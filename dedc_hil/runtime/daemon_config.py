@@ -16,7 +16,7 @@ from typing import Literal
 
 import yaml
 
-from dedc_hil.config import ConfigError, Scenario, from_mapping, load, rule
+from dedc_hil.config import ConfigError, Scenario, from_mapping, load, rule, to_plain
 
 Mode = Literal["lockstep", "realtime"]
 Reaction = Literal["quick_stop", "disable", "ramp"]
@@ -183,15 +183,7 @@ def with_overrides(cfg: DaemonConfig, **changes) -> DaemonConfig:
 def as_yaml(cfg: DaemonConfig) -> str:
     """The effective config, for the log's metadata record."""
     data = dataclasses.asdict(cfg)
-    return yaml.safe_dump(_plain(data), sort_keys=False)
-
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple | list):
-        return [_plain(v) for v in obj]
-    return obj
+    return yaml.safe_dump(to_plain(data), sort_keys=False)
 
 
 def check_against_scenario(cfg: DaemonConfig, scenario: Scenario, where: str) -> None:
