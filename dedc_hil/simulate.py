@@ -2,9 +2,10 @@
 
 Cycle k: the link bank samples at t_k; the measurement goes through the same unit path a
 drive's TPDO would (encoder counts, unwrapping, and velocity by difference when the scenario
-models the drive); the controller computes the command; the command goes through the same
-per-mille path an RPDO would and is held over [t_k, t_k+1). The daemon against the emulator
-therefore computes bit-identical commands, which the vcan tests check.
+models the drive: `control.stepper`, as the daemon and replay step the core); the controller
+computes the command; the command goes through the same per-mille path an RPDO would and is
+held over [t_k, t_k+1). The daemon against the emulator therefore computes bit-identical
+commands, which the vcan tests check.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from dedc_hil.compose import controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import units
+from dedc_hil.control import stepper, units
 from dedc_hil.recorder import schemas
 from sim_device.links import LinkBank
 
@@ -44,20 +45,6 @@ class Trace:
     truth: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-class Measurer:
-    """The daemon's view of a sample: what a TPDO carries, decoded to SI."""
-
-    def __init__(self, scenario: Scenario):
-        self.drive = scenario.drive
-        self._unwrap = units.PositionUnwrapper(scenario.n_links)
-
-    def __call__(self, m) -> tuple[np.ndarray, np.ndarray | None]:
-        if self.drive is None:
-            return m.y_rad, m.dq_rad_s
-        counts = self._unwrap.update(m.counts)
-        return units.counts_to_rad(counts, self.drive.encoder_counts_per_rev), None
-
-
 def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
     """The current a drive applies for this command (per-mille path when modelled)."""
     if scenario.drive is None:
@@ -74,21 +61,23 @@ def run(
 ) -> Trace | None:
     params = controller_params(scenario)
     bank = LinkBank(scenario)
-    measure = Measurer(scenario)
+    # The measurement a drive's TPDO1 carries (counts) when the scenario models the drive.
+    cpr = None if scenario.drive is None else scenario.drive.encoder_counts_per_rev
     period_ns = round(scenario.period_s * 1e9)
     n_cycles = scenario.n_cycles
     trace_rows: list[ctl.CycleOutput] = []
     truth_rows = []
-    state = None
+    along = stepper.Along()
     started = time.monotonic()
     last_report = started
     if sink is not None:
         sink.write_event(2, f"simulate {scenario.name}: {n_cycles} cycles", 0)
     for k in range(n_cycles):
-        y, dq = measure(bank.measure())
-        if state is None:
-            state = ctl.initial_state(params, y)
-        state, out = ctl.step(params, state, y, dq)
+        m = bank.measure()
+        if cpr is None:
+            along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
+        else:
+            along, out = stepper.step_counts(params, along, k, m.counts, cpr)
         truth = bank.apply(applied_current(scenario, out))
         if sink is not None:
             sink.write_cycle(out.as_record(k, scenario.period_s), k * period_ns)

@@ -23,6 +23,7 @@ from dedc_hil.analysis.inspect import logged_scenario
 from dedc_hil.compose import controller_params
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
+from dedc_hil.control import stepper
 from dedc_hil.recorder.reader import Cycles, FileStatus, LogScan, PathSpec
 from dedc_hil.recorder.schemas import CYCLE, EVENTS
 
@@ -118,9 +119,7 @@ class Replayer:
                 f"scenario {scenario.name!r} has {scenario.n_links} links, the log {n_links_logged}"
             )
         self.params = controller_params(scenario)
-        self.state: ctl.ControllerState | None = None
-        self.y_last: np.ndarray | None = None  # the measurement of the last logged cycle
-        self.dq_last: np.ndarray | None = None  # ... and its velocity, where measured
+        self.along = stepper.Along()
         self.compared = (
             (COMMAND, *OTHER_OUTPUTS, "dq")
             if self.params.velocity_from_position
@@ -141,15 +140,14 @@ class Replayer:
                 column[k] = getattr(o, name)
         return out
 
+    @property
+    def state(self) -> ctl.ControllerState | None:
+        """The core's state after the last step."""
+        return self.along.core
+
     def step(self, seq: int, y: np.ndarray, dq: np.ndarray | None = None) -> ctl.CycleOutput:
-        """The outputs of logged cycle ``seq`` from its measurement; ``self.state`` after it."""
-        p = self.params
-        if self.state is None:
-            self.state = ctl.initial_state(p, y)
-        if self.state.k != seq:
-            self.state = ctl.catch_up(p, self.state, seq, self.y_last, self.dq_last)
-        self.state, out = ctl.step(p, self.state, y, dq)
-        self.y_last, self.dq_last = y, dq
+        """The outputs of logged cycle ``seq`` from its measurement; ``self.along`` after it."""
+        self.along, out = stepper.step(self.params, self.along, seq, y, dq)
         return out
 
 

@@ -143,14 +143,7 @@ def step(
         d_hat = np.zeros(n)
         u_cmd = u_outer
 
-    saturated = np.abs(u_cmd) > p.current_limit_A
-    u = np.minimum(np.maximum(u_cmd, -p.current_limit_A), p.current_limit_A)
-    target_torque = None
-    if p.rated_current_A is not None:
-        n_max = p.per_mille_max
-        target_torque = np.clip(units.current_to_per_mille(u, p.rated_current_A), -n_max, n_max)
-        u = units.per_mille_to_current(target_torque, p.rated_current_A)
-
+    u, saturated, target_torque = limit_command(p, u_cmd)
     de_state = None if p.de is None else de_mod.advance(p.de, s.de, err, u - d_hat)
     out = CycleOutput(
         q=y,
@@ -166,6 +159,22 @@ def step(
         target_torque=target_torque,
     )
     return ControllerState(k=s.k + 1, prev_y_rad=y, de=de_state), out
+
+
+def limit_command(
+    p: ControllerParams, u_cmd_A: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A commanded current through the limit and, when the drive is modelled, the per-mille
+    path: (the current the drive applies, which links were clipped, the target torques).
+    `step` and the daemon's stop ramp both command through here."""
+    saturated = np.abs(u_cmd_A) > p.current_limit_A
+    u = np.minimum(np.maximum(u_cmd_A, -p.current_limit_A), p.current_limit_A)
+    target_torque = None
+    if p.rated_current_A is not None:
+        n_max = p.per_mille_max
+        target_torque = np.clip(units.current_to_per_mille(u, p.rated_current_A), -n_max, n_max)
+        u = units.per_mille_to_current(target_torque, p.rated_current_A)
+    return u, saturated, target_torque
 
 
 CATCH_UP_MAX_CYCLES = 50  # skipped cycles the core is stepped through (see catch_up)

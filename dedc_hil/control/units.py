@@ -7,6 +7,8 @@ the sub-model of the DE has to see that same float, bit for bit.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
@@ -40,18 +42,28 @@ def per_mille_to_current(n: np.ndarray, rated_current_A: np.ndarray) -> np.ndarr
     return np.asarray(n, dtype=np.float64) * np.asarray(rated_current_A) / 1000.0
 
 
+class Unwrapped(NamedTuple):
+    """Multi-turn position from 32-bit wrapping counts, as a value: the last raw reading and
+    the total since the first one."""
+
+    raw: np.ndarray
+    total: np.ndarray
+
+
+def unwrap(prev: Unwrapped | None, raw_counts: np.ndarray) -> Unwrapped:
+    """The position after reading ``raw_counts``; it starts at the first reading."""
+    raw = np.asarray(raw_counts, dtype=np.int64)
+    if prev is None:
+        return Unwrapped(raw, raw.copy())
+    return Unwrapped(raw, prev.total + wrap_i32(raw - prev.raw))
+
+
 class PositionUnwrapper:
-    """Multi-turn position from 32-bit wrapping counts; starts at the first reading."""
+    """`unwrap` with its state kept (for the tools and tests that read counts one by one)."""
 
     def __init__(self, n_links: int):
-        self._last_raw: np.ndarray | None = None
-        self._total = np.zeros(n_links, dtype=np.int64)
+        self._state: Unwrapped | None = None
 
     def update(self, raw_counts: np.ndarray) -> np.ndarray:
-        raw = np.asarray(raw_counts, dtype=np.int64)
-        if self._last_raw is None:
-            self._total = raw.copy()
-        else:
-            self._total = self._total + wrap_i32(raw - self._last_raw)
-        self._last_raw = raw
-        return self._total.copy()
+        self._state = unwrap(self._state, raw_counts)
+        return self._state.total.copy()

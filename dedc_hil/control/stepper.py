@@ -1,0 +1,54 @@
+"""Stepping the core along measurements: the one way the daemon, `simulate` and `replay` do it.
+
+A measurement is link radians (and a velocity, where one is measured), or the drive's raw
+position counts, unwrapped and turned into radians as a TPDO1 carries them. When the cycle
+number jumps (a realtime overrun, or cycles without a measurement) the core is first caught up
+with the last measurement held (`controller.catch_up`); then one `controller.step`. State in,
+state and output out: all three callers give the same bits for the same measurements.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from dedc_hil.control import controller as ctl
+from dedc_hil.control import units
+
+
+class Along(NamedTuple):
+    """The stepper's state: the core's, and what it holds through a catch-up."""
+
+    core: ctl.ControllerState | None = None  # None until the first measurement
+    y_rad: np.ndarray | None = None  # the last measurement
+    dq_rad_s: np.ndarray | None = None  # ... and its velocity, where measured
+    counts: units.Unwrapped | None = None  # the position counts, when given as counts
+
+
+def step(
+    p: ctl.ControllerParams,
+    s: Along,
+    seq: int,
+    y_rad: np.ndarray,
+    dq_rad_s: np.ndarray | None = None,
+) -> tuple[Along, ctl.CycleOutput]:
+    """The output of cycle ``seq`` from its measurement, and the state after it."""
+    core = ctl.initial_state(p, y_rad) if s.core is None else s.core
+    if core.k != seq:
+        core = ctl.catch_up(p, core, seq, s.y_rad, s.dq_rad_s)
+    core, out = ctl.step(p, core, y_rad, dq_rad_s)
+    return s._replace(core=core, y_rad=y_rad, dq_rad_s=dq_rad_s), out
+
+
+def step_counts(
+    p: ctl.ControllerParams,
+    s: Along,
+    seq: int,
+    raw_counts: np.ndarray,
+    counts_per_rev: np.ndarray,
+) -> tuple[Along, ctl.CycleOutput]:
+    """`step` from the drives' raw (int32, wrapping) position counts; velocity by difference."""
+    counts = units.unwrap(s.counts, raw_counts)
+    y_rad = units.counts_to_rad(counts.total, counts_per_rev)
+    return step(p, s._replace(counts=counts), seq, y_rad)
