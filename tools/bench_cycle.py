@@ -7,7 +7,7 @@ same calls it makes in the same order, on a real `Daemon` (real `FieldBus`, `Cyc
 `ThreadedRecorder` writing an MCAP file in /tmp):
 
     read     io.drain(); io.sync(); io.collect()   (SYNC out, 3 TPDO1 in and decoded)
-    checks   daemon._check_drives(); petter.cycle_ok(); petter.poll()
+    checks   daemon.watch.check(); petter.cycle_ok(); petter.poll()
     convert  unwrap.update(); units.counts_to_rad()
     step     controller.step()                       (the pure core)
     write    io.command()                            (3 RPDO1 encoded and sent)
@@ -49,10 +49,12 @@ from dedc_hil.control import units
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.cia402 import Controlword
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
-from dedc_hil.runtime import daemon as dm
 from dedc_hil.runtime import rt
+from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.demo import demo_config
+from dedc_hil.runtime.runplan import prepare
 from dedc_hil.runtime.sdnotify import Notifier
+from dedc_hil.runtime.watch import Fault
 
 ROOT = Path(__file__).resolve().parents[1]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
@@ -145,8 +147,8 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
     cfg = demo_config("lockstep", "virtual", "bench")
     cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, node_ids=node_ids))
     with tempfile.TemporaryDirectory(prefix="dedc-bench-") as tmp:
-        plan = dm.prepare(cfg, scenario=scenario, out=Path(tmp) / "cycle.mcap")
-        daemon = dm.Daemon(
+        plan = prepare(cfg, scenario=scenario, out=Path(tmp) / "cycle.mcap")
+        daemon = Daemon(
             plan, notifier=Notifier(None), bus_opener=lambda **_: drives, install_signals=False
         )
         daemon.bus.open()
@@ -156,7 +158,6 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
         io, recorder, petter = daemon.io, daemon.recorder, daemon.petter
         cpr = scenario.drive.encoder_counts_per_rev
         unwrap = units.PositionUnwrapper(n)
-        max_missed = cfg.cycle.max_missed_tpdo
         enable_words = [int(Controlword.ENABLE_OPERATION)] * n
         period_ns = round(scenario.period_s * 1e9)
         clock = rt.CycleClock(period_ns) if paced else None
@@ -173,7 +174,7 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
                 io.sync()
                 sample = io.collect(time.monotonic() + cfg.cycle.lockstep_timeout_s)
                 t1 = now()
-                daemon._check_drives(sample, max_missed, seq)
+                daemon.watch.check(seq)
                 petter.cycle_ok()
                 petter.poll()
                 t2 = now()
@@ -189,7 +190,7 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
                 recorder.put_cycle(record, seq * period_ns)
                 t6 = now()
                 marks[seq] = (t0, t1, t2, t3, t4, t5, t6)
-        except dm._Fault as exc:  # a broken stub would fault the drives: say so, keep figures
+        except Fault as exc:  # a broken stub would fault the drives: say so, keep figures
             faulted = exc.reason
             marks = marks[: max(1, seq)]
         finally:

@@ -114,18 +114,19 @@ class SimProcess:
 
 
 def run_daemon(channel: str, seconds: float, tmp: Path) -> dict:
-    from dedc_hil.runtime import daemon as dm
+    from dedc_hil.runtime.daemon import Daemon
     from dedc_hil.runtime.daemon_config import load_config, with_overrides
+    from dedc_hil.runtime.runplan import prepare
     from dedc_hil.runtime.sdnotify import Notifier
 
     cfg = with_overrides(
         load_config(None),
         **{"bus.interface": "socketcan", "bus.channel": channel, "cycle.mode": "lockstep"},
     )
-    plan = dm.prepare(cfg, scenario_path=HIL_FIG9C, out=tmp / "daemon.mcap", duration_s=seconds)
+    plan = prepare(cfg, scenario_path=HIL_FIG9C, out=tmp / "daemon.mcap", duration_s=seconds)
     sim = SimProcess(channel, tmp / "sim_daemon.log")
     try:
-        report = dm.Daemon(plan, notifier=Notifier(None), install_signals=False).run()
+        report = Daemon(plan, notifier=Notifier(None), install_signals=False).run()
     finally:
         sim.stop()
     if report.exit_code != 0:

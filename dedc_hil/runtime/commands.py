@@ -74,9 +74,10 @@ def register(subparsers) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from dedc_hil.runtime import daemon as dm
+    from dedc_hil.runtime.daemon import Daemon
     from dedc_hil.runtime.daemon_config import load_config
     from dedc_hil.runtime.logsetup import setup_logging
+    from dedc_hil.runtime.runplan import prepare
 
     config_path = args.config
     if config_path is None and Path(DEFAULT_CONFIG).is_file():
@@ -85,7 +86,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     setup_logging((args.log_level or cfg.log_level).upper(), stream=sys.stderr)
     if args.duration is not None and args.duration < 0:
         raise ConfigError(f"--duration: must be >= 0 (0 = until SIGTERM), got {args.duration}")
-    plan = dm.prepare(
+    plan = prepare(
         cfg,
         scenario_path=args.scenario,
         out=args.out,
@@ -96,7 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config_where=config_path or "built-in config",
     )
     with _live_view(args.live) as live:
-        report = dm.Daemon(plan, live=live).run()
+        report = Daemon(plan, live=live).run()
     print(_run_summary(report, plan), file=sys.stderr)
     return int(report.exit_code)
 

@@ -24,8 +24,10 @@ import yaml
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.recorder.reader import read_log
-from dedc_hil.runtime import daemon as dm
+from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import DaemonConfig, load_config, with_overrides
+from dedc_hil.runtime.report import Report
+from dedc_hil.runtime.runplan import prepare
 
 log = logging.getLogger("dedc_hil.demo")
 
@@ -111,7 +113,7 @@ def run_demo(
     duration_s: float | None = None,
     live=None,  # a started analysis.live.LiveView, or None
     base_config: DaemonConfig | None = None,  # daemon settings instead of the schema's defaults
-) -> tuple[dm.Report, str]:
+) -> tuple[Report, str]:
     """Run the demo; returns the daemon's report and the printed summary."""
     import can
 
@@ -123,7 +125,7 @@ def run_demo(
     if mode == "realtime":
         max_missed = max(3, int(round(0.25 / scenario.period_s)))
         cfg = with_overrides(cfg, **{"cycle.max_missed_tpdo": max_missed})
-    plan = dm.prepare(cfg, scenario=scenario, out=out, duration_s=duration_s)
+    plan = prepare(cfg, scenario=scenario, out=out, duration_s=duration_s)
     plan = dataclasses.replace(plan, scenario_where=where)
     sim_cfg = dataclasses.replace(
         default_config(),
@@ -140,7 +142,7 @@ def run_demo(
         raise BusOpenError(why) from None
     try:
         with Emulator(sim_cfg, scenario, emulator_bus, mode=mode):
-            report = dm.Daemon(
+            report = Daemon(
                 plan,
                 install_signals=True,
                 metadata_extra={"demo": "emulator in process"},
@@ -151,7 +153,7 @@ def run_demo(
     return report, summary(report, scenario, mode, interface, channel)
 
 
-def summary(report: dm.Report, scenario: Scenario, mode: str, interface: str, channel: str) -> str:
+def summary(report: Report, scenario: Scenario, mode: str, interface: str, channel: str) -> str:
     """What the demo did, from its log: tracking, agreement, estimates, timing."""
     lines = [
         f"demo: {scenario.name} on {interface} {channel}, {mode}, "

@@ -11,10 +11,10 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
+from dedc_hil.config import ExitCode
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL
 from dedc_hil.fieldbus.cia402 import State402
-from dedc_hil.runtime.daemon import ExitCode
 from sim_device.config import FaultSpec
 from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
 

@@ -10,11 +10,11 @@ import pytest
 import yaml
 
 from dedc_hil import simulate
-from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
+from dedc_hil.config import DriveUnits, ExitCode, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bringup import DriveMismatch
 from dedc_hil.fieldbus.cia402 import State402
-from dedc_hil.runtime.daemon import ExitCode, scenario_yaml
+from dedc_hil.runtime.runplan import scenario_yaml
 from tests.integration.test_daemon_support import REPO, event_texts, hil_scenario, run_hil
 
 

@@ -14,8 +14,10 @@ import can
 
 from dedc_hil.config import Scenario, load_scenario
 from dedc_hil.recorder.reader import LogData, read_log
-from dedc_hil.runtime import daemon as dm
+from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
+from dedc_hil.runtime.report import Report
+from dedc_hil.runtime.runplan import prepare
 from dedc_hil.runtime.sdnotify import Notifier
 from sim_device.config import FaultSpec, default_config
 from sim_device.emulator import Emulator
@@ -38,10 +40,10 @@ def fresh_channel() -> str:
 
 @dataclass
 class HilRun:
-    report: dm.Report
+    report: Report
     emulator: dict  # Emulator.status() after the run
     log: LogData | None
-    daemon: dm.Daemon
+    daemon: Daemon
 
 
 def run_hil(
@@ -55,7 +57,7 @@ def run_hil(
     duration_s: float | None = None,
     notifier: Notifier | None = None,
     install_signals: bool = False,
-    during: Callable[[dm.Daemon, Emulator], None] | None = None,
+    during: Callable[[Daemon, Emulator], None] | None = None,
     bus_opener: Callable[..., can.BusABC] = can.Bus,
     scenario_for_emulator: Scenario | None = None,
     scenario_file: Path | None = None,  # run from this file (reloadable on SIGHUP)
@@ -69,11 +71,11 @@ def run_hil(
         **(daemon or {}),
     )
     if scenario_file is not None:
-        plan = dm.prepare(
+        plan = prepare(
             cfg, scenario_path=scenario_file, out=tmp_path / out_name, duration_s=duration_s
         )
     else:
-        plan = dm.prepare(cfg, scenario=scenario, out=tmp_path / out_name, duration_s=duration_s)
+        plan = prepare(cfg, scenario=scenario, out=tmp_path / out_name, duration_s=duration_s)
     base = default_config()
     sim_cfg = dataclasses.replace(
         base,
@@ -86,7 +88,7 @@ def run_hil(
     emulator_bus = can.Bus(interface="virtual", channel=channel)
     try:
         with Emulator(sim_cfg, scenario_for_emulator or scenario, emulator_bus, mode=mode) as emu:
-            d = dm.Daemon(
+            d = Daemon(
                 plan,
                 notifier=notifier if notifier is not None else Notifier(None),
                 install_signals=install_signals,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dedc_hil.runtime.daemon import ExitCode
+from dedc_hil.config import ExitCode
 from dedc_hil.runtime.sdnotify import Notifier
 from sim_device.config import FaultSpec
 from tests.integration.test_daemon_support import HIL_FIG9C, hil_scenario, run_hil, wait_for

@@ -10,7 +10,7 @@ import threading
 import can
 from can.interfaces.virtual import VirtualBus
 
-from dedc_hil.runtime.daemon import ExitCode
+from dedc_hil.config import ExitCode
 from sim_device.config import Watchdog
 from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
 

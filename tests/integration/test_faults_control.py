@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from dedc_hil.runtime.daemon import ExitCode
+from dedc_hil.config import ExitCode
 from sim_device.config import FaultSpec
 from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil
 

@@ -18,8 +18,8 @@ import pytest
 
 from dedc_hil.analysis.live import parse_address
 from dedc_hil.config import ConfigError
-from dedc_hil.runtime import daemon as dm
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
+from dedc_hil.runtime.runplan import prepare
 from sim_device.control import ControlServer, request
 from tests.integration.test_daemon_support import hil_scenario
 from tests.unit.test_service_unit import UNIT_PATH, parse_unit
@@ -102,7 +102,7 @@ def test_a_scenario_name_cannot_put_the_log_outside_record_folder(tmp_path, name
     folder = tmp_path / "logs"
     folder.mkdir()
     scenario = dataclasses.replace(hil_scenario(), name=name)
-    plan = dm.prepare(_cfg(folder), scenario=scenario)
+    plan = prepare(_cfg(folder), scenario=scenario)
     assert plan.out_path.parent == folder
     assert plan.out_path.resolve().parent == folder.resolve()
     assert not plan.out_path.name.startswith(".")
@@ -110,11 +110,11 @@ def test_a_scenario_name_cannot_put_the_log_outside_record_folder(tmp_path, name
 
 def test_log_and_config_paths_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ConfigError, match="--out: folder .* does not exist"):
-        dm.prepare(_cfg(tmp_path), scenario=hil_scenario(), out=tmp_path / "no" / "x.mcap")
+        prepare(_cfg(tmp_path), scenario=hil_scenario(), out=tmp_path / "no" / "x.mcap")
     cfg = _cfg(tmp_path)
     cfg = dataclasses.replace(cfg, record=dataclasses.replace(cfg.record, folder="/nonexistent"))
     with pytest.raises(ConfigError, match="record.folder: /nonexistent does not exist"):
-        dm.prepare(cfg, scenario=hil_scenario())
+        prepare(cfg, scenario=hil_scenario())
     with pytest.raises(ConfigError, match="cannot read"):
         load_config(tmp_path / "missing.yaml")
     started = time.monotonic()

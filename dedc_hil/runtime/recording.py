@@ -1,0 +1,102 @@
+"""The run's recording: the MCAP log (records go on the recorder's bounded queue, so the control
+thread never touches the disk), raw frames on /can, and events on /events.
+
+The log opens only once the drives are configured (its metadata holds what they reported), but
+bring-up already has things to say: events before the log are kept, up to a bound, and written
+first. Every record carries the log time of the cycle it belongs to (`log_time_ns`, kept here
+and moved by the loop and the safe stop).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
+from dedc_hil.runtime.daemon_config import RecordCfg
+from dedc_hil.runtime.report import Report
+
+log = logging.getLogger("dedc_hil.daemon")
+
+MAX_EARLY_EVENTS = 256  # bring-up events kept until the log opens
+
+
+class Recording:
+    def __init__(self, cfg: RecordCfg, out_path: Path, live: Any = None) -> None:
+        self.cfg = cfg
+        self.out_path = out_path
+        self._live = live  # an analysis.live.LiveView (started), fed from the recorder's puts
+        self.recorder: ThreadedRecorder | None = None
+        self.log_time_ns = 0  # the time stamp of what is recorded now
+        self._early_events: list[tuple[int, str]] = []
+
+    def start(self, metadata: dict[str, str]) -> None:
+        if self.recorder is not None:
+            return
+        r = self.cfg
+        mcap_log = McapLog(
+            self.out_path,
+            metadata,
+            chunk_size=r.chunk_kib * 1024,
+            chunk_span_s=r.chunk_span_s,
+            rotate_bytes=None if r.rotate_mib is None else int(r.rotate_mib * 1024 * 1024),
+            rotate_s=r.rotate_s,
+        )
+        self.recorder = ThreadedRecorder(mcap_log, r.queue_size, on_failure=_log_failed)
+        self.recorder.start()
+        if self._live is not None:
+            self.recorder = self._live.tee(self.recorder)  # same records, also to Foxglove
+        for level, text in self._early_events:
+            self.recorder.put_event(level, text, 0)
+        self._early_events.clear()
+
+    def close(self, report: Report) -> None:
+        if self.recorder is None:
+            return
+        rec = self.recorder
+        if rec.dropped:
+            msg = f"recorder dropped {rec.dropped} records (queue high water {rec.high_water})"
+            log.warning("%s", msg)
+        ok = rec.finish(timeout_s=10.0)
+        if not ok:
+            log.error("recorder did not finish within 10 s; the log may lack its summary")
+        report.recorder_dropped = rec.dropped
+        report.recorder_high_water = rec.high_water
+        report.log_paths = [str(p) for p in rec.log.paths]
+
+    def cycle(self, record: dict) -> None:
+        self.recorder.put_cycle(record, self.log_time_ns)
+
+    def early(self, level: int, text: str) -> None:
+        """An event that may come before the log opens (kept until it does)."""
+        if self.recorder is not None:
+            self.event(level, text)
+        elif len(self._early_events) < MAX_EARLY_EVENTS:
+            self._early_events.append((int(level), text))
+
+    def event(self, level: int, text: str) -> None:
+        if self.recorder is None:
+            self.early(level, text)
+            return
+        self.recorder.put_event(int(level), text, self.log_time_ns)
+
+    def on_frame(self, msg: can.Message, direction: str) -> None:
+        if self.recorder is None:
+            return
+        ext = bool(msg.is_extended_id) or msg.arbitration_id > 0x7FF
+        self.recorder.put_can(
+            float(msg.timestamp or 0.0),
+            int(msg.arbitration_id) & 0x1FFFFFFF,
+            bytes(msg.data),
+            self.log_time_ns,
+            ext=ext,
+            direction=direction,
+            error=bool(msg.is_error_frame),
+        )
+
+
+def _log_failed(exc: BaseException) -> None:
+    log.error("MCAP log failed (%s); control goes on, records are dropped", exc)

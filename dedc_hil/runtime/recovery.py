@@ -1,0 +1,76 @@
+"""Bus-off recovery: the bus is gone, so no SYNC goes out and the drives' watchdogs cut their
+currents. Reopen with backoff, re-enable the drives, go on; give up (a Fault) after
+bus.recover_timeout_s, or at once when that is 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from dedc_hil.fieldbus.bringup import Bringup, BringupError
+from dedc_hil.fieldbus.bus import FieldBus
+from dedc_hil.recorder.schemas import LogLevel
+from dedc_hil.runtime import rt
+from dedc_hil.runtime.cycle import CyclicIO
+from dedc_hil.runtime.daemon_config import BusCfg
+from dedc_hil.runtime.recording import Recording
+from dedc_hil.runtime.report import Report
+from dedc_hil.runtime.watch import Fault
+
+log = logging.getLogger("dedc_hil.daemon")
+
+
+def recover_bus(
+    b: BusCfg,
+    bus: FieldBus,
+    bringup: Bringup,
+    io: CyclicIO,
+    node_ids: tuple[int, ...],
+    recording: Recording,
+    report: Report,
+    stop_requested: threading.Event,
+    clock: rt.CycleClock | None,
+) -> None:
+    reason = bus.bus_off_reason
+    msg = f"CAN bus off ({reason}): drives are without commands; reopening with backoff"
+    log.error("%s", msg)
+    recording.event(LogLevel.ERROR, msg)
+    if b.recover_timeout_s == 0:
+        raise Fault(f"CAN bus off ({reason})", "disable", frozenset(node_ids))
+    give_up = time.monotonic() + b.recover_timeout_s
+    last = ""
+    while True:
+        while not bus.try_reopen():
+            if time.monotonic() > give_up or stop_requested.is_set():
+                raise Fault(
+                    f"CAN bus off ({reason}): not recovered within {b.recover_timeout_s} s"
+                    + (f" (last attempt: {last})" if last else ""),
+                    "disable",
+                    frozenset(node_ids),
+                )
+            time.sleep(min(0.05, max(0.001, bus.next_reopen_in_s)))
+        # A socket opens on an interface that is down (`ip link set can0 down`); only a
+        # send tells, so re-enabling is part of the recovery and is retried with it.
+        try:
+            with bringup.pump():
+                words = bringup.enable()
+            break
+        except BringupError as exc:
+            last = str(exc)
+            if bus.active:
+                if time.monotonic() > give_up:
+                    raise Fault(f"after bus-off: {exc}", "disable") from None
+                log.warning("after bus-off: %s; retrying", exc)
+                time.sleep(min(0.1, b.reopen_initial_s))
+    io.reset_after_reopen()
+    report.bus_recoveries += 1
+    msg = "CAN bus reopened, drives re-enabled: " + ", ".join(
+        f"node {n} sw {w:#06x}" for n, w in words.items()
+    )
+    log.warning("%s", msg)
+    recording.event(LogLevel.WARNING, msg)
+    if clock is not None:
+        # The cycles spent recovering are overruns of the grid, counted as such.
+        clock.wait_next()

@@ -1,0 +1,153 @@
+"""The run plan: everything about a run that can be checked before the bus is opened.
+
+`prepare` validates the config, the scenario, the EDS and the output, so a bad config (exit 2)
+sends nothing; `effective_scenario` then takes the drives' own units once they are configured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import yaml
+
+from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_scenario, to_plain
+from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch, check_eds
+from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    cfg: DaemonConfig
+    scenario: Scenario  # as loaded; drive units may still come from the drives
+    scenario_where: str  # file name (or "embedded ...") for error messages
+    out_path: Path
+    n_cycles: int | None  # None: until SIGTERM
+    config_where: str = "config"
+
+
+def prepare(
+    cfg: DaemonConfig,
+    *,
+    scenario: Scenario | None = None,
+    scenario_path: str | Path | None = None,
+    out: str | Path | None = None,
+    mode: str | None = None,
+    interface: str | None = None,
+    channel: str | None = None,
+    duration_s: float | None = None,
+    config_where: str = "config",
+) -> RunPlan:
+    """Validate the config, the scenario, the EDS and the output before anything else."""
+    cfg = with_overrides(
+        cfg,
+        **{
+            "cycle.mode": mode,
+            "bus.interface": interface,
+            "bus.channel": channel,
+            "cycle.duration_s": duration_s,
+        },
+    )
+    if cfg.cycle.duration_s is not None and cfg.cycle.duration_s < 0:
+        raise ConfigError("--duration: must be >= 0 (0 = until SIGTERM)")
+    if cfg.bus.interface not in can.interfaces.VALID_INTERFACES:
+        raise ConfigError(
+            f"{config_where}: bus.interface: unknown python-can interface {cfg.bus.interface!r}"
+        )
+    if scenario is None:
+        path = Path(scenario_path) if scenario_path is not None else Path(cfg.scenario)
+        scenario = load_scenario(path)
+        where = str(path)
+    else:
+        where = f"embedded scenario {scenario.name}"
+    check_against_scenario(cfg, scenario, config_where)
+    check_eds(cfg.drives.eds, cfg.drives.device_type)
+    if out is not None:
+        out_path = Path(out)
+        if not out_path.parent.is_dir():
+            raise ConfigError(f"--out: folder {out_path.parent} does not exist")
+    else:
+        folder = Path(cfg.record.folder)
+        if not folder.is_dir():
+            raise ConfigError(f"{config_where}: record.folder: {folder} does not exist")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        # The name comes from the scenario file: "../x" or "/etc/x" must not steer the log
+        # out of record.folder, so only a safe file name is made of it.
+        safe = re.sub(r"[^A-Za-z0-9._-]", "_", scenario.name).lstrip(".") or "run"
+        out_path = folder / f"{safe}_{stamp}.mcap"
+    d = cfg.cycle.duration_s
+    if d is None:
+        n_cycles = scenario.n_cycles
+    elif d == 0:
+        n_cycles = None
+    else:
+        n_cycles = max(1, int(round(d / scenario.period_s)))
+    return RunPlan(cfg, scenario, where, out_path, n_cycles, config_where)
+
+
+def effective_scenario(plan: RunPlan, info: dict[int, DriveInfo]) -> Scenario:
+    """The scenario with the drives' own units; a `drive` section that disagrees is refused.
+
+    The drives are the authority on what their numbers mean: a lab's real drives must not be
+    run with another drive's scaling, so every disagreement is a DriveMismatch (exit 2).
+    """
+    where = plan.scenario_where
+    drives = [info[n] for n in plan.cfg.drives.node_ids]
+    first = drives[0]
+    for d in drives:
+        if d.encoder_increments % d.motor_revolutions:
+            raise DriveMismatch(
+                f"{where}: drive: drive node {d.node_id} reports 0x608F = "
+                f"{d.encoder_increments}/{d.motor_revolutions}: not a whole number of "
+                "increments per revolution"
+            )
+    sd = plan.scenario.drive
+    if sd is None:
+        # One DriveUnits serves every link, so the drives must agree with each other.
+        for d in drives[1:]:
+            if d.counts_per_rev != first.counts_per_rev:
+                raise DriveMismatch(
+                    f"{where}: drive: drive node {first.node_id} reports 0x608F = "
+                    f"{first.counts_per_rev:g}, drive node {d.node_id} {d.counts_per_rev:g} "
+                    "increments per revolution; the scenario has one value for all links"
+                )
+            if d.rated_current_mA != first.rated_current_mA:
+                raise DriveMismatch(
+                    f"{where}: drive: drive node {first.node_id} reports 0x6075 = "
+                    f"{first.rated_current_mA} mA, drive node {d.node_id} "
+                    f"{d.rated_current_mA} mA; the scenario has one value for all links"
+                )
+        units_ = DriveUnits(
+            encoder_counts_per_rev=int(first.counts_per_rev),
+            rated_current_A=first.rated_current_mA / 1000.0,
+        )
+        return dataclasses.replace(plan.scenario, drive=units_)
+    for d in drives:
+        if sd.encoder_counts_per_rev != d.counts_per_rev:
+            raise DriveMismatch(
+                f"{where}: drive.encoder_counts_per_rev: {sd.encoder_counts_per_rev}, but drive "
+                f"node {d.node_id} reports 0x608F = {d.encoder_increments}/"
+                f"{d.motor_revolutions} increments per revolution"
+            )
+        if abs(sd.rated_current_A * 1000.0 - d.rated_current_mA) > 1e-6:
+            raise DriveMismatch(
+                f"{where}: drive.rated_current_A: {sd.rated_current_A} A, but drive node "
+                f"{d.node_id} reports 0x6075 = {d.rated_current_mA} mA"
+            )
+        if sd.rated_torque_Nm is not None and (
+            abs(sd.rated_torque_Nm * 1000.0 - d.rated_torque_mNm) > 1e-6
+        ):
+            raise DriveMismatch(
+                f"{where}: drive.rated_torque_Nm: {sd.rated_torque_Nm} Nm, but drive node "
+                f"{d.node_id} reports 0x6076 = {d.rated_torque_mNm} mNm"
+            )
+    return plan.scenario
+
+
+def scenario_yaml(scenario: Scenario) -> str:
+    """The effective scenario as YAML that `dedc_hil.config.load` reads back (for replay)."""
+    return yaml.safe_dump(to_plain(dataclasses.asdict(scenario)), sort_keys=False)

@@ -1,0 +1,196 @@
+"""The safe stop, the same for a requested stop and for a fault reaction: currents to 0 along a
+ramp through the controller's own limit and per-mille path (`controller.limit_command`), then
+shutdown (disable) or quick stop, confirmed by the statusword of every drive that still
+answers; then NMT pre-operational and the final statuswords read back by SDO.
+
+Every cycle here still sends SYNC and RPDOs (the drives' watchdogs must not fire in the middle
+of a ramp) and watches the statuswords of the drives that still answer.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from dedc_hil.control import controller as ctl
+from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus.bringup import Bringup, BringupError
+from dedc_hil.fieldbus.bus import FieldBus
+from dedc_hil.fieldbus.cia402 import Controlword, State402
+from dedc_hil.recorder.schemas import LogLevel
+from dedc_hil.runtime import rt
+from dedc_hil.runtime.cycle import CyclicIO, Sample
+from dedc_hil.runtime.daemon_config import DaemonConfig
+from dedc_hil.runtime.recording import Recording
+from dedc_hil.runtime.sdnotify import WatchdogPetter
+
+log = logging.getLogger("dedc_hil.daemon")
+
+
+class SafeStop:
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        io: CyclicIO,
+        petter: WatchdogPetter,
+        recording: Recording,
+        period_s: float,
+        realtime: bool,
+    ) -> None:
+        self.cfg = cfg
+        self.io = io
+        self.node_ids = io.node_ids
+        self.petter = petter
+        self.recording = recording
+        self.period_s = period_s
+        self.period_ns = round(period_s * 1_000_000_000)
+        self.realtime = realtime
+        self.seq = 0  # lockstep: the cycle number of the stop's cycles, after the loop's
+
+    def run(
+        self,
+        reaction: str,
+        lost: frozenset[int],
+        last_u_A: np.ndarray | None,
+        params: ctl.ControllerParams | None,
+        seq: int,
+    ) -> None:
+        """Ramp (reaction "ramp", from the last command ``last_u_A``), then the stop method;
+        or the reaction itself ("disable", "quick_stop") at once. ``seq``: the last cycle."""
+        self.seq = seq
+        s = self.cfg.stop
+        n = len(self.node_ids)
+        answering = tuple(nid not in lost for nid in self.node_ids)
+        enable = int(Controlword.ENABLE_OPERATION)
+        if reaction == "ramp" and last_u_A is not None and s.ramp_s > 0:
+            steps = max(1, math.ceil(s.ramp_s / self.period_s - 1e-9))
+            u0 = np.asarray(last_u_A, dtype=np.float64)
+            msg = (
+                f"stop: ramping currents {np.round(u0, 4).tolist()} A to 0 over {s.ramp_s} s "
+                f"({steps} cycles)"
+            )
+            log.info("%s", msg)
+            self.recording.event(LogLevel.INFO, msg)
+            for j in range(1, steps + 1):
+                _, _, target = ctl.limit_command(params, u0 * (1.0 - j / steps))
+                self._cycle([enable] * n, target, answering)
+            self.recording.event(LogLevel.INFO, "stop: ramp done, currents commanded 0")
+        method = s.method if reaction == "ramp" else reaction
+        zero = [0] * n
+        if method == "quick_stop":
+            self.recording.event(LogLevel.INFO, "stop: quick stop (controlword 0x02)")
+            self._until(int(Controlword.QUICK_STOP), zero, answering, _not_powered, "quick stop")
+            self._until(
+                int(Controlword.DISABLE_VOLTAGE), zero, answering, _disabled, "disable voltage"
+            )
+        else:
+            self.recording.event(LogLevel.INFO, "stop: shutdown (controlword 0x06)")
+            self._until(int(Controlword.SHUTDOWN), zero, answering, _disabled, "shutdown")
+
+    def _cycle(self, words, targets, answering) -> Sample:
+        if not self.realtime:
+            self.seq += 1
+            self.recording.log_time_ns = self.seq * self.period_ns
+        else:
+            rt.sleep_until_ns(rt.monotonic_ns() + self.period_ns)
+            self.recording.log_time_ns = time.time_ns()
+        self.io.drain()
+        self.io.sync()
+        wait = self.cfg.cycle.lockstep_timeout_s if not self.realtime else self.period_s * 0.5
+        sample = self.io.collect(time.monotonic() + wait, wait_for=answering)
+        for event in self.io.take_events():
+            if event.kind == "emcy" and event.code:
+                self.recording.event(
+                    LogLevel.WARNING,
+                    f"drive node {event.node_id}: EMCY {event.code:#06x} during the stop",
+                )
+        self.io.command(words, targets)
+        self.petter.poll()
+        return sample
+
+    def _until(self, word, targets, answering, done, what) -> None:
+        n = len(self.node_ids)
+        deadline = time.monotonic() + self.cfg.stop.timeout_s
+        while True:
+            sample = self._cycle([word] * n, targets, answering)
+            # The statusword of this SYNC predates the RPDO just sent: one more cycle shows it.
+            waiting = [
+                self.node_ids[j]
+                for j in range(n)
+                if answering[j] and not (sample.fresh[j] and done(sample.statusword[j]))
+            ]
+            if not waiting:
+                self.recording.event(
+                    LogLevel.INFO, f"stop: {what} confirmed by every answering drive"
+                )
+                return
+            if time.monotonic() > deadline:
+                msg = (
+                    f"stop: {what} not confirmed within {self.cfg.stop.timeout_s} s by drive "
+                    f"node(s) {waiting}"
+                )
+                log.error("%s", msg)
+                self.recording.event(LogLevel.ERROR, msg)
+                return
+
+
+def pre_operational(bringup: Bringup | None, bus: FieldBus, recording: Recording) -> None:
+    if bringup is None or not bus.active:
+        return
+    bringup.pre_operational()
+    recording.event(LogLevel.INFO, "NMT pre-operational sent to every drive")
+
+
+def final_statuswords(
+    bringup: Bringup | None,
+    bus: FieldBus,
+    node_ids: tuple[int, ...],
+    recording: Recording,
+    lost: frozenset[int] = frozenset(),
+) -> dict[int, int | None] | None:
+    """Read back by SDO what each answering drive ended in (for the log and the tests);
+    None when nothing could be asked."""
+    if bringup is None or not bus.active:
+        return None
+    words: dict[int, int | None] = {}
+    with bringup.pump():
+        for n in node_ids:
+            if n in lost:
+                words[n] = None
+                continue
+            try:
+                words[n] = bringup.statusword(n, "final statusword 0x6041")
+            except BringupError as exc:
+                log.warning("%s", exc)
+                words[n] = None
+    text = ", ".join(
+        f"node {n} " + ("not asked (lost)" if n in lost else "no answer")
+        if w is None
+        else f"node {n} {w:#06x} {_state_name(w)}"
+        for n, w in words.items()
+    )
+    recording.event(LogLevel.INFO, f"drives at the end: {text}")
+    log.info("drives at the end: %s", text)
+    return words
+
+
+def _not_powered(sw: int | None) -> bool:
+    return sw is not None and not cia402.is_operation_enabled(sw)
+
+
+def _disabled(sw: int | None) -> bool:
+    """Power stage off: any state but OPERATION ENABLED and QUICK STOP ACTIVE."""
+    if sw is None:
+        return False
+    state = cia402.state_from_statusword(sw)
+    return state not in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE, None)
+
+
+def _state_name(sw: int | None) -> str:
+    if sw is None:
+        return "?"
+    state = cia402.state_from_statusword(sw)
+    return state.value if state else "no CiA 402 state"

@@ -1,0 +1,106 @@
+"""The daemon's side of bring-up (the CANopen steps themselves are `fieldbus.bringup`): who is
+on the bus before anything is sent, the bring-up settings the daemon config implies, and the
+drives' reported limits against the controller's.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from dedc_hil.config import ConfigError
+from dedc_hil.control import controller as ctl
+from dedc_hil.fieldbus.bringup import BringupSettings, DriveInfo
+from dedc_hil.fieldbus.bus import FieldBus
+from dedc_hil.recorder.schemas import LogLevel
+from dedc_hil.runtime.daemon_config import DaemonConfig, DrivesCfg
+from dedc_hil.runtime.recording import Recording
+
+log = logging.getLogger("dedc_hil.daemon")
+
+
+def presence_check(bus: FieldBus, d: DrivesCfg, config_where: str) -> None:
+    """Listen before talking: heartbeats (or any frame) tell which drives are there.
+
+    A configured node that says nothing while others are heard is a wrong node id, a
+    config error found before a single frame is sent. If nobody is heard (heartbeats off
+    until configured), the NMT reset and its boot-up timeout decide instead.
+    """
+    listen_s = d.presence_check_s
+    if listen_s <= 0:
+        return
+    node_ids = d.node_ids
+    heard: set[int] = set()
+    end = time.monotonic() + listen_s
+    while (left := end - time.monotonic()) > 0 and len(heard) < len(node_ids):
+        msg = bus.recv(left)
+        if msg is not None:
+            heard.add(msg.arbitration_id & 0x7F)
+    missing = [n for n in node_ids if n not in heard]
+    if not missing:
+        return
+    if not heard:
+        log.warning(
+            "no drive heard within %.2f s (heartbeats off?); going on with NMT reset", listen_s
+        )
+        return
+    bus.close()
+    raise ConfigError(
+        f"{config_where}: drives.node_ids: node "
+        f"{', '.join(map(str, missing))} not on the bus (heard node "
+        f"{', '.join(map(str, sorted(heard)))} within {listen_s} s); nothing was sent"
+    )
+
+
+def bringup_settings(
+    cfg: DaemonConfig, realtime: bool, tpdo_wait_s: float, config_where: str
+) -> BringupSettings:
+    d = cfg.drives
+    return BringupSettings(
+        node_ids=d.node_ids,
+        eds_path=d.eds,
+        device_type=d.device_type,
+        heartbeat_ms=d.heartbeat_ms,
+        rpdo_transmission_type=(
+            d.rpdo_transmission_type
+            if d.rpdo_transmission_type is not None
+            else (255 if realtime else 1)
+        ),
+        sync_window_us=(
+            d.sync_window_us if d.sync_window_us is not None else max(1, round(tpdo_wait_s * 1e6))
+        ),
+        boot_timeout_s=d.boot_timeout_s,
+        sdo_timeout_s=d.sdo_timeout_s,
+        sdo_retries=d.sdo_retries,
+        nmt_timeout_s=d.nmt_timeout_s,
+        state_timeout_s=d.state_timeout_s,
+        config_where=config_where,
+    )
+
+
+def check_max_current(
+    params: ctl.ControllerParams,
+    node_ids: tuple[int, ...],
+    info: dict[int, DriveInfo],
+    recording: Recording,
+) -> None:
+    """Warn when a drive clips below the controller's limit: the DE would then be fed a
+    current that was not applied."""
+    n_max = params.per_mille_max
+    for j, n in enumerate(node_ids):
+        drive_max = info[n].max_current_per_mille
+        if drive_max is not None and drive_max < n_max[j]:
+            recording.early(
+                LogLevel.WARNING,
+                f"drive node {n}: 0x6073 max current {drive_max} per mille is below the "
+                f"controller's limit ({n_max[j]} per mille): larger commands are clipped "
+                "by the drive",
+            )
+
+
+def drive_summary(info: dict[int, DriveInfo]) -> str:
+    return "; ".join(
+        f"node {d.node_id}: 0x6075 {d.rated_current_mA} mA, 0x6076 {d.rated_torque_mNm} mNm, "
+        f"0x608F {d.encoder_increments}/{d.motor_revolutions}, 0x6073 {d.max_current_per_mille}"
+        for d in info.values()
+    )

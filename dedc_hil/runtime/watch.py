@@ -1,0 +1,133 @@
+"""The shell around `control.supervision`: what the drives said this cycle, turned into the
+checks' inputs; what is only counted is logged (throttled), what must stop the run is raised
+as a `Fault`.
+
+Messages outside the TPDO (EMCY, NMT state changes from heartbeats, bad frames) are handled
+here as they are taken from the cycle's I/O, each one an event in the log.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from dedc_hil.control import supervision
+from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus.cia402 import EmcyCode, NmtState
+from dedc_hil.recorder.schemas import LogLevel
+from dedc_hil.runtime import rt
+from dedc_hil.runtime.cycle import CyclicIO, DriveEvent
+from dedc_hil.runtime.daemon_config import DaemonConfig
+from dedc_hil.runtime.recording import Recording
+
+log = logging.getLogger("dedc_hil.daemon")
+
+
+class Fault(Exception):
+    """A runtime fault: the reason (one line naming the drive) and the reaction to take."""
+
+    def __init__(self, reason: str, reaction: str, lost: frozenset[int] = frozenset()):
+        super().__init__(reason)
+        self.reason = reason
+        self.reaction = reaction
+        self.lost = lost
+
+    @classmethod
+    def of(cls, trip: supervision.Trip) -> Fault:
+        return cls(trip.reason, trip.reaction, trip.lost)
+
+
+class DriveWatch:
+    def __init__(self, cfg: DaemonConfig, io: CyclicIO, recording: Recording) -> None:
+        self.cfg = cfg
+        self.io = io
+        self.recording = recording
+        d = cfg.drives
+        self.limits = supervision.DriveLimits(
+            max_missed_tpdo=cfg.cycle.max_missed_tpdo,
+            on_lost_drive=cfg.faults.on_lost_drive,
+            on_drive_fault=cfg.faults.on_drive_fault,
+            heartbeat_timeout_ms=(
+                d.heartbeat_timeout_ms if d.heartbeat_timeout_ms and d.heartbeat_ms else None
+            ),
+        )
+        self._miss_throttle = rt.Throttle(1.0)
+        self._emcy_seen: dict[int, int] = {}
+
+    def check(self, seq: int) -> None:
+        """Raise Fault for what the config says must stop the run; count and log the rest."""
+        for event in self.io.take_events():
+            self._drive_event(event)
+        max_missed = self.limits.max_missed_tpdo
+        for t in self.io.tracks:
+            if not t.fresh and t.counts is not None and t.missed_run <= max_missed:
+                ok, suppressed = self._miss_throttle.allow()
+                if ok:
+                    more = f" ({suppressed} more not shown)" if suppressed else ""
+                    msg = (
+                        f"drive node {t.node_id}: TPDO1 missing at cycle {seq}, holding the "
+                        f"last value ({t.missed_run} of {max_missed} allowed; "
+                        f"{t.missed_total} in total){more}"
+                    )
+                    log.warning("%s", msg)
+                    self.recording.event(LogLevel.WARNING, msg)
+        now = time.monotonic() if self.limits.heartbeat_timeout_ms else None
+        drives = []
+        for t in self.io.tracks:
+            age = None
+            if now is not None:
+                if t.last_heartbeat_s is None:
+                    t.last_heartbeat_s = now  # monitoring starts with the first cycle
+                age = now - t.last_heartbeat_s
+            drives.append(self._status(t, age))
+        trip = supervision.check_drives(self.limits, seq, drives)
+        if trip is not None:
+            raise Fault.of(trip)
+
+    def _status(self, t, heartbeat_age_s: float | None) -> supervision.DriveStatus:
+        sw = t.statusword
+        decoded = sw is not None and t.fresh  # the checks look at fresh words only
+        state = cia402.state_from_statusword(sw) if decoded else None
+        return supervision.DriveStatus(
+            node_id=t.node_id,
+            fresh=t.fresh,
+            missed_run=t.missed_run,
+            statusword=sw,
+            fault=decoded and cia402.is_fault(sw),
+            enabled=decoded and cia402.is_operation_enabled(sw),
+            state=state.value if state else None,
+            heartbeat_age_s=heartbeat_age_s,
+            last_emcy=self._emcy_seen.get(t.node_id) or 0,
+        )
+
+    def _drive_event(self, event: DriveEvent) -> None:
+        n = event.node_id
+        if event.kind == "emcy":
+            self._emcy_seen[n] = event.code
+            if event.code == EmcyCode.NO_ERROR:
+                self.recording.event(LogLevel.INFO, f"drive node {n}: EMCY error reset")
+                return
+            msg = (
+                f"drive node {n}: EMCY {event.code:#06x} register {event.register:#04x} "
+                f"vendor {event.detail}"
+            )
+            log.error("%s", msg)
+            self.recording.event(LogLevel.ERROR, msg)
+            if self.cfg.faults.on_emcy != "log":
+                raise Fault(msg, self.cfg.faults.on_emcy)
+        elif event.kind == "nmt":
+            msg = f"drive node {n}: heartbeat reports NMT {nmt_name(event.code)}"
+            if event.code != NmtState.OPERATIONAL:
+                raise Fault(msg + ", not OPERATIONAL", self.cfg.faults.on_drive_fault)
+            self.recording.event(LogLevel.INFO, msg)
+        else:
+            msg = f"drive node {n}: bad frame: {event.detail}"
+            log.warning("%s", msg)
+            self.recording.event(LogLevel.WARNING, msg)
+
+
+def nmt_name(state: int) -> str:
+    try:
+        return NmtState(state).name
+    except ValueError:
+        return f"{state:#04x}"
