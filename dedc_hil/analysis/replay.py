@@ -10,27 +10,40 @@ What the daemon does to the core's state is mirrored: the state starts from the 
 logged measurement, and when seq jumps (a realtime overrun skip, or cycles without
 measurements) the cycle counter follows seq so the reference keeps its phase. A SIGHUP
 reload of gains mid-run cannot be replayed from the log's one config; the result says so.
+
+A daemon log that ends in a control fault (following error, saturation run) is also re-decided:
+`control.supervision` runs along the replayed outputs with the limits of the log's daemon
+config. The cycle that tripped is not in /cycle (its command was never sent), so its
+measurement is taken from /cycle's last position and that cycle's TPDO1s on /can (a log
+recorded with `record.can: true`); the result says whether supervision trips at the same
+cycle for the same reason. Exact in lockstep; in realtime the cycle number of the fault is
+found from the log times.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import yaml
 
 from dedc_hil.analysis.inspect import logged_scenario
 from dedc_hil.compose import controller_params
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import stepper
-from dedc_hil.recorder.reader import Cycles, FileStatus, LogScan, PathSpec
-from dedc_hil.recorder.schemas import CYCLE, EVENTS
+from dedc_hil.control import stepper, supervision, units
+from dedc_hil.fieldbus import cia402
+from dedc_hil.recorder.reader import CanFrame, Cycles, FileStatus, LogScan, PathSpec
+from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS
 
 COMMAND = "u"
 # Outputs of the core compared besides the command; dq only where the core computes it.
 OTHER_OUTPUTS = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "saturated")
 BATCH_ROWS = 16384
+# The daemon's FAULT event for a loss of control (control.supervision.check_control's texts).
+CONTROL_FAULT = re.compile(r"FAULT: (drive node \d+: (?:following error|current at the limit) .*)")
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,29 @@ class Difference:
 
 
 @dataclass
+class FaultCheck:
+    """The log's control fault, decided again by supervision along the replay."""
+
+    logged: str  # the reason in the log's FAULT event
+    replayed: str | None = None  # supervision's reason; None: it did not trip
+    seq: int | None = None  # the cycle where it tripped
+    note: str = ""  # why the fault's own cycle could not be replayed
+
+    @property
+    def reproduced(self) -> bool:
+        return self.replayed is not None and self.replayed == self.logged
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "logged": self.logged,
+            "replayed": self.replayed,
+            "seq": self.seq,
+            "reproduced": self.reproduced,
+            "note": self.note,
+        }
+
+
+@dataclass
 class ReplayResult:
     scenario: str
     config_source: str
@@ -70,6 +106,7 @@ class ReplayResult:
     first_by_field: dict[str, Difference] = field(default_factory=dict)
     files: list[FileStatus] = field(default_factory=list)
     reloads: int = 0  # SIGHUP reloads in /events: gains changed mid-run
+    fault: FaultCheck | None = None  # the log ended in a control fault
 
     @property
     def matched(self) -> bool:
@@ -96,6 +133,7 @@ class ReplayResult:
             },
             "truncated": self.truncated,
             "reloads": self.reloads,
+            "fault": None if self.fault is None else self.fault.as_dict(),
         }
 
 
@@ -113,13 +151,22 @@ class Replayer:
     """The core stepped along a log as the daemon stepped it: cycle by cycle, skipped cycles
     caught up (`controller.catch_up`), state carried across batches."""
 
-    def __init__(self, scenario: Scenario, n_links_logged: int) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        n_links_logged: int,
+        limits: supervision.ControlLimits | None = None,
+    ) -> None:
         if scenario.n_links != n_links_logged:
             raise ConfigError(
                 f"scenario {scenario.name!r} has {scenario.n_links} links, the log {n_links_logged}"
             )
         self.params = controller_params(scenario)
         self.along = stepper.Along()
+        self.scenario = scenario
+        self.limits = limits  # control checks along the replay (None: not checked)
+        self.sat_run = supervision.no_saturation(n_links_logged)
+        self.trip: supervision.Trip | None = None  # the first check that fired
         self.compared = (
             (COMMAND, *OTHER_OUTPUTS, "dq")
             if self.params.velocity_from_position
@@ -148,7 +195,26 @@ class Replayer:
     def step(self, seq: int, y: np.ndarray, dq: np.ndarray | None = None) -> ctl.CycleOutput:
         """The outputs of logged cycle ``seq`` from its measurement; ``self.along`` after it."""
         self.along, out = stepper.step(self.params, self.along, seq, y, dq)
+        if self.limits is not None and self.trip is None:
+            self.sat_run, self.trip = supervision.check_control(
+                self.limits, self.sat_run, seq, out
+            )
         return out
+
+    def step_after(self, seq: int, raw_counts: list[int | None]) -> ctl.CycleOutput:
+        """A cycle after the last logged one, from the drives' raw position counts (None: the
+        drive's TPDO1 is missing, its last position is held, as the daemon holds it)."""
+        cpr = np.asarray(self.scenario.drive.encoder_counts_per_rev, dtype=np.float64)
+        y_last = self.along.y_rad
+        # /cycle holds the unwrapped position in radians; its counts are whole numbers.
+        total = np.rint(y_last / (units.TWO_PI / cpr)).astype(np.int64)
+        raw_last = units.wrap_i32(total)
+        raw = np.array(
+            [raw_last[j] if c is None else c for j, c in enumerate(raw_counts)], dtype=np.int64
+        )
+        counts = units.unwrap(units.Unwrapped(raw_last, total), raw)
+        y = units.counts_to_rad(counts.total, cpr)
+        return self.step(seq, y)
 
 
 def replay_log(
@@ -160,24 +226,112 @@ def replay_log(
     result: ReplayResult | None = None
     row0 = 0
     reloads = 0
-    for topic, part in scan.parts({CYCLE.topic, EVENTS.topic}):
+    fault: str | None = None
+    tail = _FramesAfter()
+    for topic, part in scan.parts({CYCLE.topic, EVENTS.topic, CAN.topic}):
+        if topic == CAN.topic:
+            tail.add(part)
+            continue
         if topic == EVENTS.topic:
             reloads += sum(1 for e in part if e.message.startswith("reloaded gains"))
+            for e in part:
+                m = CONTROL_FAULT.fullmatch(e.message)
+                if m and fault is None:
+                    fault = m.group(1)
             continue
         if replayer is None:
             if scenario is None:
                 scenario = logged_scenario(scan.metadata, where=str(scan.paths[0]))
                 config_source = "the log's metadata"
-            replayer = Replayer(scenario, part.n_links)
+            limits = _logged_limits(scan.metadata, scenario)
+            replayer = Replayer(scenario, part.n_links, limits)
             result = ReplayResult(scenario.name, config_source or "given scenario")
         _compare(result, part, replayer.run(part), row0)
         row0 += len(part)
+        tail.after(int(part.log_time_ns[-1]), int(part.seq[-1]))
     if result is None:
         name = scenario.name if scenario is not None else scan.metadata.get("scenario", "?")
         result = ReplayResult(name, config_source or "the log's metadata")
     result.files = scan.files
     result.reloads = reloads
+    if fault is not None and replayer is not None:
+        result.fault = _check_fault(replayer, fault, tail, scan.metadata)
     return result
+
+
+def _logged_limits(metadata: dict[str, str], scenario: Scenario):
+    """The control checks the daemon ran (its config is in the log), or None."""
+    text = metadata.get("daemon_config")
+    if not text:
+        return None  # not a daemon log (simulate, demo without a daemon config)
+    d = yaml.safe_load(text)
+    f = d.get("faults") or {}
+    limits = supervision.control_limits(
+        d["drives"]["node_ids"],
+        f.get("on_control_fault", ""),
+        scenario.period_s,
+        f.get("max_following_error_rad"),
+        f.get("max_saturated_s"),
+        has_pd=scenario.controller.pd is not None,
+    )
+    if limits.max_following_error_rad is None and limits.max_saturated_s is None:
+        return None
+    return limits
+
+
+class _FramesAfter:
+    """The /can frames after the last logged cycle (bounded: older ones are dropped as the
+    cycles come in)."""
+
+    def __init__(self) -> None:
+        self.frames: list[CanFrame] = []
+        self.last_time_ns = -1
+        self.last_seq = -1
+
+    def add(self, frames: list[CanFrame]) -> None:
+        self.frames.extend(f for f in frames if f.log_time_ns > self.last_time_ns)
+
+    def after(self, log_time_ns: int, seq: int) -> None:
+        self.last_time_ns, self.last_seq = log_time_ns, seq
+        self.frames = [f for f in self.frames if f.log_time_ns > log_time_ns]
+
+
+def _check_fault(
+    replayer: Replayer, logged: str, tail: _FramesAfter, metadata: dict[str, str]
+) -> FaultCheck:
+    check = FaultCheck(logged)
+    if replayer.trip is not None:
+        # Tripped on a logged cycle: the daemon would not have sent (nor logged) its command.
+        check.replayed, check.seq = replayer.trip.reason, replayer.trip.seq
+        return check
+    if replayer.limits is None:
+        check.note = "the log's daemon config has no control checks"
+        return check
+    if not tail.frames:
+        check.note = "no /can frames after the last cycle (record.can: false)"
+        return check
+    # The fault's cycle: the frames stamped with the first log time after the last cycle's
+    # (the stop's cycles that follow carry their own).
+    t_ns = min(f.log_time_ns for f in tail.frames)
+    node_ids = replayer.limits.node_ids
+    column = {cia402.tpdo1_id(n): j for j, n in enumerate(node_ids)}
+    raw: list[int | None] = [None] * len(node_ids)
+    for f in tail.frames:
+        j = column.get(f.can_id)
+        if f.log_time_ns != t_ns or f.direction != "rx" or j is None:
+            continue
+        try:
+            _, raw[j], _ = cia402.decode_tpdo1(f.data)
+        except cia402.FrameError:
+            continue  # the daemon skips a bad frame too
+    period_ns = round(replayer.params.period_s * 1e9)
+    seq = tail.last_seq + max(1, round((t_ns - tail.last_time_ns) / period_ns))
+    replayer.step_after(seq, raw)
+    if replayer.trip is None:
+        check.note = f"supervision does not trip at cycle {seq}"
+        return check
+    check.replayed, check.seq = replayer.trip.reason, replayer.trip.seq
+    return check
 
 
 def _compare(result: ReplayResult, c: Cycles, replayed: dict[str, np.ndarray], row0: int) -> None:
@@ -231,6 +385,14 @@ def format_result(result: ReplayResult) -> str:
             f"({_hex(d.replayed)})"
         )
         lines.append(f"           {result.differing_cycles} of {result.cycles} cycles differ")
+    f = result.fault
+    if f is not None:
+        if f.reproduced:
+            lines.append(f"FAULT      reproduced: supervision trips at cycle {f.seq}: {f.replayed}")
+        else:
+            lines.append(f"FAULT      logged: {f.logged}")
+            why = f.note or f"replayed at cycle {f.seq}: {f.replayed}"
+            lines.append(f"           NOT reproduced: {why}")
     others = [d for name, d in sorted(result.first_by_field.items()) if name != COMMAND]
     if others:
         where = ", ".join(f"{d.field} at seq {d.seq} (link {d.link})" for d in others)

@@ -12,17 +12,34 @@ import dataclasses
 
 import numpy as np
 
+from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ExitCode
 from sim_device.config import FaultSpec
 from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil
 
 LIMIT_A = 5.0
-CHECKS = {"faults.max_following_error_rad": 0.25, "faults.max_saturated_s": 0.25}
+CHECKS = {
+    "faults.max_following_error_rad": 0.25,
+    "faults.max_saturated_s": 0.25,
+    "record.can": True,  # for the replay of the fault's cycle
+}
 
 
 def _limited(duration_s: float):
     s = hil_scenario(duration_s=duration_s)
     return dataclasses.replace(s, controller=dataclasses.replace(s.controller, current_limit_A=5.0))
+
+
+def _assert_replay_trips_as_the_daemon(run) -> None:
+    detected = run.log.cycles.seq[-1] + 1  # lockstep: the cycle after the last recorded one
+    result = replay_log(run.report.log_paths)
+    assert result.matched  # the logged cycles themselves replay bit for bit
+    f = result.fault
+    assert f is not None, "replay did not see the log's control fault"
+    print(f"replay: {f.as_dict()}")
+    assert f.replayed == run.report.fault and f.logged == run.report.fault, f.as_dict()
+    assert f.seq == detected
+    assert f.reproduced
 
 
 def test_without_the_checks_a_frozen_encoder_holds_the_limit_to_the_end(tmp_path):
@@ -47,6 +64,7 @@ def test_frozen_encoder_during_the_move_is_a_following_error(tmp_path):
     assert "stop: quick stop confirmed by every answering drive" in event_texts(run.log)
     for node in run.emulator["nodes"].values():
         assert node["applied_per_mille"] == 0
+    _assert_replay_trips_as_the_daemon(run)
 
 
 def test_frozen_encoder_at_standstill_is_caught_by_the_saturation_time(tmp_path):
@@ -60,11 +78,12 @@ def test_frozen_encoder_at_standstill_is_caught_by_the_saturation_time(tmp_path)
     detected = run.log.cycles.seq[-1] + 1
     print(f"\nfreeze at 1800 at standstill: saturation fault at cycle {detected}")
     assert 1800 < detected < 1800 + 2500
+    _assert_replay_trips_as_the_daemon(run)
 
 
 def test_encoder_jump_is_a_following_error_at_once_and_its_command_is_not_sent(tmp_path):
     jump = FaultSpec(kind="glitch_encoder", nodes=(3,), from_cycle=1800, counts=200_000)
-    run = run_hil(tmp_path, _limited(2.5), faults=(jump,), daemon={**CHECKS, "record.can": True})
+    run = run_hil(tmp_path, _limited(2.5), faults=(jump,), daemon=CHECKS)
     r = run.report
     assert r.exit_code == ExitCode.FAULT
     assert r.fault.startswith("drive node 3: following error 1.19"), r.fault
@@ -78,3 +97,4 @@ def test_encoder_jump_is_a_following_error_at_once_and_its_command_is_not_sent(t
     enable = [i for i, (cw, _) in enumerate(words) if cw == 0x0F]
     after = words[enable[-1] + 1 :]
     assert after and all(cw in (0x02, 0x00) and t == 0 for cw, t in after), after[:6]
+    _assert_replay_trips_as_the_daemon(run)
