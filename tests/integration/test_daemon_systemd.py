@@ -31,6 +31,7 @@ class FakeSystemd:
         self.sock.settimeout(0.05)
         self.path = str(path)
         self.messages: list[tuple[float, dict[str, str]]] = []
+        self._arrived = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -41,12 +42,32 @@ class FakeSystemd:
                 data = self.sock.recv(4096)
             except TimeoutError:
                 continue
-            fields = dict(line.split("=", 1) for line in data.decode().splitlines())
+            self._add(data)
+
+    def _add(self, data: bytes) -> None:
+        fields = dict(line.split("=", 1) for line in data.decode().splitlines())
+        with self._arrived:
             self.messages.append((time.monotonic(), fields))
+            self._arrived.notify_all()
+
+    def wait_for(self, predicate, timeout_s: float = 10.0) -> bool:
+        """Until a datagram makes ``predicate(messages)`` true (the timeout only bounds a
+        failure)."""
+        with self._arrived:
+            return self._arrived.wait_for(lambda: predicate(self.messages), timeout_s)
 
     def close(self):
+        """Stop, then take what is still queued: everything the daemon sent before it
+        returned is in the socket, so nothing is waited for."""
         self._stop.set()
         self._thread.join(1.0)
+        self.sock.setblocking(False)
+        while True:
+            try:
+                data = self.sock.recv(4096)
+            except BlockingIOError:
+                break
+            self._add(data)
         self.sock.close()
 
     def times(self, key: str) -> list[float]:
@@ -55,6 +76,14 @@ class FakeSystemd:
     def notifier(self) -> Notifier:
         env = {"NOTIFY_SOCKET": self.path, "WATCHDOG_USEC": str(WATCHDOG_USEC)}
         return Notifier.from_env(env, pid=os.getpid())
+
+
+def _running(messages) -> list[str]:
+    return [f["STATUS"] for _, f in messages if f.get("STATUS", "").startswith("active: cycle ")]
+
+
+def _stopping(messages) -> bool:
+    return any(f.get("STOPPING") == "1" for _, f in messages)
 
 
 def test_ready_watchdog_status_reload_stopping(tmp_path):
@@ -80,13 +109,17 @@ def test_ready_watchdog_status_reload_stopping(tmp_path):
         )
 
     def drive(daemon, emu):
-        assert wait_for(lambda: systemd.times("READY"), timeout_s=10)
-        time.sleep(0.4)
+        assert systemd.wait_for(lambda m: any("READY" in f for _, f in m))
+        # Three status lines (0.2 s apart) and ten watchdog pings before the first SIGHUP.
+        assert systemd.wait_for(lambda m: len(_running(m)) >= 3)
+        assert systemd.wait_for(lambda m: sum("WATCHDOG" in f for _, f in m) >= 10)
         marks["hup"] = time.monotonic()
         hup(daemon, good, 1, 0)
         hup(daemon, bad_syntax, 1, 1)
         hup(daemon, structural, 1, 2)
-        time.sleep(0.3)
+        # The loop goes on after the rejected reloads: a status line after the last one.
+        n = len(_running(systemd.messages))
+        assert systemd.wait_for(lambda m: len(_running(m)) > n)
         marks["term"] = time.monotonic()
         os.kill(os.getpid(), signal.SIGTERM)
 
@@ -101,7 +134,7 @@ def test_ready_watchdog_status_reload_stopping(tmp_path):
             during=drive,
             daemon={"cycle.status_interval_s": 0.2},
         )
-        time.sleep(0.1)
+        assert systemd.wait_for(_stopping)
     finally:
         systemd.close()
     r = run.report
@@ -166,7 +199,7 @@ def test_watchdog_stops_while_cycles_stall(tmp_path):
                 "drives.heartbeat_timeout_ms": 5000,
             },
         )
-        time.sleep(0.1)
+        assert systemd.wait_for(_stopping)
     finally:
         systemd.close()
     assert run.report.exit_code == ExitCode.OK, run.report.fault
