@@ -266,8 +266,11 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
         return None  # not a daemon log (simulate, demo without a daemon config)
     d = yaml.safe_load(text)
     f = d.get("faults") or {}
+    node_ids = (d.get("drives") or {}).get("node_ids")
+    if not node_ids:
+        return None
     limits = supervision.control_limits(
-        d["drives"]["node_ids"],
+        node_ids,
         f.get("on_control_fault", ""),
         scenario.period_s,
         f.get("max_following_error_rad"),
