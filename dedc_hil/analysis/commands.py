@@ -17,9 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dedc_hil.config import ConfigError
-
-EXIT_OK, EXIT_DIFFERENT = 0, 1
+from dedc_hil.config import ConfigError, ExitCode
 
 
 def register(subparsers: Any) -> None:
@@ -166,7 +164,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     paths = _resolve(args.log)
     report = _guarded(inspect_log, args.log, paths, after_s=args.after, workers=args.jobs)
     _emit(json.dumps(report, indent=2) if args.json else format_table(report))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -188,7 +186,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         truth = f", {log.n_truth} truth samples" if log.n_truth else ""
         print(f"plot: {spec}: {log.n_cycles} cycles{truth}" + (f"; {note}" if note else ""))
     print(f"plot: -> {out}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -201,7 +199,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         replay_log, args.log, paths, scenario=scenario, config_source=args.config or None
     )
     _emit(json.dumps(result.as_dict(), indent=2) if args.json else format_result(result))
-    return EXIT_OK if result.matched else EXIT_DIFFERENT
+    return ExitCode.OK if result.matched else ExitCode.FAULT
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -229,7 +227,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     note = _recovered_note(result.files)
     if note:
         print(f"export: {note}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -257,8 +255,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         for f in result.links:
             if f.problem is not None:
                 print(f"dedc-hil identify: {f.problem}", file=sys.stderr)
-        return EXIT_DIFFERENT
+        return ExitCode.FAULT
     if args.out:
         Path(args.out).write_text(identify.plant_fragment(result))
         print(f"identify: plant -> {args.out}", file=sys.stderr if args.json else sys.stdout)
-    return EXIT_OK
+    return ExitCode.OK

@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dedc_hil.config import ExitCode
 from dedc_hil.control import design as de
 
 PROG = "dedc-hil design"
-EXIT_OK = 0
-EXIT_USAGE = 2
 DEFAULT_RATE_HZ = 1000.0
 DEFAULT_MIN_RATE_HZ = 1.0
 JSON_SCHEMA = "dedc-hil.design/2"
@@ -162,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(as_json(request, design, discrete, slowest), indent=2))
     else:
         print(_as_text(request, design, discrete, slowest))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,7 +324,7 @@ def _argparse_error(message: str):
 def _fail(*problems: str) -> int:
     for problem in problems:
         print(f"{PROG}: {problem}", file=sys.stderr)
-    return EXIT_USAGE
+    return ExitCode.USAGE
 
 
 # ---------------------------------------------------------------------------------------------

@@ -217,7 +217,7 @@ def bench_recorder(seconds: float = 60.0) -> Section:
     s.notes.append(
         "Writer time = CPU (and wall) time of the writer thread inside McapLog.write_message and "
         "finish (chunk building, zstd, file writes), per record written. The control thread "
-        "encodes the JSON itself (put_cycle), so that cost is in benchmark 1's record stage."
+        "encodes the JSON itself (write_cycle), so that cost is in benchmark 1's record stage."
     )
     s.data = {
         **{k: v for k, v in r.items() if k != "put_us"},
