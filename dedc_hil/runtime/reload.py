@@ -14,7 +14,7 @@ import threading
 from collections.abc import Callable
 
 from dedc_hil.compose import controller_params
-from dedc_hil.config import ConfigError, Scenario, load_scenario
+from dedc_hil.config import ConfigError, Scenario, load_controller_part
 from dedc_hil.control import controller as ctl
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime.recording import Recording
@@ -95,7 +95,7 @@ class Reloader:
         where = self.scenario_where
         if where.startswith("embedded"):
             raise ConfigError(f"{where}: has no file to reload")
-        return load_scenario(where)
+        return load_controller_part(where)
 
     def _validate(self, new: Scenario) -> Reloaded:
         """Only gains and limits may change while the drives are running."""

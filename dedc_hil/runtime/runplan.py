@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import yaml
 
-from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_scenario, to_plain
+from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_controller_part, to_plain
 from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch, check_eds
 from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
 
@@ -60,7 +60,7 @@ def prepare(
         )
     if scenario is None:
         path = Path(scenario_path) if scenario_path is not None else Path(cfg.scenario)
-        scenario = load_scenario(path)
+        scenario = load_controller_part(path)
         where = str(path)
     else:
         where = f"embedded scenario {scenario.name}"
