@@ -93,6 +93,6 @@ def test_realtime_1khz_virtual_bus_keeps_phase_and_counts_overruns(tmp_path):
     # How many of the 10,000 cycles ran is a figure of this machine's load (other test runs
     # share its 2 CPUs; 26-95 % seen), not of the daemon: reported. A collapse of the schedule
     # still fails above: a skipped cycle sends no SYNC, so a gap longer than the emulated
-    # drives' SYNC watchdog (config/sim.yaml, watchdog.sync_timeout_s) faults them and the run
+X
     # does not end with exit 0.
     print(f"cycles run: {len(c.seq)} of 10000 ({len(c.seq) / 100:.0f} %)")
