@@ -40,6 +40,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_config_export(args: argparse.Namespace) -> int:
+    from dedc_hil.resources import export_config
+
+    written = export_config(args.dir, force=args.force)
+    print(f"config export: {len(written)} files -> {args.dir}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dedc-hil", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"dedc-hil {__version__}")
@@ -49,6 +57,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario YAML file")
     p.add_argument("--out", required=True, help="output MCAP file")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("config", help="the shipped configuration")
+    config_sub = p.add_subparsers(dest="config_command", required=True, parser_class=_Parser)
+    p = config_sub.add_parser(
+        "export",
+        help="write the shipped configuration (daemon, emulator, EDS, DBC, scenarios, systemd "
+        "unit) to DIR for editing, e.g. /etc/dedc-hil",
+    )
+    p.add_argument("dir", help="folder to write into (created)")
+    p.add_argument("--force", action="store_true", help="overwrite files that exist")
+    p.set_defaults(func=_cmd_config_export)
 
     from dedc_hil.analysis import design_cmd
 

@@ -29,6 +29,7 @@ from dedc_hil.config import (
     load_scenario,
     rule,
 )
+from dedc_hil.resources import shipped
 
 Mode = Literal["lockstep", "realtime"]
 FaultKind = Literal[
@@ -202,9 +203,8 @@ def load_sim_config(path: str | Path) -> SimConfig:
 
 
 def default_config() -> SimConfig:
-    """The built-in settings, with the EDS of this checkout (for tests and the demo)."""
-    eds = Path(__file__).resolve().parent.parent / "config" / "drive.eds"
-    return SimConfig(eds=str(eds))
+    """The built-in settings, with the shipped EDS (for tests and the demo)."""
+    return SimConfig(eds=str(shipped("drive.eds")))
 
 
 def build_scenario(cfg: SimConfig, scenario_path: str | Path | None = None) -> Scenario:

@@ -147,7 +147,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from dedc_hil.analysis.plot import plot_logs
+    try:
+        from dedc_hil.analysis.plot import plot_logs
+    except ModuleNotFoundError as exc:  # matplotlib is the `plot` extra, not a service dependency
+        if (exc.name or "").partition(".")[0] != "matplotlib":
+            raise
+        raise ConfigError("matplotlib is not installed: pip install 'dedc-hil[plot]'") from None
 
     if args.title and len(args.title) != len(args.logs):
         raise ConfigError(f"--title: give one per log ({len(args.logs)}), got {len(args.title)}")

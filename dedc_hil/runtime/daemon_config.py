@@ -17,6 +17,7 @@ from typing import Literal
 import yaml
 
 from dedc_hil.config import ConfigError, Scenario, from_mapping, load, rule
+from dedc_hil.resources import config_dir
 
 Mode = Literal["lockstep", "realtime"]
 Reaction = Literal["quick_stop", "disable", "ramp"]
@@ -151,12 +152,12 @@ def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:
     )
 
 
-# Without a file, relative defaults (drive.eds, scenarios/...) mean this checkout's config/.
-BUILTIN_BASE = Path(__file__).resolve().parents[2] / "config"
+# Without a file, relative defaults (drive.eds, scenarios/...) mean the shipped config/.
+BUILTIN_BASE = config_dir()
 
 
 def load_config(path: str | Path | None) -> DaemonConfig:
-    """The file's config, or the built-in defaults relative to this checkout's config/."""
+    """The file's config, or the built-in defaults relative to the shipped config/."""
     if path is None:
         return _resolve(DaemonConfig(), BUILTIN_BASE)
     return _resolve(load(DaemonConfig, path), Path(path).resolve().parent)

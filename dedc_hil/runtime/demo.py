@@ -24,6 +24,7 @@ import yaml
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.recorder.reader import read_log
+from dedc_hil.resources import shipped
 from dedc_hil.runtime import daemon as dm
 from dedc_hil.runtime.daemon_config import DaemonConfig, load_config, with_overrides
 
@@ -31,8 +32,7 @@ log = logging.getLogger("dedc_hil.demo")
 
 DEMO_DRIVE_UNITS = DriveUnits(encoder_counts_per_rev=1 << 20, rated_current_A=2.0)
 DEMO_CHANNEL = "dedc-hil-demo"
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_EDS = REPO / "config" / "drive.eds"
+DEFAULT_EDS = shipped("drive.eds")
 
 # fig9c_consensus_de, verbatim in its values (tests/integration/test_daemon_demo.py checks).
 EMBEDDED_FIG9C = """
