@@ -29,6 +29,7 @@ from dedc_hil.config import ConfigError
 from dedc_hil.recorder import schemas
 from dedc_hil.recorder.schemas import CYCLE, EVENTS, TRUTH, ChannelSpec, LogLevel
 from dedc_hil.recorder.writer import encode_cycle, encode_event, encode_truth
+from dedc_hil.threads import helper_thread
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -117,7 +118,7 @@ class LiveView:
             raise ConfigError(
                 f"--live: cannot serve on {self.host}:{self.requested_port}: {exc}"
             ) from None
-        self._thread = threading.Thread(target=self._run, name="dedc-hil-live", daemon=True)
+        self._thread = helper_thread(self._run, "dedc-hil-live")
         self._thread.start()
         return self
 

@@ -36,6 +36,7 @@ from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState, OpMode, State402
+from dedc_hil.threads import helper_thread
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +192,7 @@ class BusPump:
 
     def start(self) -> BusPump:
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="dedc-hil-bus-pump", daemon=True)
+        self._thread = helper_thread(self._run, "dedc-hil-bus-pump")
         self._thread.start()
         return self
 

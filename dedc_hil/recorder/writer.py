@@ -38,6 +38,7 @@ from dedc_hil.recorder.schemas import (
     ChannelSpec,
     LogLevel,
 )
+from dedc_hil.threads import helper_thread
 
 DEFAULT_CHUNK_SIZE = 768 * 1024
 DEFAULT_CHUNK_SPAN_S = 1.0
@@ -497,7 +498,7 @@ class ThreadedRecorder:
             raise RuntimeError("recorder already started")
         self.log.start()
         # daemon: a caller that forgets finish() must not hang interpreter exit.
-        self._thread = threading.Thread(target=self._run, name="dedc-hil-recorder", daemon=True)
+        self._thread = helper_thread(self._run, "dedc-hil-recorder")
         self._thread.start()
 
     def finish(self, timeout_s: float | None = None) -> bool:

@@ -21,6 +21,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from dedc_hil.threads import helper_thread, reset_calling_thread
+
+__all__ = ["helper_thread", "reset_calling_thread"]  # for the runtime's own helper threads
+
 _NS_PER_S = 1_000_000_000
 _TIMER_ABSTIME = 1
 
@@ -261,9 +265,9 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
     for permission or range problems: a daemon without RT rights still runs, just with more
     jitter, and says so.
 
-    Scheduling policy and affinity apply to the CALLING THREAD (Linux pid 0) and are inherited
-    by threads it starts afterwards; call this from the control thread after the recorder
-    thread is started so the writer stays SCHED_OTHER. mlockall is process-wide.
+    Scheduling policy, affinity and timer slack apply to the CALLING THREAD (Linux pid 0) and
+    are inherited by threads it starts afterwards: start every helper thread with
+    ``helper_thread`` (dedc_hil.threads), which gives them back. mlockall is process-wide.
     """
     results = []
     if settings.priority is not None:
