@@ -69,7 +69,26 @@ SERVICE_KEYS = {
     "LockPersonality": "yes",
     "MemoryDenyWriteExecute": "yes",
     "SystemCallArchitectures": "native",
+    "RestartPreventExitStatus": "2",
+    "IPAddressDeny": "any",
+    "SystemCallErrorNumber": "EPERM",
+    "PrivateDevices": "yes",
+    "ProtectClock": "yes",
+    "ProtectKernelLogs": "yes",
+    "ProtectKernelModules": "yes",
+    "ProtectHostname": "yes",
+    "ProtectProc": "invisible",
+    "ProcSubset": "pid",
+    "RestrictNamespaces": "yes",
+    "RestrictSUIDSGID": "yes",
+    "RemoveIPC": "yes",
+    "PrivateUsers": "yes",
+    "PrivateMounts": "yes",
+    "UMask": "0077",
 }
+
+# Measured with systemd 252: 5.0 MEDIUM before the hardening of issue 13, 1.1 OK after.
+MAX_EXPOSURE = 1.1
 
 
 @pytest.mark.parametrize(("key", "expected"), sorted(SERVICE_KEYS.items()))
@@ -130,3 +149,39 @@ def test_systemd_analyze_verify_is_clean(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert done.stderr.strip() == "", done.stderr
+
+
+def test_realtime_stays_allowed_by_the_filter(unit):
+    """SCHED_FIFO needs RestrictRealtime off and sched_setscheduler (@resources) allowed."""
+    assert "RestrictRealtime" not in unit["Service"]
+    allow, deny = unit["Service"]["SystemCallFilter"]
+    assert allow == "@system-service"
+    assert deny.startswith("~") and "@resources" not in deny and "@memlock" not in deny
+
+
+def _analyze_security(path: Path) -> tuple[float, str]:
+    done = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", "--no-pager", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    match = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", done.stdout)
+    assert match, done.stdout + done.stderr
+    return float(match.group(1)), done.stdout
+
+
+@pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None,
+    reason="no systemd-analyze here (apt-get install systemd): exposure not measured",
+)
+def test_exposure_does_not_rise(tmp_path):
+    exposure, report = _analyze_security(UNIT_PATH)
+    assert exposure <= MAX_EXPOSURE, report
+    # The measurement can fail: the same unit without its hardening block scores far worse.
+    text = UNIT_PATH.read_text()
+    bare = tmp_path / "dedc-hil.service"
+    bare.write_text(
+        text[: text.index("# --- hardening")] + "\n[Install]\nWantedBy=multi-user.target\n"
+    )
+    assert _analyze_security(bare)[0] > 5.0
