@@ -212,7 +212,11 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
     t0 = time.monotonic()
     sh("systemctl stop dedc-hil", timeout=30)
     props = show("dedc-hil")
-    assert props["ExecMainStatus"] == "0" and props["Result"] == "success", props
+    keys = ("ExecMainCode", "ExecMainStatus", "Result", "NRestarts", "ExecMainPID")
+    assert props["ExecMainStatus"] == "0" and props["Result"] == "success", (
+        {k: props[k] for k in keys},
+        sh("journalctl -u dedc-hil -o short-monotonic --no-pager -n 25").stdout,
+    )
     print(f"systemctl stop: exit 0 after {time.monotonic() - t0:.1f} s")
 
     logs = sorted(LOGS.glob("*.mcap"))
