@@ -577,17 +577,6 @@ def load_plant_part(path: str | Path) -> Scenario:
     return load_scenario(path, parts=(PLANT,))
 
 
-# The shipped files (package data beside the code). The Table II links live in one of them,
-# so code and tests take them from there instead of copying the numbers.
-SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "config"
-TABLE_II_SCENARIO = SHIPPED_CONFIG / "scenarios" / "fig9a_pd.yaml"
-
-
-def table_ii_plant() -> Plant:
-    """The paper's Table II links (B from Table I), as config/scenarios/fig9a_pd.yaml has them."""
-    return load_plant_part(TABLE_II_SCENARIO).plant
-
-
 def scenario_yaml(path: str | Path) -> str:
     """The file's text, for the log's metadata record (the config the run really used)."""
     return Path(path).read_text()

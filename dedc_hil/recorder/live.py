@@ -29,6 +29,7 @@ from typing import Any
 from dedc_hil.recorder import schemas
 from dedc_hil.recorder.schemas import CYCLE, EVENTS, TRUTH, ChannelSpec
 from dedc_hil.recorder.sink import Encoder, RecordSink, Tee
+from dedc_hil.threads import helper_thread
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -126,7 +127,7 @@ class LiveView(RecordSink):
             raise LiveViewError(
                 f"--live: cannot serve on {self.host}:{self.requested_port}: {exc}"
             ) from None
-        self._thread = threading.Thread(target=self._run, name="dedc-hil-live", daemon=True)
+        self._thread = helper_thread(self._run, "dedc-hil-live")
         self._thread.start()
         return self
 

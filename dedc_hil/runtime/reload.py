@@ -20,6 +20,7 @@ from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime.recording import Recording
 from dedc_hil.runtime.report import Report
 from dedc_hil.runtime.sdnotify import Notifier
+from dedc_hil.threads import helper_thread
 
 log = logging.getLogger("dedc_hil.daemon")
 
@@ -77,7 +78,7 @@ class Reloader:
         self.requested.clear()
         self.notifier.reloading()
         self.recording.event(LogLevel.INFO, "SIGHUP: reloading gains and limits")
-        threading.Thread(target=self._worker, name="dedc-hil-reload", daemon=True).start()
+        helper_thread(self._worker, "dedc-hil-reload").start()
 
     def _worker(self) -> None:
         try:

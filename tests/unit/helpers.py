@@ -7,7 +7,8 @@ from pathlib import Path
 
 import yaml
 
-from dedc_hil.config import Scenario, from_mapping, table_ii_plant
+from dedc_hil.config import Scenario, from_mapping
+from dedc_hil.resources import table_ii_plant
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "config" / "scenarios"

@@ -10,14 +10,13 @@ import yaml
 
 from dedc_hil.compose import controller_params
 from dedc_hil.config import (
-    TABLE_II_SCENARIO,
     ConfigError,
     DriveUnits,
     load_controller_part,
     load_plant_part,
     load_scenario,
-    table_ii_plant,
 )
+from dedc_hil.resources import TABLE_II_SCENARIO, shipped, table_ii_plant
 from sim_device.config import build_scenario, default_config
 from tests.unit.helpers import SCENARIOS, scenario_dict
 
@@ -195,7 +194,7 @@ def test_a_scenario_without_controller_loads_for_the_plant_side(tmp_path):
 def test_the_emulator_default_has_no_controller_and_the_table_ii_links_of_fig9a():
     scenario = build_scenario(default_config())
     assert scenario.controller is None
-    assert scenario.plant == table_ii_plant() == load_scenario(TABLE_II_SCENARIO).plant
+    assert scenario.plant == table_ii_plant() == load_scenario(shipped(TABLE_II_SCENARIO)).plant
 
 
 def test_drive_units_one_for_all_or_one_per_link(tmp_path):

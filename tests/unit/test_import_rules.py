@@ -18,13 +18,20 @@ PACKAGES = ("dedc_hil", "sim_device")
 COMPOSERS = frozenset({"runtime", "analysis", "cli", "compose", "simulate"})
 ANY_DEDC_HIL = "any room of dedc_hil"
 
+LEAVES = frozenset({"dedc_hil.resources", "dedc_hil.threads"})
+
 # room -> the other rooms it may import. "dedc_hil" alone is the package's __init__.
 ALLOWED: dict[str, frozenset[str]] = {
     "dedc_hil.control": frozenset(),
     "dedc_hil.config": frozenset(),
+    # Leaf utilities any room may use: where the shipped files are (package data) and how a
+    # helper thread leaves the control thread's SCHED_FIFO and CPU (fieldbus and recorder
+    # start helper threads and may not import runtime).
+    "dedc_hil.resources": frozenset({"dedc_hil.config"}),
+    "dedc_hil.threads": frozenset(),
     "dedc_hil.plant": frozenset({"dedc_hil.control", "dedc_hil.config"}),
-    "dedc_hil.fieldbus": frozenset({"dedc_hil.control", "dedc_hil.config"}),
-    "dedc_hil.recorder": frozenset({"dedc_hil.control", "dedc_hil.config"}),
+    "dedc_hil.fieldbus": frozenset({"dedc_hil.control", "dedc_hil.config"} | LEAVES),
+    "dedc_hil.recorder": frozenset({"dedc_hil.control", "dedc_hil.config"} | LEAVES),
     "dedc_hil": frozenset(),
     "sim_device": frozenset(
         {
@@ -35,6 +42,7 @@ ALLOWED: dict[str, frozenset[str]] = {
             "dedc_hil.recorder",
             "dedc_hil.config",
         }
+        | LEAVES
     ),
 }
 # The one composition root that may wire the emulator in.

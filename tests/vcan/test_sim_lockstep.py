@@ -13,9 +13,9 @@ import can
 import numpy as np
 import pytest
 
-from dedc_hil.config import table_ii_plant
 from dedc_hil.control import units
 from dedc_hil.fieldbus.cia402 import EmcyCode, State402
+from dedc_hil.resources import table_ii_plant
 from sim_device.minimaster import MiniMaster
 from tests.vcan.test_sim_interop import start_sim, stop_sim
 
