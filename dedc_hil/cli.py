@@ -33,7 +33,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         "mode": "simulate",
     }
     with McapLog(out, metadata) as log:
-        simulate.run(scenario, log, progress=True)
+        try:
+            simulate.run(scenario, log, progress=True)
+        except simulate.Stopped as stop:
+            print(f"simulate: {scenario.name}: stopped: {stop} -> {out}", file=sys.stderr)
+            return ExitCode.FAULT
     print(f"simulate: {scenario.name}: {scenario.n_cycles} cycles -> {out}")
     return ExitCode.OK
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from dedc_hil.config import ModelParams, Scenario, per_link
+from dedc_hil.control import supervision
 from dedc_hil.control.consensus import adjacency, laplacian
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.control.de import make_de
@@ -67,9 +70,36 @@ def controller_params(scenario: Scenario) -> ControllerParams:
             freqs_hz=traj.freqs_hz,
             amplitudes_rad=traj.amplitudes_rad,
             phases_rad=traj.phases_rad,
+            # open loop has no position loop to add an excitation to: it is a current
+            excites="position" if c.pd is not None else "current",
+            amplitude_A=traj.amplitude_A,
+            amplitudes_A=traj.amplitudes_A,
         ),
         current_limit_A=_vec(c.current_limit_A, n),
         **kwargs,
+    )
+
+
+def control_limits(
+    scenario: Scenario,
+    node_ids: Iterable[int] | None = None,
+    reaction: str = "quick_stop",
+    max_following_error_rad: float | None = None,
+    max_saturated_s: float | None = None,
+) -> supervision.ControlLimits:
+    """The control checks of a run of this scenario: the daemon's (its faults section) and
+    the scenario's own position window in open loop. Without node ids (simulate) the links
+    are numbered from 1, as the default drives are."""
+    part = scenario.controller_part()
+    c = part.controller
+    return supervision.control_limits(
+        range(1, part.n_links + 1) if node_ids is None else node_ids,
+        reaction,
+        part.period_s,
+        max_following_error_rad,
+        max_saturated_s,
+        has_pd=c.pd is not None,
+        window_rad=None if c.open_loop is None else c.open_loop.window_rad,
     )
 
 
@@ -77,4 +107,4 @@ def _graph(graph):
     return np.array(graph, dtype=np.float64) if isinstance(graph, tuple) else graph
 
 
-__all__ = ["controller_params", "desired_models", "ModelParams"]
+__all__ = ["control_limits", "controller_params", "desired_models", "ModelParams"]

@@ -289,7 +289,15 @@ class PdGains:
 
 @dataclass(frozen=True)
 class OpenLoop:
+    """A constant current U instead of the PD; with an excitation trajectory (chirp, prbs,
+    multisine) its current (``amplitude_A``) is added to it, and ``window_rad`` is required."""
+
     current_A: PerLink  # constant U
+    # The run stops (faults.on_control_fault) when a link is further than this from the
+    # hold position (trajectory.q0_rad). In the scenario, not the daemon config: it belongs
+    # to the experiment, travels with it in the log (replay re-decides it) and simulate
+    # sees it too. None: no window (allowed without an excitation only).
+    window_rad: float | None = rule(None, gt=0)
 
 
 @dataclass(frozen=True)
@@ -351,10 +359,16 @@ class ControllerCfg:
         return None
 
 
+# The excitation kinds, as control.trajectory.EXCITATIONS (config imports nothing of ours).
+EXCITATIONS = ("chirp", "prbs", "multisine")
+
+
 @dataclass(frozen=True)
 class Trajectory:
     """The reference; chirp, prbs and multisine are excitations added to a hold at q0_rad
-    from t0_s for duration_s (dedc_hil/control/trajectory.py has their formulas)."""
+    from t0_s for duration_s (dedc_hil/control/trajectory.py has their formulas): under the
+    PD a position (amplitude_rad, amplitudes_rad), in open loop a current (amplitude_A,
+    amplitudes_A) added to controller.open_loop.current_A."""
 
     kind: Literal["min_jerk", "step", "sine", "hold", "chirp", "prbs", "multisine"]
     q0_rad: float = 0.0  # start / hold position
@@ -372,6 +386,8 @@ class Trajectory:
     freqs_hz: tuple[float, ...] = rule((), gt=0)  # multisine components
     amplitudes_rad: tuple[float, ...] = ()  # multisine, one per component
     phases_rad: tuple[float, ...] | None = None  # multisine; null = Schroeder's phases
+    amplitude_A: float = 0.0  # open loop: as amplitude_rad, a current
+    amplitudes_A: tuple[float, ...] = ()  # open loop: as amplitudes_rad, a current
 
     def check(self):
         if self.kind == "min_jerk" and not self.t1_s > self.t0_s:
@@ -384,10 +400,33 @@ class Trajectory:
             n = len(self.freqs_hz)
             if n == 0:
                 return ("freqs_hz", "needs at least one frequency for a multisine")
-            for name in ("amplitudes_rad", "phases_rad"):
+            for name in ("amplitudes_rad", "amplitudes_A", "phases_rad"):
                 given = getattr(self, name)
                 if given and len(given) != n:
                     return (name, f"has {len(given)} entries for {n} frequencies")
+        return None
+
+    def excitation_problem(self, open_loop: OpenLoop | None) -> tuple[str, str] | None:
+        """An excitation's amplitude must be in the unit of the loop: A in open loop (a
+        current), rad under the PD (a position); open loop needs its window."""
+        if self.kind not in EXCITATIONS:
+            return None
+        given_rad = "amplitude_rad" if self.amplitude_rad else "amplitudes_rad"
+        given_A = "amplitude_A" if self.amplitude_A else "amplitudes_A"
+        if open_loop is None:
+            if getattr(self, given_A):
+                return (f"trajectory.{given_A}", "a current excitation needs open_loop")
+            return None
+        if getattr(self, given_rad):
+            return (
+                f"trajectory.{given_rad}",
+                "in open loop the excitation is a current: give amplitude_A (amplitudes_A)",
+            )
+        if open_loop.window_rad is None:
+            return (
+                "controller.open_loop.window_rad",
+                f"needed for an open-loop {self.kind} (the position window that stops it)",
+            )
         return None
 
 
@@ -532,6 +571,10 @@ class Scenario:
             )
         n = self.n_links
         c = self.controller
+        if c is not None and self.trajectory is not None:
+            problem = self.trajectory.excitation_problem(c.open_loop)
+            if problem:
+                return problem
         if c is not None:
             for name, value in (("controller.current_limit_A", c.current_limit_A),):
                 if isinstance(value, tuple) and len(value) != n:

@@ -6,6 +6,11 @@ models the drive: `control.stepper`, as the daemon and replay step the core); th
 computes the command; the command goes through the same per-mille path an RPDO would and is
 held over [t_k, t_k+1). The daemon against the emulator therefore computes bit-identical
 commands, which the vcan tests check.
+
+The daemon's control checks are its config's, which a simulation has not; the scenario's own
+one, the open-loop position window, is run here as the daemon runs it
+(`control.supervision`): the run stops at the cycle that trips (its command neither recorded
+nor applied), with a FAULT event in the log, and `Stopped` is raised.
 """
 
 from __future__ import annotations
@@ -17,10 +22,10 @@ from typing import Protocol
 
 import numpy as np
 
-from dedc_hil.compose import controller_params
+from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import stepper, units
+from dedc_hil.control import stepper, supervision, units
 from dedc_hil.plant.links import LinkBank
 from dedc_hil.recorder import schemas
 
@@ -43,6 +48,15 @@ class Trace:
     t: np.ndarray
     cycle: dict[str, np.ndarray] = field(default_factory=dict)
     truth: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class Stopped(Exception):
+    """The scenario's position window stopped the run, as it stops the daemon's."""
+
+    def __init__(self, trip: supervision.Trip, trace: Trace | None) -> None:
+        super().__init__(trip.reason)
+        self.trip = trip
+        self.trace = trace  # the cycles before the trip, when kept
 
 
 def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
@@ -68,6 +82,8 @@ def run(
     trace_rows: list[ctl.CycleOutput] = []
     truth_rows = []
     along = stepper.Along()
+    limits = control_limits(scenario)
+    sat_run = supervision.no_saturation(scenario.n_links)
     started = time.monotonic()
     last_report = started
     if sink is not None:
@@ -78,6 +94,13 @@ def run(
             along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
         else:
             along, out = stepper.step_counts(params, along, k, m.counts, cpr)
+        if limits.active:
+            sat_run, trip = supervision.check_control(limits, sat_run, k, out)
+            if trip is not None:
+                if sink is not None:
+                    sink.write_event(schemas.LogLevel.ERROR, f"FAULT: {trip.reason}", k * period_ns)
+                kept = _trace(scenario, trace_rows, truth_rows) if keep_trace else None
+                raise Stopped(trip, kept)
         truth = bank.apply(applied_current(scenario, out))
         if sink is not None:
             sink.write_cycle(out.as_record(k, scenario.period_s), k * period_ns)
@@ -94,7 +117,11 @@ def run(
         sink.write_event(2, f"simulate {scenario.name}: done", n_cycles * period_ns)
     if not keep_trace:
         return None
-    trace = Trace(t=np.arange(n_cycles) * scenario.period_s)
+    return _trace(scenario, trace_rows, truth_rows)
+
+
+def _trace(scenario: Scenario, trace_rows: list[ctl.CycleOutput], truth_rows: list) -> Trace:
+    trace = Trace(t=np.arange(len(trace_rows)) * scenario.period_s)
     for name in FIELDS:
         trace.cycle[name] = np.array([getattr(o, name) for o in trace_rows])
     for name in TRUTH_FIELDS:

@@ -11,13 +11,13 @@ logged measurement, and when seq jumps (a realtime overrun skip, or cycles witho
 measurements) the cycle counter follows seq so the reference keeps its phase. A SIGHUP
 reload of gains mid-run cannot be replayed from the log's one config; the result says so.
 
-A daemon log that ends in a control fault (following error, saturation run) is also re-decided:
-`control.supervision` runs along the replayed outputs with the limits of the log's daemon
-config. The cycle that tripped is not in /cycle (its command was never sent), so its
-measurement is taken from /cycle's last position and that cycle's TPDO1s on /can (a log
-recorded with `record.can: true`); the result says whether supervision trips at the same
-cycle for the same reason. Exact in lockstep; in realtime the cycle number of the fault is
-found from the log times.
+A daemon log that ends in a control fault (following error, open-loop position window,
+saturation run) is also re-decided: `control.supervision` runs along the replayed outputs with
+the limits of the log's daemon config and scenario (the window is the scenario's). The cycle
+that tripped is not in /cycle (its command was never sent), so its measurement is taken from
+/cycle's last position and that cycle's TPDO1s on /can (a log recorded with `record.can:
+true`); the result says whether supervision trips at the same cycle for the same reason.
+Exact in lockstep; in realtime the cycle number of the fault is found from the log times.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 
 from dedc_hil.analysis.inspect import logged_scenario
-from dedc_hil.compose import controller_params
+from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
@@ -43,7 +43,10 @@ COMMAND = "u"
 OTHER_OUTPUTS = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "saturated")
 BATCH_ROWS = 16384
 # The daemon's FAULT event for a loss of control (control.supervision.check_control's texts).
-CONTROL_FAULT = re.compile(r"FAULT: (drive node \d+: (?:following error|current at the limit) .*)")
+CONTROL_FAULT = re.compile(
+    r"FAULT: (drive node \d+: (?:following error|current at the limit|link \d+ left the position "
+    r"window) .*)"
+)
 
 
 @dataclass(frozen=True)
@@ -269,17 +272,14 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
     node_ids = (d.get("drives") or {}).get("node_ids")
     if not node_ids:
         return None
-    limits = supervision.control_limits(
+    limits = control_limits(
+        scenario,
         node_ids,
         f.get("on_control_fault", ""),
-        scenario.period_s,
         f.get("max_following_error_rad"),
         f.get("max_saturated_s"),
-        has_pd=scenario.controller.pd is not None,
     )
-    if limits.max_following_error_rad is None and limits.max_saturated_s is None:
-        return None
-    return limits
+    return limits if limits.active else None
 
 
 class _FramesAfter:

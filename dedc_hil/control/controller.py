@@ -3,7 +3,8 @@
 Per cycle, from the measured position y (and velocity, or a difference of positions):
 
     U   = u_pd + u_cons                      (outer control signal, A)
-    u_pd   = kp (q_ref - y) + kd (dq_ref - dq)   or a constant U in open loop
+    u_pd   = kp (q_ref - y) + kd (dq_ref - dq)   or, in open loop, a constant U plus the
+                                               trajectory's current excitation (A), if any
     u_cons = (J*/K*) (-kp_c L y - kv_c L dq)   (eq. 27 through the desired model)
     U'  = U + D_hat  (DE compensating)  or  U
     u   = limit(U'), then quantised to the drive's 0.1 % of rated current when modelled
@@ -23,7 +24,7 @@ import numpy as np
 from dedc_hil.control import de as de_mod
 from dedc_hil.control import units
 from dedc_hil.control.consensus import consensus_accel
-from dedc_hil.control.trajectory import TrajectoryParams, reference
+from dedc_hil.control.trajectory import TrajectoryParams, excitation_current, reference
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,8 @@ class ControllerParams:
     def __post_init__(self):
         if (self.pd_kp is None) == (self.open_loop_A is None):
             raise ValueError("give exactly one of pd gains or an open-loop current")
+        if self.trajectory.excites_current and self.open_loop_A is None:
+            raise ValueError("a current excitation needs open loop (under the PD it is a position)")
         if self.laplacian is not None and self.accel_to_current is None:
             raise ValueError("consensus needs accel_to_current (J*/K* of the desired model)")
 
@@ -119,13 +122,14 @@ def step(
             raise ValueError("this controller needs a measured velocity")
         dq = np.asarray(dq_rad_s, dtype=np.float64)
 
-    q_ref_1, dq_ref_1 = reference(p.trajectory, s.k * p.period_s)
+    t_s = s.k * p.period_s
+    q_ref_1, dq_ref_1 = reference(p.trajectory, t_s)
     q_ref = np.full(n, q_ref_1)
     dq_ref = np.full(n, dq_ref_1)
 
     if p.open_loop_A is not None:
         u_pd = np.zeros(n)
-        u_outer = p.open_loop_A
+        u_outer = p.open_loop_A + excitation_current(p.trajectory, t_s)
     else:
         u_pd = p.pd_kp * (q_ref - y) + p.pd_kd * (dq_ref - dq)
         u_outer = u_pd

@@ -6,7 +6,10 @@ Two kinds:
 - control checks on the core's output, for a loss of control that no drive reports: an
   encoder that jumps or freezes leaves the drive OPERATION ENABLED, and only the controller
   sees it, as a following error (jump; freeze during a move) or as a current pinned at the
-  limit (freeze at standstill, where the DE integrates the motion it cannot see);
+  limit (freeze at standstill, where the DE integrates the motion it cannot see); and in open
+  loop, where nothing holds the links, the position window of an excitation run. Following
+  error and window are one check, |q - q_ref|: under the PD q_ref is the reference, in open
+  loop it is the hold position (a current excitation leaves q_ref at the hold);
 - drive checks on what the drives reported this cycle: TPDO1s missing too long, a statusword
   in FAULT or out of OPERATION ENABLED, a heartbeat too old.
 
@@ -30,7 +33,8 @@ class Trip(NamedTuple):
 
     reason: str
     reaction: str  # a faults.on_* value: "disable", "quick_stop", ...
-    kind: str  # "following_error", "saturation", "lost_drive", "drive_state", "heartbeat"
+    kind: str  # "following_error", "position_window", "saturation", "lost_drive",
+    # "drive_state", "heartbeat"
     seq: int
     node_id: int
     lost: frozenset[int] = frozenset()
@@ -46,6 +50,15 @@ class ControlLimits:
     max_following_error_rad: float | None = None  # None: not checked
     max_saturated_s: float | None = None  # None: not checked
     period_s: float = 1.0
+    window_rad: float | None = None  # open loop: |q - hold|; None: not checked
+
+    @property
+    def active(self) -> bool:
+        """Whether any control check is on."""
+        return any(
+            v is not None
+            for v in (self.max_following_error_rad, self.window_rad, self.max_saturated_s)
+        )
 
     @property
     def max_saturated_cycles(self) -> int | None:
@@ -62,14 +75,17 @@ def control_limits(
     max_following_error_rad: float | None,
     max_saturated_s: float | None,
     has_pd: bool,
+    window_rad: float | None = None,
 ) -> ControlLimits:
-    """The limits as configured; a following error means nothing without a PD reference."""
+    """The limits as configured; a following error means nothing without a PD reference, a
+    window (about the hold) nothing with one."""
     return ControlLimits(
         node_ids=tuple(node_ids),
         reaction=reaction,
         max_following_error_rad=max_following_error_rad if has_pd else None,
         max_saturated_s=max_saturated_s,
         period_s=period_s,
+        window_rad=None if has_pd else window_rad,
     )
 
 
@@ -83,21 +99,9 @@ def check_control(
 ) -> tuple[np.ndarray, Trip | None]:
     """The saturation run after cycle ``seq`` and the trip, if its output ``out`` (a
     `controller.CycleOutput`, or anything with its q, q_ref, u, saturated) must not be sent."""
-    e_max = limits.max_following_error_rad
-    if e_max is not None:
-        err = np.abs(out.q - out.q_ref)
-        j = int(np.argmax(err))
-        if err[j] > e_max:
-            node = limits.node_ids[j]
-            return sat_run, Trip(
-                f"drive node {node}: following error {err[j]:.4f} rad at cycle "
-                f"{seq} (q {out.q[j]:.4f} rad, q_ref {out.q_ref[j]:.4f} rad; limit "
-                f"{e_max} rad)",
-                limits.reaction,
-                "following_error",
-                seq,
-                node,
-            )
+    trip = _deviation(limits, seq, out)
+    if trip is not None:
+        return sat_run, trip
     n_max = limits.max_saturated_cycles
     if n_max is not None:
         sat_run = np.where(out.saturated, sat_run + 1, 0)
@@ -114,6 +118,31 @@ def check_control(
                 node,
             )
     return sat_run, None
+
+
+def _deviation(limits: ControlLimits, seq: int, out) -> Trip | None:
+    """|q - q_ref| over its limit: the following error under the PD, the window in open loop."""
+    following = limits.max_following_error_rad
+    e_max = following if following is not None else limits.window_rad
+    if e_max is None:
+        return None
+    err = np.abs(out.q - out.q_ref)
+    j = int(np.argmax(err))
+    if not err[j] > e_max:
+        return None
+    node = limits.node_ids[j]
+    if following is not None:
+        reason = (
+            f"drive node {node}: following error {err[j]:.4f} rad at cycle {seq} (q "
+            f"{out.q[j]:.4f} rad, q_ref {out.q_ref[j]:.4f} rad; limit {e_max} rad)"
+        )
+        return Trip(reason, limits.reaction, "following_error", seq, node)
+    reason = (
+        f"drive node {node}: link {j + 1} left the position window at cycle {seq}: q "
+        f"{out.q[j]:.4f} rad is {err[j]:.4f} rad from the hold {out.q_ref[j]:.4f} rad "
+        f"(window +-{e_max} rad)"
+    )
+    return Trip(reason, limits.reaction, "position_window", seq, node)
 
 
 # -- drive checks ------------------------------------------------------------------------

@@ -12,6 +12,11 @@ identification, each added on top of a hold at ``q0_rad`` from ``t0_s`` for ``du
 - ``multisine``: ``sum_i A_i sin(2 pi f_i tau + phi_i)`` with Schroeder's phases
   ``phi_k = -2 pi sum_{l<k} (k - l) p_l`` (``p_l = A_l^2 / sum A^2``; a low crest factor for a
   given spectrum) unless ``phases_rad`` are given.
+
+An excitation is a position (``amplitude_rad``, ``amplitudes_rad``; closed loop, added to the
+hold) or, with ``excites="current"``, a current (``amplitude_A``, ``amplitudes_A``; open
+loop, added to the constant open-loop current by the controller): the reference is then the
+hold at ``q0_rad`` alone, the centre of the position window that stops such a run.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ class TrajectoryParams:
     freqs_hz: tuple[float, ...] = ()  # multisine components
     amplitudes_rad: tuple[float, ...] = ()  # multisine; empty = amplitude_rad for each
     phases_rad: tuple[float, ...] | None = None  # multisine; None = Schroeder's
+    excites: Literal["position", "current"] = "position"  # what the excitation adds to
+    amplitude_A: float = 0.0  # excites="current": as amplitude_rad, in A
+    amplitudes_A: tuple[float, ...] = ()  # excites="current": as amplitudes_rad, in A
     prbs_levels: tuple[int, ...] = field(init=False, default=(), repr=False, compare=False)
     components: tuple[tuple[float, float, float], ...] = field(
         init=False, default=(), repr=False, compare=False
@@ -52,13 +60,26 @@ class TrajectoryParams:
         if self.kind == "prbs":
             object.__setattr__(self, "prbs_levels", prbs_levels(self.seed))
         if self.kind == "multisine":
-            amps = self.amplitudes_rad or (self.amplitude_rad,) * len(self.freqs_hz)
+            amps = self.amplitudes or (self.amplitude,) * len(self.freqs_hz)
             phases = self.phases_rad if self.phases_rad is not None else schroeder_phases(amps)
             parts = tuple(
                 (2.0 * math.pi * f, a, p)
                 for f, a, p in zip(self.freqs_hz, amps, phases, strict=True)
             )
             object.__setattr__(self, "components", parts)
+
+    @property
+    def amplitude(self) -> float:
+        """The excitation's amplitude in its own unit (rad, or A for a current)."""
+        return self.amplitude_A if self.excites == "current" else self.amplitude_rad
+
+    @property
+    def amplitudes(self) -> tuple[float, ...]:
+        return self.amplitudes_A if self.excites == "current" else self.amplitudes_rad
+
+    @property
+    def excites_current(self) -> bool:
+        return self.kind in EXCITATIONS and self.excites == "current"
 
 
 def prbs_levels(seed: int) -> tuple[int, ...]:
@@ -96,14 +117,20 @@ def reference(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:
         phase = w * (t_s - traj.t0_s)
         q = traj.q0_rad + traj.amplitude_rad * math.sin(phase)
         return q, traj.amplitude_rad * w * math.cos(phase)
-    if traj.kind in EXCITATIONS:
+    if traj.kind in EXCITATIONS and traj.excites == "position":
         e, de = excitation(traj, t_s)
         return traj.q0_rad + e, de
     return traj.q0_rad, 0.0
 
 
+def excitation_current(traj: TrajectoryParams, t_s: float) -> float:
+    """The current (A) a current excitation adds at ``t_s``; 0 for any other reference."""
+    return excitation(traj, t_s)[0] if traj.excites_current else 0.0
+
+
 def excitation(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:
-    """The excitation part of an excitation kind (value, rate), 0 outside its time span."""
+    """The excitation part of an excitation kind (value, rate) in its amplitude's unit, 0
+    outside its time span."""
     tau = t_s - traj.t0_s
     if tau < 0.0 or (traj.duration_s is not None and tau >= traj.duration_s):
         return 0.0, 0.0
@@ -112,11 +139,11 @@ def excitation(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:
         sweep = (traj.f1_hz - traj.f0_hz) / span
         phase = 2.0 * math.pi * (traj.f0_hz * tau + 0.5 * sweep * tau * tau)
         rate = 2.0 * math.pi * (traj.f0_hz + sweep * tau)
-        e, de = traj.amplitude_rad * math.sin(phase), traj.amplitude_rad * rate * math.cos(phase)
+        e, de = traj.amplitude * math.sin(phase), traj.amplitude * rate * math.cos(phase)
     elif traj.kind == "prbs":
         # the small offset keeps a clock edge that falls on a cycle from rounding below it
         n = int(math.floor(tau / traj.clock_s + 1e-9))
-        e, de = traj.amplitude_rad * traj.prbs_levels[n % PRBS_PERIOD], 0.0
+        e, de = traj.amplitude * traj.prbs_levels[n % PRBS_PERIOD], 0.0
     else:
         e = sum(a * math.sin(w * tau + p) for w, a, p in traj.components)
         de = sum(a * w * math.cos(w * tau + p) for w, a, p in traj.components)

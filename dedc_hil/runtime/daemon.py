@@ -36,7 +36,7 @@ from typing import Any
 import can
 
 from dedc_hil import __version__
-from dedc_hil.compose import controller_params
+from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import ExitCode, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision
@@ -258,13 +258,12 @@ class Daemon:
         cpr = self.scenario.drive.encoder_counts_per_rev
         along = stepper.Along()
         f = self.cfg.faults
-        limits = supervision.control_limits(
+        limits = control_limits(
+            self.scenario,
             self.node_ids,
             f.on_control_fault,
-            self.period_s,
             f.max_following_error_rad,
             f.max_saturated_s,
-            has_pd=self.scenario.controller.pd is not None,
         )
         sat_run = supervision.no_saturation(len(self.node_ids))
         clock = rt.CycleClock(self.period_ns) if self.realtime else None
