@@ -5,7 +5,8 @@
 # relative to this file's folder.
 
 node_ids: [1, 2, 3]          # link j of the scenario is behind node_ids[j]
-eds: drive.eds               # object dictionary of every node (canopen LocalNode)
+eds: null                    # null: each link's drive profile's EDS (config/drives/*.yaml);
+                             # a path: the object dictionary of every node instead
 mode: lockstep               # lockstep: one period per SYNC; realtime: CLOCK_MONOTONIC
 interface: socketcan         # python-can interface; --interface overrides
 channel: vcan0               # --channel overrides
@@ -16,8 +17,8 @@ period_s: 0.001              # without a scenario
 plant: null                  # without a scenario: {links: [{K, J, B, ...}, ...]}; null = the
                              # Table II links of scenarios/fig9a_pd.yaml (B from Table I)
 
-drive:                       # for scenarios without drive units (drive: null)
-  encoder_counts_per_rev: 4096   # 0x608F sub1
+drive:                       # for scenarios without drive units (drive: null); or
+  encoder_counts_per_rev: 4096   # {profile: NAME} (config/drives/NAME.yaml)
   rated_current_A: 2.0           # 0x6075 = 2000 mA
   rated_torque_Nm: null          # 0x6076; null = K * rated current, per link
 

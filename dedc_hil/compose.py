@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from dedc_hil.config import ModelParams, Scenario, per_link
+from dedc_hil.config import ConfigError, ModelParams, Scenario, per_link
 from dedc_hil.control.consensus import adjacency, laplacian
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.control.de import make_de
 from dedc_hil.control.link import LinkParams
 from dedc_hil.control.trajectory import TrajectoryParams
+from dedc_hil.fieldbus.profile import resolve_units
 
 
 def desired_models(scenario: Scenario) -> tuple[LinkParams, ...]:
@@ -45,8 +46,16 @@ def controller_params(scenario: Scenario) -> ControllerParams:
         kwargs["de"] = make_de(models, np.array(c.de.C.num), np.array(c.de.C.den), part.period_s)
         kwargs["compensate"] = c.de.compensate
     if part.drive is not None:
-        kwargs["rated_current_A"] = np.array([d.rated_current_A for d in part.drive])
-        kwargs["velocity_from_position"] = True
+        drive = [resolve_units(d, "scenario: drive") for d in part.drive]
+        # The core quantises u to per-mille of this current: the current of target torque
+        # 1000 (0x6076 through K_t, or 0x6075 where the drive derives one from the other).
+        kwargs["rated_current_A"] = np.array([d.full_scale_A for d in drive])
+        measured = {d.velocity_measured for d in drive}
+        if len(measured) > 1:
+            raise ConfigError(
+                "scenario: drive: every link's profile maps 0x606C velocity, or none does"
+            )
+        kwargs["velocity_from_position"] = not measured.pop()
     return ControllerParams(
         n_links=n,
         period_s=part.period_s,

@@ -415,15 +415,52 @@ class Disturbance:
 
 @dataclass(frozen=True)
 class DriveUnits:
-    """What crosses the bus: present = the run models the CiA 402 units exactly.
+    """What crosses the bus for one link: present = the run models the CiA 402 units exactly.
 
-    Positions are encoder counts (quantised, 32-bit wrap), velocity is derived from them by a
-    backward difference, and currents are target torque in 0.1 % of the rated current.
+    Either ``profile`` (a drive profile, config/drives/NAME.yaml, which gives every number
+    below from its EDS and its own fields: dedc_hil.fieldbus.profile resolves it), or the
+    numbers themselves (the default profile's layout with these units).
+
+    Positions are encoder counts (quantised, 32-bit wrap) of the motor, ``gear_ratio`` motor
+    revolutions per link revolution; velocity is 0x606C in counts/s where ``velocity_measured``,
+    else a backward difference of positions. Target torque is per-mille of 0x6076 rated torque;
+    the current at 1000 per-mille is ``full_scale_A`` (rated torque / torque constant, or the
+    rated current where the drive derives its rated torque from it: no torque constant).
     """
 
-    encoder_counts_per_rev: int = rule(gt=0)
-    rated_current_A: float = rule(gt=0)  # 0x6075 (mA on the bus)
+    profile: str | None = None
+    encoder_counts_per_rev: int | None = rule(None, gt=0)
+    rated_current_A: float | None = rule(None, gt=0)  # 0x6075 (mA on the bus)
     rated_torque_Nm: float | None = rule(None, gt=0)  # 0x6076; default K * rated current
+    torque_constant_Nm_per_A: float | None = rule(None, gt=0)  # None: 0x6076 = K_t x 0x6075
+    gear_ratio: float = rule(1.0, gt=0)  # motor revolutions per link revolution (0x6091)
+    velocity_measured: bool = False  # 0x606C mapped: dq from it, not from a difference
+
+    def check(self):
+        if self.profile is None:
+            for name in ("encoder_counts_per_rev", "rated_current_A"):
+                if getattr(self, name) is None:
+                    return (name, "missing field (or name a profile)")
+        if self.torque_constant_Nm_per_A is not None and self.rated_torque_Nm is None:
+            return ("rated_torque_Nm", "needed with a torque constant")
+        return None
+
+    @property
+    def resolved(self) -> bool:
+        return self.encoder_counts_per_rev is not None and self.rated_current_A is not None
+
+    @property
+    def counts_per_link_rev(self) -> float:
+        """Encoder counts per revolution of the link (the motor's through the gear)."""
+        return self.encoder_counts_per_rev * self.gear_ratio
+
+    @property
+    def full_scale_A(self) -> float:
+        """The current of target torque 1000: ``i = n * full_scale_A / 1000``, so that
+        ``n = round(1000 * K_t * i / T_rated)`` (CiA 402: per-mille of 0x6076)."""
+        if self.torque_constant_Nm_per_A is None:
+            return self.rated_current_A
+        return self.rated_torque_Nm / self.torque_constant_Nm_per_A
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from dedc_hil.compose import controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, units
+from dedc_hil.fieldbus.profile import resolve_scenario
 from dedc_hil.plant.links import LinkBank
 from dedc_hil.recorder import schemas
 
@@ -46,10 +47,14 @@ class Trace:
 
 
 def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
-    """The current a drive applies for this command (per-mille path when modelled)."""
-    if scenario.drive is None:
+    """The current a drive applies for this command (per-mille path when modelled).
+
+    ``scenario`` has resolved drive units (`profile.resolve_scenario`)."""
+    per_link = scenario.drive_units()
+    if per_link is None:
         return out.u
-    return units.per_mille_to_current(out.target_torque, scenario.drive.rated_current_A)
+    full_scale = np.array([d.full_scale_A for d in per_link])
+    return units.per_mille_to_current(out.target_torque, full_scale)
 
 
 def run(
@@ -59,10 +64,11 @@ def run(
     keep_trace: bool = False,
     progress: bool = False,
 ) -> Trace | None:
+    scenario = resolve_scenario(scenario)
     params = controller_params(scenario)
     bank = LinkBank(scenario)
-    # The measurement a drive's TPDO1 carries (counts) when the scenario models the drive.
-    cpr = None if scenario.drive is None else scenario.drive.encoder_counts_per_rev
+    # The measurement a drive's TPDOs carry (counts) when the scenario models the drive.
+    cpr = bank.counts_per_rev
     period_ns = round(scenario.period_s * 1e9)
     n_cycles = scenario.n_cycles
     trace_rows: list[ctl.CycleOutput] = []
@@ -77,7 +83,7 @@ def run(
         if cpr is None:
             along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
         else:
-            along, out = stepper.step_counts(params, along, k, m.counts, cpr)
+            along, out = stepper.step_counts(params, along, k, m.counts, cpr, m.velocity_counts)
         truth = bank.apply(applied_current(scenario, out))
         if sink is not None:
             sink.write_cycle(out.as_record(k, scenario.period_s), k * period_ns)

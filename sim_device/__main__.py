@@ -70,7 +70,7 @@ def _load(args: argparse.Namespace):
         from dataclasses import replace
 
         cfg = replace(cfg, faults=replace(cfg.faults, control_socket=args.control_socket))
-    if not Path(cfg.eds).is_file():
+    if cfg.eds is not None and not Path(cfg.eds).is_file():
         raise ConfigError(f"{args.config or 'sim config'}: eds: file {cfg.eds} not found")
     scenario = build_scenario(cfg, args.scenario)
     if cfg.truth.enabled and not Path(cfg.truth.path).resolve().parent.is_dir():

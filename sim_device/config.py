@@ -136,7 +136,7 @@ class Truth:
 @dataclass(frozen=True)
 class SimConfig:
     node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1, max_len=127)
-    eds: str = "drive.eds"
+    eds: str | None = None  # None: each link's drive profile's EDS; a path: every node's
     mode: Mode = "lockstep"
     interface: str = "virtual"
     channel: str = "vcan0"
@@ -189,9 +189,8 @@ def load_sim_config(path: str | Path) -> SimConfig:
 
 
 def default_config() -> SimConfig:
-    """The built-in settings, with the EDS of this checkout (for tests and the demo)."""
-    eds = Path(__file__).resolve().parent.parent / "config" / "drive.eds"
-    return SimConfig(eds=str(eds))
+    """The built-in settings (every node's EDS is its drive profile's; for tests and the demo)."""
+    return SimConfig()
 
 
 def build_scenario(cfg: SimConfig, scenario_path: str | Path | None = None) -> Scenario:

@@ -37,6 +37,12 @@ import numpy as np
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import units
 from dedc_hil.fieldbus.cia402 import I16_MAX, I16_MIN
+from dedc_hil.fieldbus.profile import (
+    DEFAULT_EDS,
+    gear_fraction,
+    load_profile,
+    resolve_scenario,
+)
 from dedc_hil.plant.links import LinkBank
 from sim_device import requests
 from sim_device.config import SimConfig
@@ -90,6 +96,7 @@ class Emulator:
             raise ConfigError(
                 f"scenario: plant.links: {scenario.n_links} links for {len(cfg.node_ids)} nodes"
             )
+        scenario = resolve_scenario(scenario)
         self.cfg = cfg
         self.scenario = scenario
         self.bus = bus
@@ -100,32 +107,39 @@ class Emulator:
         self.truth = truth or NullTruth()
         self.counters: Counter = Counter()
         self.bank = LinkBank(scenario)
-        drive = scenario.drive
-        self.rated_current_A = drive.rated_current_A
+        drives = scenario.drive_units()
         links = scenario.plant.links
-        rated_torque = [drive.rated_torque_Nm or link.K * drive.rated_current_A for link in links]
-        self._torque_scale = [
-            1000.0 * link.K / t for link, t in zip(links, rated_torque, strict=True)
+        self.rated_current_A = [d.rated_current_A for d in drives]  # 0x6075, per link
+        # The drive turns target torque (per-mille of 0x6076) into current through its own
+        # torque constant; without one it derives 0x6076 from 0x6075 (K of its link).
+        self.full_scale_A = np.array([d.full_scale_A for d in drives])
+        rated_torque = [
+            d.rated_torque_Nm or link.K * d.rated_current_A
+            for d, link in zip(drives, links, strict=True)
         ]
+        self._torque_scale = [1000.0 / a for a in self.full_scale_A.tolist()]
         self.nodes: list[DriveNode] = []
-        for link, torque_Nm, node_id in zip(links, rated_torque, cfg.node_ids, strict=True):
+        for link, d, torque_Nm, node_id in zip(
+            links, drives, rated_torque, cfg.node_ids, strict=True
+        ):
             if link.current_limit_A is None:
                 max_pm = I16_MAX
             else:
-                max_pm = min(
-                    I16_MAX, math.ceil(1000 * link.current_limit_A / drive.rated_current_A)
-                )
+                max_pm = min(I16_MAX, math.ceil(1000 * link.current_limit_A / d.rated_current_A))
+            prof = load_profile(d.profile) if d.profile is not None else None
             settings = NodeSettings(
                 node_id=node_id,
-                eds=cfg.eds,
+                eds=cfg.eds or (prof.eds if prof is not None else DEFAULT_EDS),
                 heartbeat_ms=cfg.heartbeat_ms,
                 watchdog=cfg.watchdog,
                 checks=cfg.checks,
-                rated_current_A=drive.rated_current_A,
+                rated_current_A=d.rated_current_A,
                 rated_torque_Nm=torque_Nm,
-                counts_per_rev=drive.encoder_counts_per_rev,
+                counts_per_rev=d.encoder_counts_per_rev,
                 max_current_per_mille=max_pm,
                 period_s=scenario.period_s,
+                profile=prof,
+                gear_ratio=gear_fraction(d.gear_ratio),
             )
             self.nodes.append(DriveNode(settings, self, self.counters))
         self.by_id = {n.node_id: n for n in self.nodes}
@@ -297,7 +311,7 @@ class Emulator:
     def advance_one(self) -> None:
         """Apply every drive's current over the present period and advance the bank by one."""
         targets = [node.applied_per_mille() for node in self.nodes]
-        i_cmd = units.per_mille_to_current(np.array(targets, dtype=np.int64), self.rated_current_A)
+        i_cmd = units.per_mille_to_current(np.array(targets, dtype=np.int64), self.full_scale_A)
         record = self.bank.apply(i_cmd)
         # Plain Python for a handful of links: numpy's per-call overhead is the larger cost.
         # round() and np.rint both round half to even.
@@ -386,7 +400,8 @@ class Emulator:
 
     def _current_per_mille(self, j: int) -> int:
         """0x6078, current actual in 0.1 % of rated (computed when asked: rarely mapped)."""
-        return max(I16_MIN, min(I16_MAX, round(self._applied[j] * 1000.0 / self.rated_current_A)))
+        i_rated = self.rated_current_A[j]
+        return max(I16_MIN, min(I16_MAX, round(self._applied[j] * 1000.0 / i_rated)))
 
     # -- housekeeping ---------------------------------------------------------------------------
 

@@ -32,6 +32,7 @@ from canopen.sdo import SdoAbortedError
 
 from dedc_hil.control.units import I32_MIN, I32_SPAN
 from dedc_hil.fieldbus import cia402, pdo
+from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.cia402 import (
     EmcyCode,
     ErrorRegister,
@@ -41,6 +42,7 @@ from dedc_hil.fieldbus.cia402 import (
     SdoAbort,
     State402,
 )
+from dedc_hil.fieldbus.profile import DriveProfile
 from sim_device.config import DriveChecks, Watchdog
 
 log = logging.getLogger("sim_device")
@@ -87,6 +89,10 @@ class NodeSettings:
     counts_per_rev: int
     max_current_per_mille: int  # 0x6073 at boot
     period_s: float
+    # The profile's PDOs are the drive's default mapping (after boot and reset communication).
+    # None: the EDS's own defaults.
+    profile: DriveProfile | None = None
+    gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
 
 
 class NodeHost(Protocol):
@@ -240,8 +246,12 @@ class DriveNode:
         self.od.reset_range(0x2000, 0xFFFF)
         self.od.store(0x6075, 0, round(s.rated_current_A * 1000))
         self.od.store(0x6076, 0, round(s.rated_torque_Nm * 1000))
-        self.od.store(0x608F, 1, s.counts_per_rev)
-        self.od.store(0x608F, 2, 1)
+        if 0x608F in self.od.object_dictionary:
+            self.od.store(0x608F, 1, s.counts_per_rev)
+            self.od.store(0x608F, 2, 1)
+        if s.gear_ratio is not None and 0x6091 in self.od.object_dictionary:
+            self.od.store(0x6091, 1, s.gear_ratio[0])
+            self.od.store(0x6091, 2, s.gear_ratio[1])
         self.od.store(0x6073, 0, s.max_current_per_mille)
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._decided: State402 | None = None
@@ -266,6 +276,9 @@ class DriveNode:
         self.od.store(0x1006, 0, round(s.period_s * 1e6))
         wd = s.watchdog
         self.od.store(0x1016, 1, wd.master_node_id << 16 | wd.master_heartbeat_timeout_ms)
+        if s.profile is not None:
+            for index, sub, value in profile_mod.default_mapping(s.profile, self.node_id):
+                self.od.store(index, sub, value)
         self.tpdo = self._read_pdo("tx")
         self.rpdo = self._read_pdo("rx")
         self._update_pdo_packers()

@@ -47,8 +47,11 @@ def step_counts(
     seq: int,
     raw_counts: np.ndarray,
     counts_per_rev: np.ndarray,
+    velocity_counts: np.ndarray | None = None,
 ) -> tuple[Along, ctl.CycleOutput]:
-    """`step` from the drives' raw (int32, wrapping) position counts; velocity by difference."""
+    """`step` from the drives' raw (int32, wrapping) position counts; velocity by difference,
+    or from 0x606C in counts/s where the drives measure it."""
     counts = units.unwrap(s.counts, raw_counts)
     y_rad = units.counts_to_rad(counts.total, counts_per_rev)
-    return step(p, s._replace(counts=counts), seq, y_rad)
+    dq = None if velocity_counts is None else units.counts_to_rad(velocity_counts, counts_per_rev)
+    return step(p, s._replace(counts=counts), seq, y_rad, dq)

@@ -34,19 +34,19 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus import eds as eds_mod
+from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState, OpMode, State402
+from dedc_hil.fieldbus.profile import DriveProfile, UnitObjects
 
 log = logging.getLogger(__name__)
 
-# Objects this daemon reads or writes; an EDS without one of them describes another device.
+# Objects this daemon reads or writes whatever the profile; an EDS without one of them
+# describes another device. A profile adds its PDOs' and unit objects (`required_objects`).
 REQUIRED_OBJECTS: dict[int, str] = {
     0x1000: "device type",
     0x1017: "producer heartbeat time",
-    0x1400: "RPDO1 communication parameter",
-    0x1600: "RPDO1 mapping",
-    0x1800: "TPDO1 communication parameter",
-    0x1A00: "TPDO1 mapping",
     0x6040: "controlword",
     0x6041: "statusword",
     0x6060: "modes of operation",
@@ -54,15 +54,17 @@ REQUIRED_OBJECTS: dict[int, str] = {
     0x6064: "position actual value",
     0x6071: "target torque",
     0x6075: "motor rated current",
+}
+OBJECT_NAMES = {
+    **REQUIRED_OBJECTS,
+    0x606C: "velocity actual value",
+    0x6072: "max torque",
+    0x6073: "max current",
     0x6076: "motor rated torque",
     0x6077: "torque actual value",
     0x608F: "position encoder resolution",
+    0x6091: "gear ratio",
 }
-
-# DESIGN.md's PDO layouts as mapping entries (index << 16 | subindex << 8 | bits).
-TPDO1_MAP = tuple(m.mapping_word for m in cia402.TPDO1_LAYOUT)
-RPDO1_MAP = tuple(m.mapping_word for m in cia402.RPDO1_LAYOUT)
-TPDO_EVERY_SYNC = 1  # 0x1800:02 transmission type: on every SYNC
 SDO_TX_FIRST, SDO_TX_LAST = cia402.SDO_TX_BASE + 1, cia402.SDO_TX_BASE + 127
 # What canopen's SDO client raises on an answer it cannot parse (it has no error of its own).
 # canopen decodes an answer of the wrong size for its object with ObjectDictionaryError (e.g. a
@@ -86,7 +88,8 @@ class DriveMismatch(ConfigError):
 @dataclass(frozen=True)
 class BringupSettings:
     node_ids: tuple[int, ...]
-    eds_path: str
+    eds_path: str | None = None  # None: each node's profile's EDS; a path: every node's
+    profiles: tuple[DriveProfile, ...] = ()  # per node; () = the default profile for all
     device_type: int = cia402.DEVICE_TYPE_SERVO_402
     heartbeat_ms: int = 100
     rpdo_transmission_type: int = 1
@@ -106,14 +109,29 @@ class DriveInfo:
     node_id: int
     device_type: int
     rated_current_mA: int  # 0x6075
-    rated_torque_mNm: int  # 0x6076
-    encoder_increments: int  # 0x608F:01
-    motor_revolutions: int  # 0x608F:02
+    rated_torque_mNm: int | None  # 0x6076 (None: the profile states it)
+    encoder_increments: int | None  # 0x608F:01 (None: the profile states counts per rev)
+    motor_revolutions: int | None  # 0x608F:02
     max_current_per_mille: int | None  # 0x6073, None if the drive has none
     mode_display: int
+    gear_motor_revs: int | None = None  # 0x6091:01, where the profile reads it
+    gear_shaft_revs: int | None = None  # 0x6091:02
 
     @property
-    def counts_per_rev(self) -> float:
+    def unit_objects(self) -> UnitObjects:
+        return UnitObjects(
+            self.rated_current_mA,
+            self.rated_torque_mNm,
+            self.encoder_increments,
+            self.motor_revolutions,
+            self.gear_motor_revs,
+            self.gear_shaft_revs,
+        )
+
+    @property
+    def counts_per_rev(self) -> float | None:
+        if not self.encoder_increments or not self.motor_revolutions:
+            return None
         return self.encoder_increments / self.motor_revolutions
 
     @property
@@ -121,24 +139,34 @@ class DriveInfo:
         return self.rated_current_mA / 1000.0
 
     @property
-    def rated_torque_Nm(self) -> float:
-        return self.rated_torque_mNm / 1000.0
+    def rated_torque_Nm(self) -> float | None:
+        return None if self.rated_torque_mNm is None else self.rated_torque_mNm / 1000.0
 
 
 # -- the EDS ----------------------------------------------------------------------------------
 
 
-def load_eds(path: str | Path, node_id: int) -> ObjectDictionary:
+def required_objects(prof: DriveProfile) -> dict[int, str]:
+    """The objects an EDS must have for this profile: the daemon's own, its PDOs' comm and
+    mapping parameters, its mapped and unit objects."""
+    out = dict(REQUIRED_OBJECTS)
+    for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
+        kind = "TPDO" if direction == "tx" else "RPDO"
+        for s in specs:
+            out[profile_mod.comm_index(s, direction)] = f"{kind}{s.number} communication parameter"
+            out[profile_mod.map_index(s, direction)] = f"{kind}{s.number} mapping"
+    for index in sorted(prof.objects()):
+        out.setdefault(index, OBJECT_NAMES.get(index, "object of the profile"))
+    return out
+
+
+def load_eds(path: str | Path, node_id: int, prof: DriveProfile | None = None) -> ObjectDictionary:
     """The drive's object dictionary; ConfigError when it is unreadable or another device's."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: EDS file not found")
-    try:
-        od = canopen.import_od(str(path), node_id)
-    except Exception as exc:  # noqa: BLE001 - canopen raises many kinds on a broken file
-        why = " ".join(str(exc).split())[:160]  # one line, whatever the parser says
-        raise ConfigError(f"{path}: not a readable EDS: {type(exc).__name__}: {why}") from None
-    missing = [f"{i:#06x} {name}" for i, name in REQUIRED_OBJECTS.items() if i not in od]
+    od = eds_mod.read(path, node_id)
+    prof = prof or profile_mod.load_profile(profile_mod.DEFAULT_PROFILE)
+    needed = required_objects(prof)
+    missing = [f"{i:#06x} {name}" for i, name in needed.items() if i not in od]
     if missing:
         raise ConfigError(
             f"{path}: not a CiA 402 CST drive EDS: lacks {', '.join(missing[:4])}"
@@ -147,9 +175,10 @@ def load_eds(path: str | Path, node_id: int) -> ObjectDictionary:
     return od
 
 
-def check_eds(path: str | Path, device_type: int) -> None:
+def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = None) -> None:
     """The checks done before the bus is opened: readable, complete, the right device type."""
-    od = load_eds(path, 1)
+    prof = prof or profile_mod.load_profile(profile_mod.DEFAULT_PROFILE)
+    od = load_eds(path, 1, prof)
     obj = od[0x1000]
     default = getattr(obj, "default", None) if isinstance(obj, ODVariable) else None
     if default is not None and int(default) != device_type:
@@ -157,7 +186,9 @@ def check_eds(path: str | Path, device_type: int) -> None:
             f"{path}: 0x1000 device type: EDS says {int(default):#010x}, "
             f"the config expects {device_type:#010x}"
         )
-    for index in (0x1400, 0x1600, 0x1800, 0x1A00, 0x608F):
+    records = [i for i in required_objects(prof) if 0x1400 <= i <= 0x1BFF]
+    records += [i for i in (0x608F, 0x6091) if i in prof.unit_objects()]
+    for index in records:
         if not isinstance(od[index], ODRecord):
             raise ConfigError(f"{path}: {index:#06x}: expected a record with sub-indices")
 
@@ -275,8 +306,18 @@ class Bringup:
         self.settings = settings
         self.network = canopen.Network(_SendThroughFieldBus(bus))
         self.nodes: dict[int, canopen.RemoteNode] = {}
+        default = profile_mod.load_profile(profile_mod.DEFAULT_PROFILE)
+        self.profiles = dict(
+            zip(
+                settings.node_ids,
+                settings.profiles or (default,) * len(settings.node_ids),
+                strict=True,
+            )
+        )
         for node_id in settings.node_ids:
-            node = canopen.RemoteNode(node_id, load_eds(settings.eds_path, node_id))
+            prof = self.profiles[node_id]
+            eds_path = settings.eds_path or prof.eds
+            node = canopen.RemoteNode(node_id, load_eds(eds_path, node_id, prof))
             node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout_s
             node.sdo.MAX_RETRIES = settings.sdo_retries + 1  # canopen counts the first try
             node.sdo.RETRY_DELAY = 0.01
@@ -414,19 +455,28 @@ class Bringup:
                 f"{s.config_where}: drives.device_type: expects {s.device_type:#010x}, "
                 f"drive node {n} reports 0x1000 = {device_type:#010x}"
             )
+        prof = self.profiles[n]
+        units_read = set(prof.unit_objects())
         rated_current = self.read(n, 0x6075, 0, "motor rated current 0x6075")
-        rated_torque = self.read(n, 0x6076, 0, "motor rated torque 0x6076")
-        increments = self.read(n, 0x608F, 1, "encoder resolution 0x608F:01")
-        revolutions = self.read(n, 0x608F, 2, "encoder resolution 0x608F:02")
-        if rated_current <= 0 or increments <= 0 or revolutions <= 0:
+        rated_torque = increments = revolutions = gear_motor = gear_shaft = None
+        if 0x6076 in units_read:
+            rated_torque = self.read(n, 0x6076, 0, "motor rated torque 0x6076")
+        if 0x608F in units_read:
+            increments = self.read(n, 0x608F, 1, "encoder resolution 0x608F:01")
+            revolutions = self.read(n, 0x608F, 2, "encoder resolution 0x608F:02")
+        if 0x6091 in units_read:
+            gear_motor = self.read(n, 0x6091, 1, "gear ratio 0x6091:01")
+            gear_shaft = self.read(n, 0x6091, 2, "gear ratio 0x6091:02")
+        read = (rated_current, increments, revolutions, gear_motor, gear_shaft)
+        if any(v is not None and v <= 0 for v in read):
             raise BringupError(
                 n,
                 "drive units",
-                f"0x6075 = {rated_current} mA, 0x608F = {increments}/{revolutions}: "
-                "must be positive",
+                f"0x6075 = {rated_current} mA, 0x608F = {increments}/{revolutions}, "
+                f"0x6091 = {gear_motor}:{gear_shaft}: must be positive",
             )
         max_current = None
-        if 0x6073 in self.nodes[n].object_dictionary:
+        if prof.limits.read_max_current and 0x6073 in self.nodes[n].object_dictionary:
             max_current = self.read(n, 0x6073, 0, "max current 0x6073")
 
         self.write(n, 0x6060, 0, int(OpMode.CYCLIC_SYNC_TORQUE), "mode of operation 0x6060")
@@ -434,24 +484,13 @@ class Bringup:
             n, 0x6061, lambda v: v == OpMode.CYCLIC_SYNC_TORQUE, "mode of operation 0x6061"
         )
 
-        tpdo_cob, rpdo_cob = cia402.tpdo1_id(n), cia402.rpdo1_id(n)
-        step = "TPDO1 mapping 0x1800/0x1A00"
-        self.write(n, 0x1800, 1, cia402.PDO_INVALID | tpdo_cob, step)
-        self.write(n, 0x1800, 2, TPDO_EVERY_SYNC, step)
-        self.write(n, 0x1A00, 0, 0, step)
-        for sub, entry in enumerate(TPDO1_MAP, start=1):
-            self.write(n, 0x1A00, sub, entry, step)
-        self.write(n, 0x1A00, 0, len(TPDO1_MAP), step)
-        self.write(n, 0x1800, 1, tpdo_cob, step)
-
-        step = "RPDO1 mapping 0x1400/0x1600"
-        self.write(n, 0x1400, 1, cia402.PDO_INVALID | rpdo_cob, step)
-        self.write(n, 0x1400, 2, s.rpdo_transmission_type, step)
-        self.write(n, 0x1600, 0, 0, step)
-        for sub, entry in enumerate(RPDO1_MAP, start=1):
-            self.write(n, 0x1600, sub, entry, step)
-        self.write(n, 0x1600, 0, len(RPDO1_MAP), step)
-        self.write(n, 0x1400, 1, rpdo_cob, step)
+        for step, writes in profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type):
+            for index, sub, value in writes:
+                self.write(n, index, sub, value, step)
+        for w in prof.startup_sdo:
+            self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
+        if prof.limits.max_torque_per_mille is not None:
+            self.write(n, 0x6072, 0, prof.limits.max_torque_per_mille, "max torque 0x6072")
 
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if 0x1007 in self.nodes[n].object_dictionary:
@@ -474,6 +513,8 @@ class Bringup:
             motor_revolutions=revolutions,
             max_current_per_mille=max_current,
             mode_display=mode,
+            gear_motor_revs=gear_motor,
+            gear_shaft_revs=gear_shaft,
         )
 
     def _poll(self, n: int, index: int, ok: Callable[[int], bool], step: str) -> int:

@@ -8,7 +8,8 @@ every mapped object must exist, be mappable in that direction and be byte-aligne
 whole must fit 8 bytes. A rejected write raises `SdoAbortedError` with the code a master
 expects, and leaves the config as it was.
 
-A drive (the emulator) packs and unpacks a valid PDO with one precompiled `struct.Struct`.
+A valid PDO is packed and unpacked with one precompiled `struct.Struct` (`Codec`), by the
+drive (the emulator) and by the daemon's cycle alike, built from the same mapping entries.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Literal
 from canopen import objectdictionary as odict
 from canopen.sdo import SdoAbortedError
 
-from dedc_hil.fieldbus.cia402 import PDO_INVALID, SdoAbort
+from dedc_hil.fieldbus.cia402 import PDO_INVALID, FrameError, SdoAbort
 
 Direction = Literal["tx", "rx"]
 
@@ -113,6 +114,37 @@ def layout(od: odict.ObjectDictionary, cfg: PdoConfig) -> struct.Struct:
     if sum(_BITS[f] for f in fmts) > MAX_BITS:
         raise SdoAbortedError(SdoAbort.MAPPING_TOO_LONG)
     return struct.Struct("<" + "".join(fmts))
+
+
+# The struct code of each object type a profile names (little endian in the frame).
+TYPE_FORMAT = {"u8": "B", "i8": "b", "u16": "H", "i16": "h", "u32": "I", "i32": "i"}
+TYPE_OF_FORMAT = {v: k for k, v in TYPE_FORMAT.items()}
+
+
+@dataclass(frozen=True)
+class Codec:
+    """One PDO of one node: its COB-ID, the objects in frame order, their packer."""
+
+    cob_id: int
+    keys: tuple[int, ...]
+    struct: struct.Struct
+
+    @property
+    def size(self) -> int:
+        return self.struct.size
+
+    def unpack(self, data: bytes) -> tuple[int, ...]:
+        if len(data) != self.struct.size:
+            raise FrameError(
+                f"PDO {self.cob_id:#05x} carries {self.struct.size} bytes, got {len(data)}"
+            )
+        return self.struct.unpack(data)
+
+    def pack(self, values: dict[int, int]) -> bytes:
+        try:
+            return self.struct.pack(*(values[k] for k in self.keys))
+        except struct.error as exc:
+            raise FrameError(f"PDO {self.cob_id:#05x}: {exc}") from None
 
 
 def apply_write(

@@ -23,6 +23,7 @@ class Measurement:
     y_rad: np.ndarray  # q - D_out, what an ideal encoder reads
     dq_rad_s: np.ndarray  # the plant's own velocity (only an ideal measurement has it)
     counts: np.ndarray | None  # int32-wrapped encoder counts, when drive units are modelled
+    velocity_counts: np.ndarray | None = None  # 0x606C in counts/s, where a profile maps it
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,18 @@ class LinkBank:
         self.model = physics.make_plant(scenario.plant.links, scenario.period_s)
         self.state = physics.initial_state(scenario.plant.links)
         self.schedule = Schedule(scenario.disturbances, scenario.n_links, scenario.period_s)
-        self.units: DriveUnits | None = scenario.drive
+        per_link: tuple[DriveUnits, ...] | None = scenario.drive_units()
+        if per_link is not None and not all(d.resolved for d in per_link):
+            raise ValueError("LinkBank needs resolved drive units (fieldbus.profile)")
+        # Encoder counts per link revolution (the motor's encoder through the gear), per link.
+        self.counts_per_rev = (
+            None
+            if per_link is None
+            else np.array([d.counts_per_link_rev for d in per_link], dtype=np.float64)
+        )
+        self.velocity_measured = per_link is not None and any(
+            d.velocity_measured for d in per_link
+        )
         self.k = 0
         # An encoder fault (freeze) or glitch is injected by the emulator through these.
         self.encoder_offset_counts = np.zeros(scenario.n_links, dtype=np.int64)
@@ -66,11 +78,13 @@ class LinkBank:
     def measure(self) -> Measurement:
         d_out = self.schedule.at(self.k).d_out_rad
         y = self.state.q_rad - d_out
-        counts = None
-        if self.units is not None:
-            cpr = self.units.encoder_counts_per_rev
+        counts = velocity = None
+        if self.counts_per_rev is not None:
+            cpr = self.counts_per_rev
             counts = units.wrap_i32(units.rad_to_counts(y, cpr) + self.encoder_offset_counts)
-        return Measurement(self.k, y, self.state.dq_rad_s.copy(), counts)
+            if self.velocity_measured:
+                velocity = units.rad_to_counts(self.state.dq_rad_s, cpr)  # 0x606C, counts/s
+        return Measurement(self.k, y, self.state.dq_rad_s.copy(), counts, velocity)
 
     def apply(self, i_cmd_A: np.ndarray) -> TruthRecord:
         """Hold ``i_cmd_A`` over the current period and advance one cycle."""

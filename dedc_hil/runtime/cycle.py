@@ -2,8 +2,10 @@
 ros2_control's read -> update -> write), and the drive bookkeeping between them.
 
 `CyclicIO` knows frames and drives, not control: it hands the daemon a `Sample` per cycle
-(statusword, position counts and torque per drive, which ones are fresh) and takes back a
-controlword and a target torque per drive. Missing TPDOs are held here, counted per drive,
+(statusword, position counts, velocity and torque per drive, which ones are fresh) and takes
+back a controlword and a target torque per drive. Each drive's PDOs are decoded and encoded
+with its profile's precompiled codecs (`fieldbus.profile.codecs`); a drive is fresh once every
+TPDO of its profile arrived in the cycle. Missing TPDOs are held here, counted per drive,
 and reported; EMCYs and heartbeats seen on the way are queued as `DriveEvent`s.
 """
 
@@ -19,6 +21,22 @@ import numpy as np
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import FrameError, NmtState
+from dedc_hil.fieldbus.pdo import Codec
+from dedc_hil.fieldbus.profile import (
+    CONTROLWORD,
+    DEFAULT_PROFILE,
+    POSITION,
+    STATUSWORD,
+    TARGET_TORQUE,
+    TORQUE,
+    VELOCITY,
+    DriveProfile,
+    codecs,
+    load_profile,
+)
+
+# The track's field each object of a TPDO goes to (others are decoded and not kept).
+_FIELD = {STATUSWORD: "statusword", POSITION: "counts", TORQUE: "torque", VELOCITY: "velocity"}
 
 _SYNC = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
 
@@ -42,7 +60,10 @@ class DriveTrack:
     statusword: int | None = None
     counts: int | None = None
     torque: int = 0
+    velocity: int = 0  # 0x606C, counts/s, where the profile maps it
     fresh: bool = False
+    got: int = 0  # bit per TPDO of the profile received in this cycle
+    all_tpdos: int = 1
     missed_run: int = 0  # consecutive cycles without a TPDO
     missed_total: int = 0
     stale_tpdo: int = 0  # TPDOs that arrived after their cycle was over
@@ -60,6 +81,7 @@ class Sample:
     counts: np.ndarray | None  # int64, None until every drive reported once
     torque: tuple[int, ...]
     fresh: tuple[bool, ...]
+    velocity: np.ndarray | None = None  # counts/s, where the profiles map 0x606C
 
     @property
     def complete(self) -> bool:
@@ -71,6 +93,7 @@ class CyclicIO:
     bus: FieldBus
     node_ids: tuple[int, ...]
     clock: Callable[[], float] = time.monotonic
+    profiles: tuple[DriveProfile, ...] = ()  # per node; () = the default profile for all
     tracks: list[DriveTrack] = field(init=False)
     events: list[DriveEvent] = field(init=False, default_factory=list)
     syncs_sent: int = 0
@@ -78,10 +101,20 @@ class CyclicIO:
     def __post_init__(self) -> None:
         self.tracks = [DriveTrack(n) for n in self.node_ids]
         self._column = {n: j for j, n in enumerate(self.node_ids)}
-        self._tpdo = {cia402.tpdo1_id(n): j for j, n in enumerate(self.node_ids)}
+        profiles = self.profiles or (load_profile(DEFAULT_PROFILE),) * len(self.node_ids)
+        # COB-ID -> (column, bit, codec, the track's field of each value, in frame order)
+        self._tpdo: dict[int, tuple[int, int, Codec, tuple[str | None, ...]]] = {}
+        self._rpdo: list[tuple[Codec, ...]] = []
+        self.velocity_measured = any(p.velocity_measured for p in profiles)
+        for j, (n, prof) in enumerate(zip(self.node_ids, profiles, strict=True)):
+            tx = codecs(prof, "tx", n)
+            for bit, codec in enumerate(tx):
+                names = tuple(_FIELD.get(k) for k in codec.keys)
+                self._tpdo[codec.cob_id] = (j, 1 << bit, codec, names)
+            self.tracks[j].all_tpdos = (1 << len(tx)) - 1
+            self._rpdo.append(codecs(prof, "rx", n))
         self._emcy = {cia402.emcy_id(n): j for j, n in enumerate(self.node_ids)}
         self._heartbeat = {cia402.heartbeat_id(n): j for j, n in enumerate(self.node_ids)}
-        self._rpdo = [cia402.rpdo1_id(n) for n in self.node_ids]
         self._in_cycle = False
 
     # read
@@ -95,6 +128,7 @@ class CyclicIO:
     def sync(self) -> bool:
         for t in self.tracks:
             t.fresh = False
+            t.got = 0
         self._in_cycle = True
         sent = self.bus.send(_SYNC)
         if sent:
@@ -127,33 +161,41 @@ class CyclicIO:
         counts = None
         if all(t.counts is not None for t in self.tracks):
             counts = np.array([t.counts for t in self.tracks], dtype=np.int64)
+        velocity = None
+        if self.velocity_measured:
+            velocity = np.array([t.velocity for t in self.tracks], dtype=np.int64)
         return Sample(
             statusword=tuple(t.statusword for t in self.tracks),
             counts=counts,
             torque=tuple(t.torque for t in self.tracks),
             fresh=tuple(t.fresh for t in self.tracks),
+            velocity=velocity,
         )
 
     def _dispatch(self, msg: can.Message) -> None:
         can_id = msg.arbitration_id
         data = bytes(msg.data)
-        j = self._tpdo.get(can_id)
-        if j is not None:
+        tpdo = self._tpdo.get(can_id)
+        if tpdo is not None:
+            j, bit, codec, names = tpdo
             track = self.tracks[j]
             try:
-                sw, counts, torque = cia402.decode_tpdo1(data)
+                values = codec.unpack(data)
             except FrameError as exc:
                 self.events.append(DriveEvent(track.node_id, "bad_frame", detail=str(exc)))
                 return
+            # Late for its cycle, but newer than what is held: hold this one instead, so a
+            # drive that lags keeps the controller a period behind rather than blind.
+            for name, value in zip(names, values, strict=True):
+                if name is not None:
+                    setattr(track, name, value)
             if not self._in_cycle:
-                # Late for its cycle, but newer than what is held: hold this one instead, so a
-                # drive that lags keeps the controller a period behind rather than blind.
                 track.stale_tpdo += 1
-                track.statusword, track.counts, track.torque = sw, counts, torque
                 return
-            if track.fresh:
+            if track.got & bit:
                 track.duplicates += 1
-            track.statusword, track.counts, track.torque, track.fresh = sw, counts, torque, True
+            track.got |= bit
+            track.fresh = track.got == track.all_tpdos
             return
         j = self._emcy.get(can_id)
         if j is not None:
@@ -188,10 +230,12 @@ class CyclicIO:
     def command(self, controlwords: list[int] | tuple[int, ...], target_torques) -> int:
         """One RPDO1 per drive; returns how many went out (a full queue loses frames)."""
         sent = 0
-        for j, cob in enumerate(self._rpdo):
-            data = cia402.encode_rpdo1(int(controlwords[j]), int(target_torques[j]))
-            msg = can.Message(arbitration_id=cob, data=data, is_extended_id=False)
-            sent += self.bus.send(msg)
+        for j, rpdos in enumerate(self._rpdo):
+            values = {CONTROLWORD: int(controlwords[j]), TARGET_TORQUE: int(target_torques[j])}
+            for codec in rpdos:
+                data = codec.pack(values)
+                msg = can.Message(arbitration_id=codec.cob_id, data=data, is_extended_id=False)
+                sent += self.bus.send(msg)
         return sent
 
     def take_events(self) -> list[DriveEvent]:

@@ -34,6 +34,7 @@ from collections.abc import Callable
 from typing import Any
 
 import can
+import numpy as np
 
 from dedc_hil import __version__
 from dedc_hil.compose import controller_params
@@ -125,7 +126,7 @@ class Daemon:
             on_frame=self.recording.on_frame if self.cfg.record.can else None,
         )
         self.node_ids = self.cfg.drives.node_ids
-        self.io = CyclicIO(self.bus, self.node_ids)
+        self.io = CyclicIO(self.bus, self.node_ids, profiles=plan.profiles)
         self.watch = DriveWatch(self.cfg, self.io, self.recording)
         self.stopper = SafeStop(
             self.cfg, self.io, self.petter, self.recording, self.period_s, self.realtime
@@ -190,7 +191,9 @@ class Daemon:
         presence_check(self.bus, self.cfg.drives, self.plan.config_where)
         try:
             where = self.plan.config_where
-            settings = bringup_settings(cfg, self.realtime, self.tpdo_wait_s, where)
+            settings = bringup_settings(
+                cfg, self.realtime, self.tpdo_wait_s, where, self.plan.profiles
+            )
             self.bringup = Bringup(self.bus, settings)
             with self.bringup.pump():
                 info = self.bringup.configure()
@@ -255,7 +258,8 @@ class Daemon:
 
     def _loop(self) -> None:
         p = self.params
-        cpr = self.scenario.drive.encoder_counts_per_rev
+        # Encoder counts per link revolution of each link (its drive's profile units).
+        cpr = np.array([d.counts_per_link_rev for d in self.scenario.drive_units()])
         along = stepper.Along()
         f = self.cfg.faults
         limits = supervision.control_limits(
@@ -329,7 +333,7 @@ class Daemon:
 
             # update; a control check that trips stops the run before this command goes out
             # (the fault reaction's zero-current commands are the next frames)
-            along, out = stepper.step_counts(p, along, seq, sample.counts, cpr)
+            along, out = stepper.step_counts(p, along, seq, sample.counts, cpr, sample.velocity)
             sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
             if trip is not None:
                 raise Fault.of(trip)

@@ -40,7 +40,11 @@ class BusCfg:
 @dataclass(frozen=True)
 class DrivesCfg:
     node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1)  # one per link
-    eds: str = "drive.eds"  # relative to this file
+    # The drive profile of each node (config/drives/NAME.yaml, or a .yaml path relative to
+    # this file): one name for all, or one per node. None: the scenario's drive section's
+    # profiles, the default profile where it names none.
+    profile: str | tuple[str, ...] | None = None
+    eds: str | None = None  # None: each profile's EDS; a path (relative to this file): every node's
     device_type: int = rule(0x00020192, ge=0)  # 0x1000 must read this (CiA 402 servo)
     heartbeat_ms: int = rule(100, ge=0, le=65535)  # producer heartbeat 0x1017 set on each drive
     heartbeat_timeout_ms: int = rule(1000, ge=0)  # fault after this without one; 0 = no check
@@ -64,6 +68,8 @@ class DrivesCfg:
     def check(self):
         if len(set(self.node_ids)) != len(self.node_ids):
             return ("node_ids", f"must be distinct, got {list(self.node_ids)}")
+        if isinstance(self.profile, tuple) and len(self.profile) != len(self.node_ids):
+            return ("profile", f"has {len(self.profile)} entries for {len(self.node_ids)} nodes")
         return None
 
 
@@ -146,9 +152,24 @@ def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:
     return dataclasses.replace(
         cfg,
         scenario=rel(cfg.scenario),
-        drives=dataclasses.replace(cfg.drives, eds=rel(cfg.drives.eds)),
+        drives=dataclasses.replace(
+            cfg.drives,
+            eds=None if cfg.drives.eds is None else rel(cfg.drives.eds),
+            profile=_rel_profiles(cfg.drives.profile, rel),
+        ),
         record=dataclasses.replace(cfg.record, folder=rel(cfg.record.folder)),
     )
+
+
+def _rel_profiles(profile, rel):
+    """Profile names stay names; profile files become paths relative to the config file."""
+
+    def one(name: str) -> str:
+        return rel(name) if name.endswith((".yaml", ".yml")) else name
+
+    if profile is None:
+        return None
+    return one(profile) if isinstance(profile, str) else tuple(one(p) for p in profile)
 
 
 # Without a file, relative defaults (drive.eds, scenarios/...) mean this checkout's config/.

@@ -17,6 +17,15 @@ import yaml
 
 from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_controller_part, to_plain
 from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch, check_eds
+from dedc_hil.fieldbus.profile import (
+    DEFAULT_PROFILE,
+    DriveProfile,
+    load_profile,
+    profile_names,
+    resolve_scenario,
+    resolve_units,
+    units_of,
+)
 from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
 
 
@@ -28,6 +37,18 @@ class RunPlan:
     out_path: Path
     n_cycles: int | None  # None: until SIGTERM
     config_where: str = "config"
+    profiles: tuple[DriveProfile, ...] = ()  # per node
+
+
+def node_profiles(cfg: DaemonConfig, scenario: Scenario) -> tuple[DriveProfile, ...]:
+    """Each node's drive profile: the config's, else the scenario's, else the default."""
+    n = len(cfg.drives.node_ids)
+    names = cfg.drives.profile
+    if names is None:
+        names = profile_names(scenario) or (DEFAULT_PROFILE,) * n
+    elif isinstance(names, str):
+        names = (names,) * n
+    return tuple(load_profile(name) for name in names)
 
 
 def prepare(
@@ -65,7 +86,9 @@ def prepare(
     else:
         where = f"embedded scenario {scenario.name}"
     check_against_scenario(cfg, scenario, config_where)
-    check_eds(cfg.drives.eds, cfg.drives.device_type)
+    profiles = node_profiles(cfg, scenario)
+    for prof in dict.fromkeys(profiles):
+        check_eds(cfg.drives.eds or prof.eds, cfg.drives.device_type, prof)
     if out is not None:
         out_path = Path(out)
         if not out_path.parent.is_dir():
@@ -86,7 +109,7 @@ def prepare(
         n_cycles = None
     else:
         n_cycles = max(1, int(round(d / scenario.period_s)))
-    return RunPlan(cfg, scenario, where, out_path, n_cycles, config_where)
+    return RunPlan(cfg, scenario, where, out_path, n_cycles, config_where, profiles)
 
 
 def effective_scenario(plan: RunPlan, info: dict[int, DriveInfo]) -> Scenario:
@@ -96,56 +119,55 @@ def effective_scenario(plan: RunPlan, info: dict[int, DriveInfo]) -> Scenario:
     run with another drive's scaling, so every disagreement is a DriveMismatch (exit 2).
     """
     where = plan.scenario_where
-    drives = [info[n] for n in plan.cfg.drives.node_ids]
-    first = drives[0]
-    for d in drives:
-        if d.encoder_increments % d.motor_revolutions:
-            raise DriveMismatch(
-                f"{where}: drive: drive node {d.node_id} reports 0x608F = "
-                f"{d.encoder_increments}/{d.motor_revolutions}: not a whole number of "
-                "increments per revolution"
-            )
-    sd = plan.scenario.drive
-    if sd is None:
-        # One DriveUnits serves every link, so the drives must agree with each other.
-        for d in drives[1:]:
-            if d.counts_per_rev != first.counts_per_rev:
-                raise DriveMismatch(
-                    f"{where}: drive: drive node {first.node_id} reports 0x608F = "
-                    f"{first.counts_per_rev:g}, drive node {d.node_id} {d.counts_per_rev:g} "
-                    "increments per revolution; the scenario has one value for all links"
-                )
-            if d.rated_current_mA != first.rated_current_mA:
-                raise DriveMismatch(
-                    f"{where}: drive: drive node {first.node_id} reports 0x6075 = "
-                    f"{first.rated_current_mA} mA, drive node {d.node_id} "
-                    f"{d.rated_current_mA} mA; the scenario has one value for all links"
-                )
-        units_ = DriveUnits(
-            encoder_counts_per_rev=int(first.counts_per_rev),
-            rated_current_A=first.rated_current_mA / 1000.0,
+    nodes = plan.cfg.drives.node_ids
+    profiles = plan.profiles or node_profiles(plan.cfg, plan.scenario)
+    measured = []
+    for n, prof in zip(nodes, profiles, strict=True):
+        try:
+            measured.append(units_of(prof, info[n].unit_objects, f"drive node {n}"))
+        except ConfigError as exc:
+            raise DriveMismatch(f"{where}: drive: {exc}") from None
+    stated = plan.scenario.drive_units()
+    if stated is None:
+        return dataclasses.replace(plan.scenario, drive=tuple(measured))
+    for n, sd, d in zip(nodes, stated, measured, strict=True):
+        _check_agrees(where, n, resolve_units(sd, where), d, info[n])
+    return resolve_scenario(plan.scenario)  # what it says, now checked: as the file has it
+
+
+def _check_agrees(where: str, n: int, sd: DriveUnits, d: DriveUnits, info: DriveInfo) -> None:
+    """The scenario's units of a link against what its drive reports (refused if they differ:
+    a lab's real drives must not be run with another drive's scaling)."""
+    if sd.counts_per_link_rev != d.counts_per_link_rev:
+        gears = (
+            ""
+            if sd.gear_ratio == d.gear_ratio == 1.0
+            else (f" (gear ratio {sd.gear_ratio:g} in the scenario, {d.gear_ratio:g} on the drive)")
         )
-        return dataclasses.replace(plan.scenario, drive=units_)
-    for d in drives:
-        if sd.encoder_counts_per_rev != d.counts_per_rev:
-            raise DriveMismatch(
-                f"{where}: drive.encoder_counts_per_rev: {sd.encoder_counts_per_rev}, but drive "
-                f"node {d.node_id} reports 0x608F = {d.encoder_increments}/"
-                f"{d.motor_revolutions} increments per revolution"
-            )
-        if abs(sd.rated_current_A * 1000.0 - d.rated_current_mA) > 1e-6:
-            raise DriveMismatch(
-                f"{where}: drive.rated_current_A: {sd.rated_current_A} A, but drive node "
-                f"{d.node_id} reports 0x6075 = {d.rated_current_mA} mA"
-            )
-        if sd.rated_torque_Nm is not None and (
-            abs(sd.rated_torque_Nm * 1000.0 - d.rated_torque_mNm) > 1e-6
-        ):
-            raise DriveMismatch(
-                f"{where}: drive.rated_torque_Nm: {sd.rated_torque_Nm} Nm, but drive node "
-                f"{d.node_id} reports 0x6076 = {d.rated_torque_mNm} mNm"
-            )
-    return plan.scenario
+        raise DriveMismatch(
+            f"{where}: drive.encoder_counts_per_rev: {sd.encoder_counts_per_rev}, but drive "
+            f"node {n} reports 0x608F = {info.encoder_increments}/{info.motor_revolutions} "
+            f"increments per revolution{gears}"
+        )
+    if abs(sd.rated_current_A * 1000.0 - info.rated_current_mA) > 1e-6:
+        raise DriveMismatch(
+            f"{where}: drive.rated_current_A: {sd.rated_current_A} A, but drive node "
+            f"{n} reports 0x6075 = {info.rated_current_mA} mA"
+        )
+    if (
+        sd.rated_torque_Nm is not None
+        and info.rated_torque_mNm is not None
+        and abs(sd.rated_torque_Nm * 1000.0 - info.rated_torque_mNm) > 1e-6
+    ):
+        raise DriveMismatch(
+            f"{where}: drive.rated_torque_Nm: {sd.rated_torque_Nm} Nm, but drive node "
+            f"{n} reports 0x6076 = {info.rated_torque_mNm} mNm"
+        )
+    if sd.full_scale_A != d.full_scale_A or sd.velocity_measured != d.velocity_measured:
+        raise DriveMismatch(
+            f"{where}: drive: drive node {n}'s profile {d.profile} scales torque or velocity "
+            f"otherwise than the scenario's ({sd.profile or 'units'})"
+        )
 
 
 def scenario_yaml(scenario: Scenario) -> str:

@@ -53,12 +53,17 @@ def presence_check(bus: FieldBus, d: DrivesCfg, config_where: str) -> None:
 
 
 def bringup_settings(
-    cfg: DaemonConfig, realtime: bool, tpdo_wait_s: float, config_where: str
+    cfg: DaemonConfig,
+    realtime: bool,
+    tpdo_wait_s: float,
+    config_where: str,
+    profiles: tuple = (),
 ) -> BringupSettings:
     d = cfg.drives
     return BringupSettings(
         node_ids=d.node_ids,
         eds_path=d.eds,
+        profiles=profiles,
         device_type=d.device_type,
         heartbeat_ms=d.heartbeat_ms,
         rpdo_transmission_type=(

@@ -78,11 +78,15 @@ def test_units_come_from_the_drives_when_the_scenario_has_none(tmp_path):
     run = run_hil(tmp_path, fig9c, scenario_for_emulator=emulated)
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     meta = yaml.safe_load(run.log.metadata["config"])
-    assert meta["drive"] == {
-        "encoder_counts_per_rev": 4096,
-        "rated_current_A": 2.0,
-        "rated_torque_Nm": None,
-    }
+    # One entry per link, in the default profile's units, as the drives reported them
+    # (0x6076 = K x 0x6075 of each emulated link, in mN·m).
+    assert [
+        (d["profile"], d["encoder_counts_per_rev"], d["rated_current_A"], d["gear_ratio"])
+        for d in meta["drive"]
+    ] == [("cst_default", 4096, 2.0, 1.0)] * 3
+    assert [d["rated_torque_Nm"] for d in meta["drive"]] == [
+        round(link.K * 2.0 * 1000) / 1000 for link in fig9c.plant.links
+    ]
     assert np.array_equal(run.log.cycles.u, _simulated_u(emulated, emulated.n_cycles))
 
 

@@ -19,6 +19,7 @@ from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
 
 from dedc_hil.fieldbus.cia402 import SdoAbort
+from dedc_hil.fieldbus.profile import DEFAULT_EDS
 from sim_device.config import build_scenario, default_config
 from sim_device.emulator import Emulator
 
@@ -37,7 +38,7 @@ def rig(request):
     net.connect(interface="virtual", channel=channel)
     nodes = {}
     for node_id in cfg.node_ids:
-        node = BaseNode402(node_id, cfg.eds)
+        node = BaseNode402(node_id, DEFAULT_EDS)
         net.add_node(node)
         nodes[node_id] = node
     emu_bus = can.Bus(interface="virtual", channel=channel)

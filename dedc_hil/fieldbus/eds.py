@@ -1,0 +1,73 @@
+"""EDS files read once: the object dictionary, default values, and the questions a profile
+check asks of an object (exists, PDO-mappable, readable/writable, its size and range)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import canopen
+from canopen import objectdictionary as odict
+from canopen.objectdictionary import ObjectDictionary, ODVariable
+
+from dedc_hil.config import ConfigError
+
+_CACHE: dict[tuple[Path, float], ObjectDictionary] = {}
+
+# Bits of each integer type an EDS may give (CiA 301 data types).
+TYPE_BITS = {
+    odict.INTEGER8: 8,
+    odict.INTEGER16: 16,
+    odict.INTEGER32: 32,
+    odict.UNSIGNED8: 8,
+    odict.UNSIGNED16: 16,
+    odict.UNSIGNED32: 32,
+}
+SIGNED = frozenset({odict.INTEGER8, odict.INTEGER16, odict.INTEGER32})
+
+
+def read(path: str | Path, node_id: int = 1) -> ObjectDictionary:
+    """The object dictionary of an EDS (ConfigError naming the file when it is unreadable)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: EDS file not found")
+    key = (path.resolve(), path.stat().st_mtime + node_id * 1e-3)
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    try:
+        od = canopen.import_od(str(path), node_id)
+    except Exception as exc:  # noqa: BLE001 - canopen raises many kinds on a broken file
+        why = " ".join(str(exc).split())[:160]  # one line, whatever the parser says
+        raise ConfigError(f"{path}: not a readable EDS: {type(exc).__name__}: {why}") from None
+    _CACHE[key] = od
+    return od
+
+
+def variable(od: ObjectDictionary, index: int, sub: int = 0) -> ODVariable | None:
+    """The object index:sub, or None where the EDS has none."""
+    try:
+        obj = od[index]
+    except KeyError:
+        return None
+    if isinstance(obj, ODVariable):
+        return obj if sub == 0 else None
+    try:
+        return obj[sub]
+    except KeyError:
+        return None
+
+
+def default_of(od: ObjectDictionary, index: int, sub: int = 0) -> int | None:
+    var = variable(od, index, sub)
+    if var is None or var.default is None:
+        return None
+    return int(var.default)
+
+
+def value_fits(var: ODVariable, value: int) -> bool:
+    bits = TYPE_BITS.get(var.data_type)
+    if bits is None:
+        return False
+    if var.data_type in SIGNED:
+        return -(1 << (bits - 1)) <= value < (1 << (bits - 1))
+    return 0 <= value < (1 << bits)
