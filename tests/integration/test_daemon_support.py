@@ -62,6 +62,7 @@ def run_hil(
     scenario_for_emulator: Scenario | None = None,
     scenario_file: Path | None = None,  # run from this file (reloadable on SIGHUP)
     out_name: str = "run.mcap",
+    truth=None,  # a sim_device TruthSink for the emulator's /sim/truth
 ) -> HilRun:
     channel = fresh_channel()
     cfg = load_config(None)
@@ -87,7 +88,8 @@ def run_hil(
     )
     emulator_bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with Emulator(sim_cfg, scenario_for_emulator or scenario, emulator_bus, mode=mode) as emu:
+        emulated = scenario_for_emulator or scenario
+        with Emulator(sim_cfg, emulated, emulator_bus, mode=mode, truth=truth) as emu:
             d = Daemon(
                 plan,
                 notifier=notifier if notifier is not None else Notifier(None),
