@@ -13,7 +13,7 @@ from canopen.profiles.p402 import State402 as CanopenState402
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dedc_hil.fieldbus import bringup, cia402
+from dedc_hil.fieldbus import cia402, profile
 from dedc_hil.fieldbus.cia402 import (
     COMMANDS,
     DEVICE_TRANSITIONS,
@@ -417,8 +417,15 @@ def test_pdo_layouts_are_design_mds_mapping():
         0x60770010,
     )
     assert tuple(m.mapping_word for m in cia402.RPDO1_LAYOUT) == (0x60400010, 0x60710010)
-    assert bringup.TPDO1_MAP == (0x60410010, 0x60640020, 0x60770010)
-    assert bringup.RPDO1_MAP == (0x60400010, 0x60710010)
+    # ... and the default drive profile (config/drives/cst_default.yaml) maps exactly these
+    default = profile.load_profile(profile.DEFAULT_PROFILE)
+    assert tuple(m.entry.to_u32() for m in default.tpdo[0].map) == (
+        0x60410010,
+        0x60640020,
+        0x60770010,
+    )
+    assert tuple(m.entry.to_u32() for m in default.rpdo[0].map) == (0x60400010, 0x60710010)
+    assert profile.codecs(default, "tx", 1)[0].struct.format == cia402.TPDO1_STRUCT.format
 
 
 def test_structs_are_little_endian():
