@@ -204,7 +204,7 @@ class Replayer:
     def step_after(self, seq: int, raw_counts: list[int | None]) -> ctl.CycleOutput:
         """A cycle after the last logged one, from the drives' raw position counts (None: the
         drive's TPDO1 is missing, its last position is held, as the daemon holds it)."""
-        cpr = np.asarray(self.scenario.drive.encoder_counts_per_rev, dtype=np.float64)
+        cpr = np.array([d.counts_per_link_rev for d in self.scenario.drive_units()])
         y_last = self.along.y_rad
         # /cycle holds the unwrapped position in radians; its counts are whole numbers.
         total = np.rint(y_last / (units.TWO_PI / cpr)).astype(np.int64)

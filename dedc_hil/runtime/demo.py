@@ -185,12 +185,12 @@ def summary(report: Report, scenario: Scenario, mode: str, interface: str, chann
             f"t = {d.worst_t_s:.3f} s"
         )
         lines.append("  final D_hat per link (A): " + "  ".join(f"{v:+.5f}" for v in m.d_hat_final))
-    d = scenario.drive
-    step_rad = 2 * np.pi / d.encoder_counts_per_rev
+    d = scenario.drive_units()[0]  # the demo's drives share one profile
+    step_rad = 2 * np.pi / d.counts_per_link_rev
     lines.append(
-        f"  the bus quantises: positions to {d.encoder_counts_per_rev} increments/rev "
-        f"({step_rad:.2e} rad), currents to 0.1 % of {d.rated_current_A} A "
-        f"({d.rated_current_A:.4g} mA steps); velocity is a difference of positions"
+        f"  the bus quantises: positions to {d.counts_per_link_rev:.0f} increments/rev "
+        f"({step_rad:.2e} rad), currents to 0.1 % of {d.full_scale_A} A "
+        f"({d.full_scale_A:.4g} mA steps); velocity is a difference of positions"
     )
     if mode == "realtime":
         late, ex = report.late_us, report.exec_us
