@@ -26,6 +26,7 @@ from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
+from dedc_hil.fieldbus.profile import resolve_scenario
 from dedc_hil.plant.links import LinkBank
 from dedc_hil.recorder import schemas
 
@@ -60,10 +61,14 @@ class Stopped(Exception):
 
 
 def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
-    """The current a drive applies for this command (per-mille path when modelled)."""
-    if scenario.drive is None:
+    """The current a drive applies for this command (per-mille path when modelled).
+
+    ``scenario`` has resolved drive units (`profile.resolve_scenario`)."""
+    per_link = scenario.drive_units()
+    if per_link is None:
         return out.u
-    return units.per_mille_to_current(out.target_torque, scenario.drive.rated_current_A)
+    full_scale = np.array([d.full_scale_A for d in per_link])
+    return units.per_mille_to_current(out.target_torque, full_scale)
 
 
 def run(
@@ -73,10 +78,11 @@ def run(
     keep_trace: bool = False,
     progress: bool = False,
 ) -> Trace | None:
+    scenario = resolve_scenario(scenario)
     params = controller_params(scenario)
     bank = LinkBank(scenario)
-    # The measurement a drive's TPDO1 carries (counts) when the scenario models the drive.
-    cpr = None if scenario.drive is None else scenario.drive.encoder_counts_per_rev
+    # The measurement a drive's TPDOs carry (counts) when the scenario models the drive.
+    cpr = bank.counts_per_rev
     period_ns = round(scenario.period_s * 1e9)
     n_cycles = scenario.n_cycles
     trace_rows: list[ctl.CycleOutput] = []
@@ -93,7 +99,7 @@ def run(
         if cpr is None:
             along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
         else:
-            along, out = stepper.step_counts(params, along, k, m.counts, cpr)
+            along, out = stepper.step_counts(params, along, k, m.counts, cpr, m.velocity_counts)
         if limits.active:
             sat_run, trip = supervision.check_control(limits, sat_run, k, out)
             if trip is not None:

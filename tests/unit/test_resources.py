@@ -52,7 +52,7 @@ def test_export_writes_a_config_that_loads_and_refuses_to_overwrite(tmp_path):
     assert (tmp_path / "drive.eds").read_bytes() == shipped("drive.eds").read_bytes()
     cfg = load_config(tmp_path / "dedc-hil.yaml")
     # Relative paths in the exported daemon config point into the export, not the package.
-    assert Path(cfg.drives.eds) == tmp_path / "drive.eds"
+    assert cfg.drives.eds is None  # each node's object dictionary is its drive profile's
     assert Path(cfg.scenario).is_file() and Path(cfg.scenario).is_relative_to(tmp_path)
 
     edited = tmp_path / "dedc-hil.yaml"
