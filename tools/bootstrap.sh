@@ -9,9 +9,9 @@ if [ ! -x "$VENV/bin/python" ]; then
     "$PY" -m venv "$VENV"
 fi
 if [ ! -f "$VENV/.installed" ] || [ "$ROOT/pyproject.toml" -nt "$VENV/.installed" ]; then
-    echo "bootstrap: installing dedc-hil with its test, live and plot extras" >&2
+    echo "bootstrap: installing dedc-hil with its test, live, plot and sweep extras" >&2
     "$VENV/bin/python" -m pip install -q --upgrade pip >&2
-    "$VENV/bin/python" -m pip install -q -e "$ROOT[test,live,plot]" >&2
+    "$VENV/bin/python" -m pip install -q -e "$ROOT[test,live,plot,sweep]" >&2
     touch "$VENV/.installed"
 fi
 export PATH="$VENV/bin:$PATH"

@@ -85,9 +85,10 @@ control          null when there are no cycles, else
                  tracking_after_max_rad, tracking_after_rms_rad, d_hat_final_A, u_max_A,
                  saturated_cycles, saturated_s, saturated_fraction}],
                  pairs: [{links: [i, j], max_rad, rms_rad, final_rad}],
-                 disagreement_max_rad, disagreement_final_rad}
+                 disagreement_max_rad, disagreement_final_rad, disagreement_after_max_rad}
                  tracking error = q_ref - q (measured); *_after_* over cycles with t >= after_s
-                 (null if none); disagreement of a pair = |q_i - q_j|; links count from 1
+                 (null if none); disagreement of a pair = |q_i - q_j|; links count from 1;
+                 disagreement_after_max_rad: the largest over t >= after_s (null if none)
 truth            null without /sim/truth, else {count, t_first_s, t_last_s, n_links,
                  q_final_rad: [..], i_max_A: [..], d_in_max_Nm: [..], d_out_max_rad: [..]}
 """
@@ -304,6 +305,7 @@ class CycleStats:
             "pairs": pairs,
             "disagreement_max_rad": max((p["max_rad"] for p in pairs), default=None),
             "disagreement_final_rad": max((p["final_rad"] for p in pairs), default=None),
+            "disagreement_after_max_rad": m.disagreement_after.max_rad,
         }
 
 

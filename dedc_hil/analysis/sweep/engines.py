@@ -1,0 +1,78 @@
+"""Where a sweep's members run: in this process, a local process pool, or a Dask cluster.
+
+The unit of work is a chunk of member ids (`run_chunk`, a top-level function of picklable
+arguments, so a pool or a Dask worker runs the same code): its members are built from the
+spec, grouped into batched passes (`batched`) of at most ``batch`` members, and turned into
+rows. ``batch = 1`` runs each member through `simulate.run` itself. Every engine yields
+(chunk's rows) as chunks finish; the order of rows is restored by member id when saved.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from dedc_hil.analysis.sweep import batched, members
+from dedc_hil.analysis.sweep.spec import Spec, member_scenario
+
+Rows = list[dict[str, Any]]
+
+
+def run_chunk(spec: Spec, ids: Sequence[int], batch: int) -> Rows:
+    if batch <= 1:
+        return [members.run_member(spec, k) for k in ids]
+    scenarios = {k: member_scenario(spec, k) for k in ids}
+    rows = []
+    for group in batched.groups(scenarios, batch):
+        passed = batched.run_pass([scenarios[k] for k in group])
+        for k, (cols, q_final) in zip(group, passed, strict=True):
+            rows.append(members.row(spec, k, scenarios[k], cols, q_final))
+    return rows
+
+
+def chunks(ids: Sequence[int], size: int) -> list[list[int]]:
+    return [list(ids[i : i + size]) for i in range(0, len(ids), size)]
+
+
+def in_process(spec: Spec, work: list[list[int]], batch: int) -> Iterator[Rows]:
+    for ids in work:
+        yield run_chunk(spec, ids, batch)
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C goes to the whole process group: the parent stops the sweep, the workers
+    # must not each print a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def process_pool(spec: Spec, work: list[list[int]], batch: int, workers: int) -> Iterator[Rows]:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    try:
+        futures = [pool.submit(run_chunk, spec, ids, batch) for ids in work]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def dask_cluster(spec: Spec, work: list[list[int]], batch: int, address: Any) -> Iterator[Rows]:
+    """Chunks as tasks on a running Dask scheduler (an address, or a Client/LocalCluster)."""
+    from distributed import Client, as_completed
+
+    client = address if isinstance(address, Client) else Client(address)
+    try:
+        spec_future = client.scatter(spec, broadcast=True)
+        futures = [
+            client.submit(run_chunk, spec_future, ids, batch, pure=False) for ids in work
+        ]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        if client is not address:
+            client.close()
