@@ -1,5 +1,5 @@
-"""The log commands of `dedc-hil`: inspect, plot, replay, export, identify (registered by
-dedc_hil.cli).
+"""The log commands of `dedc-hil`: inspect, plot, replay, export, identify, and sweep
+(analysis/sweep/command.py) (registered by dedc_hil.cli).
 
 Each handler returns an exit code (0 done; replay: 1 when a command differs; identify: 1 when
 a link cannot be identified) and raises
@@ -103,6 +103,10 @@ def register(subparsers: Any) -> None:
         "--window", type=float, default=0.2, metavar="S", help="integration window (0.2 s)"
     )
     p.set_defaults(func=cmd_identify)
+
+    from dedc_hil.analysis.sweep import command as sweep_command
+
+    sweep_command.register(subparsers)
 
 
 # -- opening logs with one-line errors -------------------------------------------------------
