@@ -83,6 +83,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"dask {args.scheduler}" if args.scheduler
         else f"pool of {args.workers}" if args.workers else "in-process"
     )
+    out.mkdir(exist_ok=True)
     results.write_sweep_yaml(spec, out, f"{engine}, batch {args.batch}")
     work = engines.chunks(todo, args.batch)
     if args.scheduler:

@@ -51,7 +51,6 @@ class ResultStore:
     written: int = field(default=0)
 
     def __post_init__(self) -> None:
-        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
         existing = sorted((self.out / PARTS).glob("part-*.parquet"))
         self._next_part = 1 + max((int(p.stem.split("-")[1]) for p in existing), default=-1)
 
@@ -66,6 +65,7 @@ class ResultStore:
         if not rows:
             return
         pa, _ = _arrow()
+        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
         path = self.out / PARTS / f"part-{self._next_part:06d}.parquet"
         _write_atomic(pa.Table.from_pylist(rows), path)
         self._next_part += 1
