@@ -12,7 +12,7 @@ from typing import Any
 
 from dedc_hil.config import ConfigError, ExitCode
 
-DEFAULT_BATCH = 100  # members per batched pass (and per task): see BENCHMARKS.md, sweep
+DEFAULT_BATCH = 200  # members per batched pass and per task (~120 MB at 5000 cycles): BENCHMARKS.md
 PROGRESS_EVERY_S = 0.5
 
 

@@ -9,6 +9,7 @@ rows. ``batch = 1`` runs each member through `simulate.run` itself. Every engine
 
 from __future__ import annotations
 
+import contextlib
 import signal
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -19,7 +20,23 @@ from dedc_hil.analysis.sweep.spec import Spec, member_scenario
 Rows = list[dict[str, Any]]
 
 
+def _one_blas_thread() -> Any:
+    """BLAS on one thread: the core's products are tiny (a (B*N, 2) by (2, 2)), and OpenBLAS
+    threads on them made a pass 4.5x slower on the 2-CPU machine (BENCHMARKS.md, sweep).
+    The thread count changes no bits: each row is computed alike."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ModuleNotFoundError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def run_chunk(spec: Spec, ids: Sequence[int], batch: int) -> Rows:
+    with _one_blas_thread():
+        return _run_chunk(spec, ids, batch)
+
+
+def _run_chunk(spec: Spec, ids: Sequence[int], batch: int) -> Rows:
     if batch <= 1:
         return [members.run_member(spec, k) for k in ids]
     scenarios = {k: member_scenario(spec, k) for k in ids}
