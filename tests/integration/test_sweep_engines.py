@@ -112,11 +112,18 @@ def test_rows_equal_simulate_and_inspect_of_the_printed_scenario(spec, in_proces
         assert row["diverged"] is (row["tracking_max_rad"] > spec.metrics.diverged_rad)
 
 
-def test_the_estimate_meets_the_true_disturbance_when_matched(spec):
-    # the DE's figure is against the right quantity: tiny for the paper's own tuning
-    if "fig9c" not in spec.base_path:
-        pytest.skip("fig9c only")
-    assert members.run_member(spec, 0)["d_hat_error_final_A"] < 0.05
+def test_the_estimate_meets_the_true_disturbance(spec, in_process_rows):
+    # the DE's figure is against the right quantity (A, sign): fig10c's gravity loads act
+    # from t = 0 and the 1.5 s runs settle on them; fig9c's shortened runs end 0.5 s after
+    # the d_in step, so its estimate is only part of the way: nearer than no estimate at all
+    # (D_hat = 0, an error of |D_in / K| on the link the error is taken at, >= the smallest)
+    for k, r in in_process_rows.items():
+        if "fig10c" in spec.base_path:
+            assert 0 <= r["d_hat_error_final_A"] < 0.05, k
+        else:
+            s = member_scenario(spec, k)
+            d = np.array(s.disturbances[0].value) / np.array([x.K for x in s.plant.links])
+            assert 0 <= r["d_hat_error_final_A"] < np.abs(d).min(), k
 
 
 def test_process_pool_rows_equal_in_process(spec, in_process_rows):
