@@ -1,16 +1,18 @@
 """YAML files -> frozen, validated dataclasses; one clear error per bad field.
 
-Every schema is a frozen dataclass. ``load(cls, path)`` reads with ``yaml.safe_load`` only (no
-tags that build objects), then ``from_mapping`` walks the dataclass fields: unknown keys,
-missing fields, wrong types and out-of-range values each raise ``ConfigError`` whose text is one
-line, ``FILE: FIELD: PROBLEM``. Range rules sit on the fields as metadata (``gt``, ``ge``, ``le``,
-``choices``), so the schema reads as the documentation of the file.
+Every schema is a frozen dataclass. ``load(cls, path)`` reads with `YamlLoader` (PyYAML's
+SafeLoader: no tags that build objects; floats as YAML 1.2 writes them), then ``from_mapping``
+walks the dataclass fields: unknown keys, missing fields, wrong types and out-of-range values
+each raise ``ConfigError`` whose text is one line, ``FILE: FIELD: PROBLEM``. Range rules sit
+on the fields as metadata (``gt``, ``ge``, ``le``, ``choices``), so the schema reads as the
+documentation of the file.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -216,15 +218,59 @@ def _join(where: str, name: str) -> str:
     return f"{where}.{name}" if where else name
 
 
+class YamlLoader(yaml.SafeLoader):
+    """safe_load's loader with YAML 1.2's floats: ``1e-9``, ``1E3`` and ``-2.5e-3`` are
+    numbers (YAML 1.1, which PyYAML follows, needs a dot and a signed exponent, and reads
+    them as strings). Everything else is SafeLoader's."""
+
+
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+YamlLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != _FLOAT_TAG]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+YamlLoader.add_implicit_resolver(
+    _FLOAT_TAG,
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text as `load` reads it (`YamlLoader`); raises yaml.YAMLError."""
+    return yaml.load(text, Loader=YamlLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def load(cls: type, path: str | Path, parts: tuple[str, ...] | None = None) -> Any:
-    """Read ``path`` with yaml.safe_load and validate it as ``cls``; errors name the file."""
+    """Read ``path`` (UTF-8 YAML, `YamlLoader`) and validate it as ``cls``; every problem,
+    an unreadable, binary or non-UTF-8 file too, is one ConfigError line naming the file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file (byte {raw[exc.start]:#04x} at offset {exc.start})"
+        ) from None
+    try:
+        data = parse_yaml(text)
+    except yaml.reader.ReaderError as exc:  # a control character: a binary file, most likely
+        char = exc.character if isinstance(exc.character, int) else ord(exc.character)
+        raise ConfigError(
+            f"{path}: not a YAML text file (control character U+{char:04X} at offset "
+            f"{exc.position})"
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""

@@ -14,16 +14,15 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from scipy import signal  # noqa: E402
 
-from dedc_hil.config import Scenario, from_mapping  # noqa: E402
+from dedc_hil.config import Scenario, from_mapping, parse_yaml  # noqa: E402
 
 LINK_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 
 
 def scenario_of(log) -> Scenario:
-    return from_mapping(Scenario, yaml.safe_load(log.metadata["config"]))
+    return from_mapping(Scenario, parse_yaml(log.metadata["config"]))
 
 
 def _model_response(K: float, J: float, B: float, t: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from dedc_hil.analysis.metrics import ControlMetrics, Running
-from dedc_hil.config import ConfigError, Scenario, from_mapping
+from dedc_hil.config import ConfigError, Scenario, from_mapping, parse_yaml
 from dedc_hil.recorder.reader import (
     Cycles,
     FileStatus,
@@ -102,7 +102,7 @@ def logged_scenario(metadata: dict[str, str], where: str = "log") -> Scenario:
     if not text:
         raise ConfigError(f"{where}: no `dedc_hil` metadata record with the config")
     try:
-        data = yaml.safe_load(text)
+        data = parse_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{where}: metadata config is not valid YAML: {exc}") from None
     try:

@@ -27,11 +27,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import yaml
 
 from dedc_hil.analysis.inspect import logged_scenario
 from dedc_hil.compose import controller_params
-from dedc_hil.config import ConfigError, Scenario
+from dedc_hil.config import ConfigError, Scenario, parse_yaml
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
 from dedc_hil.fieldbus import cia402
@@ -264,7 +263,7 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
     text = metadata.get("daemon_config")
     if not text:
         return None  # not a daemon log (simulate, demo without a daemon config)
-    d = yaml.safe_load(text)
+    d = parse_yaml(text)
     f = d.get("faults") or {}
     node_ids = (d.get("drives") or {}).get("node_ids")
     if not node_ids:
