@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dedc_hil.config import ModelParams, Scenario, per_link
+from dedc_hil.control import units
 from dedc_hil.control.consensus import adjacency, laplacian
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.control.de import make_de
@@ -47,6 +48,10 @@ def controller_params(scenario: Scenario) -> ControllerParams:
     if part.drive is not None:
         kwargs["rated_current_A"] = np.array([d.rated_current_A for d in part.drive])
         kwargs["velocity_from_position"] = True
+        kwargs["position_quantum_rad"] = np.array(
+            [units.TWO_PI / d.encoder_counts_per_rev for d in part.drive]
+        )
+    kwargs["start_from_measured"] = not part.start.require_q0
     return ControllerParams(
         n_links=n,
         period_s=part.period_s,

@@ -473,6 +473,17 @@ class DriveUnits:
 
 
 @dataclass(frozen=True)
+class Start:
+    """Where the run starts. By default the reference starts where the links are (their first
+    measured position; dedc_hil/control/start.py); ``require_q0`` demands instead that every
+    link stand within ``tolerance_rad`` of the trajectory's q0_rad before any enable, and runs
+    the trajectory as written."""
+
+    require_q0: bool = False
+    tolerance_rad: float = rule(0.05, gt=0)
+
+
+@dataclass(frozen=True)
 class ControllerPart:
     """What the controller side reads (simulate's core, the daemon, replay): no plant."""
 
@@ -481,6 +492,7 @@ class ControllerPart:
     controller: ControllerCfg  # desired model, gains, limits
     trajectory: Trajectory  # the controller's reference
     drive: tuple[DriveUnits, ...] | None  # per link; None = ideal measurement
+    start: Start = Start()
 
 
 @dataclass(frozen=True)
@@ -517,6 +529,7 @@ class Scenario:
     # One DriveUnits for every link, or a list with one per link.
     drive: DriveUnits | tuple[DriveUnits, ...] | None = None
     description: str = ""
+    start: Start = Start()  # from where the links are (default) or a demanded q0_rad
 
     @property
     def n_links(self) -> int:
@@ -539,7 +552,12 @@ class Scenario:
         if self.controller is None or self.trajectory is None:
             raise ConfigError(f"scenario {self.name}: has no controller part")
         return ControllerPart(
-            self.n_links, self.period_s, self.controller, self.trajectory, self.drive_units()
+            self.n_links,
+            self.period_s,
+            self.controller,
+            self.trajectory,
+            self.drive_units(),
+            self.start,
         )
 
     def plant_part(self) -> PlantPart:

@@ -23,7 +23,8 @@ import numpy as np
 from dedc_hil.control import de as de_mod
 from dedc_hil.control import units
 from dedc_hil.control.consensus import consensus_accel
-from dedc_hil.control.trajectory import TrajectoryParams, reference
+from dedc_hil.control.start import start_positions
+from dedc_hil.control.trajectory import TrajectoryParams, reference_from
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,10 @@ class ControllerParams:
     compensate: bool = True
     rated_current_A: np.ndarray | None = None  # (N,) quantise u to 0.1 % of this
     velocity_from_position: bool = False  # dq by backward difference of y
+    # The reference starts where the first measurement has the links (control.start); False:
+    # at the trajectory's q0_rad, as written (a scenario's start.require_q0).
+    start_from_measured: bool = True
+    position_quantum_rad: np.ndarray | None = None  # (N,) one encoder count; None = exact
 
     def __post_init__(self):
         if (self.pd_kp is None) == (self.open_loop_A is None):
@@ -63,6 +68,7 @@ class ControllerState(NamedTuple):
     k: int
     prev_y_rad: np.ndarray | None
     de: de_mod.DEState | None
+    start_q_rad: np.ndarray | None = None  # (N,) where the reference started (control.start)
 
 
 class CycleOutput(NamedTuple):
@@ -100,7 +106,12 @@ class CycleOutput(NamedTuple):
 
 def initial_state(p: ControllerParams, y0_rad: np.ndarray | None = None) -> ControllerState:
     de_state = None if p.de is None else de_mod.initial_de_state(p.de, y0_rad)
-    return ControllerState(k=0, prev_y_rad=None, de=de_state)
+    q0 = p.trajectory.q0_rad
+    if y0_rad is None:
+        start = np.full(p.n_links, q0)
+    else:
+        start = start_positions(q0, y0_rad, p.position_quantum_rad, p.start_from_measured)
+    return ControllerState(k=0, prev_y_rad=None, de=de_state, start_q_rad=start)
 
 
 def step(
@@ -119,9 +130,7 @@ def step(
             raise ValueError("this controller needs a measured velocity")
         dq = np.asarray(dq_rad_s, dtype=np.float64)
 
-    q_ref_1, dq_ref_1 = reference(p.trajectory, s.k * p.period_s)
-    q_ref = np.full(n, q_ref_1)
-    dq_ref = np.full(n, dq_ref_1)
+    q_ref, dq_ref = reference_from(p.trajectory, s.k * p.period_s, s.start_q_rad)
 
     if p.open_loop_A is not None:
         u_pd = np.zeros(n)
@@ -158,7 +167,7 @@ def step(
         saturated=saturated,
         target_torque=target_torque,
     )
-    return ControllerState(k=s.k + 1, prev_y_rad=y, de=de_state), out
+    return s._replace(k=s.k + 1, prev_y_rad=y, de=de_state), out
 
 
 def limit_command(

@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 PRBS_ORDER = 15  # register length of the LFSR; taps 15 and 14 give the maximal period
 PRBS_PERIOD = (1 << PRBS_ORDER) - 1
 EXCITATIONS = ("chirp", "prbs", "multisine")
@@ -100,6 +102,23 @@ def reference(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:
         e, de = excitation(traj, t_s)
         return traj.q0_rad + e, de
     return traj.q0_rad, 0.0
+
+
+def reference_from(
+    traj: TrajectoryParams, t_s: float, start_q_rad: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each link's reference when the links started at ``start_q_rad`` (`control.start`): a
+    min_jerk moves from there to ``q1_rad``, every other kind is shifted by ``start - q0``.
+    A link started at ``q0_rad`` gets `reference` itself, bit for bit."""
+    if traj.kind == "min_jerk" and t_s < traj.t1_s:
+        if t_s <= traj.t0_s:
+            return start_q_rad.copy(), np.zeros(len(start_q_rad))
+        span = traj.t1_s - traj.t0_s
+        dist = traj.q1_rad - start_q_rad
+        shape, slope = _min_jerk_shape((t_s - traj.t0_s) / span)
+        return start_q_rad + dist * shape, dist * slope / span
+    q, dq = reference(traj, t_s)
+    return q + (start_q_rad - traj.q0_rad), np.full(len(start_q_rad), dq)
 
 
 def excitation(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:
