@@ -26,6 +26,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out: folder {out.parent} does not exist")
+    simulate.check_start(scenario)  # before the log is opened: a refusal leaves no file
     metadata = {
         "version": __version__,
         "config": scenario_yaml(args.scenario),

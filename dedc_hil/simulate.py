@@ -18,9 +18,9 @@ from typing import Protocol
 import numpy as np
 
 from dedc_hil.compose import controller_params
-from dedc_hil.config import Scenario
+from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import stepper, units
+from dedc_hil.control import start, stepper, units
 from dedc_hil.plant.links import LinkBank
 from dedc_hil.recorder import schemas
 
@@ -52,6 +52,30 @@ def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
     return units.per_mille_to_current(out.target_torque, scenario.drive.rated_current_A)
 
 
+def first_position_rad(scenario: Scenario, m) -> np.ndarray:
+    """The links' position in a first measurement, as the core reads it (counts -> rad)."""
+    if scenario.drive is None:
+        return m.y_rad
+    return units.counts_to_rad(m.counts, scenario.drive.encoder_counts_per_rev)
+
+
+def check_start(scenario: Scenario, y0_rad: np.ndarray | None = None) -> None:
+    """A scenario that demands its start (``start.require_q0``) with a link elsewhere is a
+    ConfigError (exit 2) before cycle 0, as the daemon refuses before any enable."""
+    if not scenario.start.require_q0:
+        return
+    if y0_rad is None:
+        y0_rad = first_position_rad(scenario, LinkBank(scenario).measure())
+    problem = start.refusal(
+        scenario.trajectory.q0_rad,
+        y0_rad,
+        scenario.start.tolerance_rad,
+        [f"link {j + 1}" for j in range(len(y0_rad))],
+    )
+    if problem:
+        raise ConfigError(f"scenario {scenario.name}: {problem}")
+
+
 def run(
     scenario: Scenario,
     sink: CycleSink | None = None,
@@ -74,10 +98,14 @@ def run(
         sink.write_event(2, f"simulate {scenario.name}: {n_cycles} cycles", 0)
     for k in range(n_cycles):
         m = bank.measure()
+        if k == 0:
+            check_start(scenario, first_position_rad(scenario, m))
         if cpr is None:
             along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
         else:
             along, out = stepper.step_counts(params, along, k, m.counts, cpr)
+        if k == 0 and sink is not None:
+            sink.write_event(2, start.describe_core(params, out.q, along.core), 0)
         truth = bank.apply(applied_current(scenario, out))
         if sink is not None:
             sink.write_cycle(out.as_record(k, scenario.period_s), k * period_ns)

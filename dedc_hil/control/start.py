@@ -51,7 +51,9 @@ def refusal(
     )
 
 
-def describe(q0_rad: float, y0_rad: np.ndarray, start_q_rad: np.ndarray, from_measured) -> str:
+def describe(
+    q0_rad: float, y0_rad: np.ndarray, start_q_rad: np.ndarray, from_measured: bool
+) -> str:
     """The log's line on the start: the measured position of each link, what the reference
     starts from and its offset from q0_rad (repr: the values read back bit for bit)."""
     how = "the measured position" if from_measured else "q0_rad (start.require_q0)"
@@ -61,3 +63,9 @@ def describe(q0_rad: float, y0_rad: np.ndarray, start_q_rad: np.ndarray, from_me
         for j, (y, s) in enumerate(zip(y0_rad, start_q_rad, strict=True))
     )
     return f"reference starts at {how}: {links}"
+
+
+def describe_core(p, y0_rad: np.ndarray, core) -> str:
+    """`describe` for a core (ControllerParams ``p``, ControllerState ``core``) after its
+    first step: the line the daemon and `simulate` write to /events."""
+    return describe(p.trajectory.q0_rad, y0_rad, core.start_q_rad, p.start_from_measured)

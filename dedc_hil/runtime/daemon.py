@@ -34,12 +34,13 @@ from collections.abc import Callable
 from typing import Any
 
 import can
+import numpy as np
 
 from dedc_hil import __version__
 from dedc_hil.compose import controller_params
 from dedc_hil.config import ExitCode, Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import stepper, supervision
+from dedc_hil.control import start, stepper, supervision
 from dedc_hil.fieldbus import busload, cia402
 from dedc_hil.fieldbus.bringup import (
     Bringup,
@@ -61,9 +62,12 @@ from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
 from dedc_hil.runtime.safestop import SafeStop, final_statuswords, pre_operational
 from dedc_hil.runtime.sdnotify import Notifier, WatchdogPetter
 from dedc_hil.runtime.startup import (
+    StartRefused,
     bringup_settings,
     check_max_current,
+    check_start,
     drive_summary,
+    measured_positions,
     presence_check,
 )
 from dedc_hil.runtime.watch import DriveWatch, Fault
@@ -199,7 +203,12 @@ class Daemon:
             self.scenario = effective_scenario(self.plan, info)
             self.params = controller_params(self.scenario)
             check_max_current(self.params, self.node_ids, info, self.recording)
-        except DriveMismatch:
+            if self.scenario.start.require_q0:
+                cpr = np.array([d.encoder_counts_per_rev for d in self.scenario.drive_units()])
+                with self.bringup.pump():
+                    y0 = measured_positions(self.bringup, self.node_ids, cpr)
+                check_start(self.scenario, self.node_ids, y0, self.plan.scenario_where)
+        except (DriveMismatch, StartRefused):
             pre_operational(self.bringup, self.bus, self.recording)
             self.bus.close()
             raise
@@ -329,7 +338,12 @@ class Daemon:
 
             # update; a control check that trips stops the run before this command goes out
             # (the fault reaction's zero-current commands are the next frames)
+            first = along.core is None
             along, out = stepper.step_counts(p, along, seq, sample.counts, cpr)
+            if first:  # where the reference started, for the journal, /events and replay
+                line = start.describe_core(p, out.q, along.core)
+                log.info("%s", line)
+                self.recording.event(LogLevel.INFO, line)
             sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
             if trip is not None:
                 raise Fault.of(trip)

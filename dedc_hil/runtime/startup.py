@@ -8,9 +8,12 @@ from __future__ import annotations
 import logging
 import time
 
-from dedc_hil.config import ConfigError
+import numpy as np
+
+from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.fieldbus.bringup import BringupSettings, DriveInfo
+from dedc_hil.control import start, units
+from dedc_hil.fieldbus.bringup import Bringup, BringupSettings, DriveInfo
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime.daemon_config import DaemonConfig, DrivesCfg
@@ -104,3 +107,34 @@ def drive_summary(info: dict[int, DriveInfo]) -> str:
         f"0x608F {d.encoder_increments}/{d.motor_revolutions}, 0x6073 {d.max_current_per_mille}"
         for d in info.values()
     )
+
+
+class StartRefused(ConfigError):
+    """The scenario demands its start (start.require_q0) and a link is elsewhere: exit 2."""
+
+
+def measured_positions(
+    bringup: Bringup, node_ids: tuple[int, ...], counts_per_rev: np.ndarray
+) -> np.ndarray:
+    """Each link's position (rad) read by SDO (0x6064) while the drives are pre-operational.
+
+    By SDO rather than from TPDO1s: no SYNC goes out before the drives are enabled (the first
+    SYNC in lockstep is cycle 0), so no TPDO1 exists yet; an SDO read needs neither PDOs nor
+    NMT start, and a refusal then leaves every drive pre-operational and unpowered.
+    """
+    counts = [bringup.read(n, 0x6064, 0, "position actual value 0x6064") for n in node_ids]
+    return units.counts_to_rad(np.array(counts, dtype=np.int64), counts_per_rev)
+
+
+def check_start(
+    scenario: Scenario, node_ids: tuple[int, ...], y0_rad: np.ndarray, where: str
+) -> None:
+    """Refuse (StartRefused, one line) a demanded start the links are not at."""
+    problem = start.refusal(
+        scenario.trajectory.q0_rad,
+        y0_rad,
+        scenario.start.tolerance_rad,
+        [f"link {j + 1} (drive node {n})" for j, n in enumerate(node_ids)],
+    )
+    if problem:
+        raise StartRefused(f"{where}: {problem}")
