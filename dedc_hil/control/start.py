@@ -47,7 +47,7 @@ def refusal(
         return None
     return (
         f"start.require_q0: {', '.join(off)}, not within {tolerance_rad:g} rad of the "
-        f"trajectory's q0_rad {q0_rad:g}; nothing was enabled"
+        f"trajectory's q0_rad {q0_rad:g}"
     )
 
 

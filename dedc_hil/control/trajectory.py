@@ -110,15 +110,18 @@ def reference_from(
     """Each link's reference when the links started at ``start_q_rad`` (`control.start`): a
     min_jerk moves from there to ``q1_rad``, every other kind is shifted by ``start - q0``.
     A link started at ``q0_rad`` gets `reference` itself, bit for bit."""
-    if traj.kind == "min_jerk" and t_s < traj.t1_s:
+    n = len(start_q_rad)
+    if traj.kind == "min_jerk":
         if t_s <= traj.t0_s:
-            return start_q_rad.copy(), np.zeros(len(start_q_rad))
+            return start_q_rad.copy(), np.zeros(n)
+        if t_s >= traj.t1_s:
+            return np.full(n, traj.q1_rad), np.zeros(n)
         span = traj.t1_s - traj.t0_s
         dist = traj.q1_rad - start_q_rad
         shape, slope = _min_jerk_shape((t_s - traj.t0_s) / span)
         return start_q_rad + dist * shape, dist * slope / span
     q, dq = reference(traj, t_s)
-    return q + (start_q_rad - traj.q0_rad), np.full(len(start_q_rad), dq)
+    return q + (start_q_rad - traj.q0_rad), np.full(n, dq)
 
 
 def excitation(traj: TrajectoryParams, t_s: float) -> tuple[float, float]:

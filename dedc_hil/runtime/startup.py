@@ -137,4 +137,4 @@ def check_start(
         [f"link {j + 1} (drive node {n})" for j, n in enumerate(node_ids)],
     )
     if problem:
-        raise StartRefused(f"{where}: {problem}")
+        raise StartRefused(f"{where}: {problem}; nothing was enabled")

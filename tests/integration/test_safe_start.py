@@ -1,0 +1,204 @@
+"""A safe start (issue 12): the reference starts where the links are; a demanded start
+(start.require_q0) the links are not at is refused before any enable. The daemon runs against
+one emulator several times in a row (in-process, virtual bus), as after a service restart."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import can
+import numpy as np
+import pytest
+
+from dedc_hil import simulate
+from dedc_hil.analysis.replay import Replayer, logged_scenario, replay_log
+from dedc_hil.cli import main as hil_main
+from dedc_hil.config import ConfigError, ExitCode, Start
+from dedc_hil.fieldbus import cia402
+from dedc_hil.recorder.reader import read_log
+from dedc_hil.runtime.daemon import Daemon
+from dedc_hil.runtime.daemon_config import load_config, with_overrides
+from dedc_hil.runtime.runplan import prepare
+from dedc_hil.runtime.sdnotify import Notifier
+from dedc_hil.runtime.startup import StartRefused
+from sim_device.config import default_config
+from sim_device.emulator import Emulator
+from tests.integration.test_daemon_support import (
+    REPO,
+    event_texts,
+    fresh_channel,
+    hil_scenario,
+    run_hil,
+)
+
+FOLLOWING_ERROR_RAD = 0.5  # the shipped config's check: a 1 rad start error would trip it
+ENABLE_OPERATION = int(cia402.Controlword.ENABLE_OPERATION)
+
+
+class Bench:
+    """One emulator on a virtual channel, a listener for every frame on it, daemons in turn."""
+
+    def __init__(self, tmp_path, scenario):
+        self.tmp_path = tmp_path
+        self.channel = fresh_channel()
+        self.frames: list[can.Message] = []
+        self._emu_bus = can.Bus(interface="virtual", channel=self.channel)
+        self._tap = can.Bus(interface="virtual", channel=self.channel)
+        self._notifier = can.Notifier(self._tap, [self.frames.append])
+        cfg = dataclasses.replace(default_config(), interface="virtual", channel=self.channel)
+        self.emulator = Emulator(cfg, scenario, self._emu_bus, mode="lockstep")
+        self.emulator.start()
+        self.runs = 0
+
+    def run(self, scenario):
+        self.runs += 1
+        cfg = with_overrides(
+            load_config(None),
+            **{
+                "cycle.mode": "lockstep",
+                "bus.interface": "virtual",
+                "bus.channel": self.channel,
+                "faults.max_following_error_rad": FOLLOWING_ERROR_RAD,
+            },
+        )
+        out = self.tmp_path / f"run{self.runs}.mcap"
+        plan = prepare(cfg, scenario=scenario, out=out)
+        report = Daemon(plan, notifier=Notifier(None), install_signals=False).run()
+        return report, read_log(report.log_paths)
+
+    def close(self):
+        self.emulator.stop()
+        self._notifier.stop()
+        self._tap.shutdown()
+        self._emu_bus.shutdown()
+
+
+@pytest.fixture
+def bench(tmp_path):
+    b = Bench(tmp_path, hil_scenario())
+    yield b
+    b.close()
+
+
+def _enables(frames: list[can.Message]) -> list[can.Message]:
+    """Frames that would enable a drive: controlword 0x0F by RPDO1 or SDO, or NMT start."""
+    out = []
+    for m in frames:
+        cid, data = m.arbitration_id, bytes(m.data)
+        if 0x201 <= cid <= 0x27F and len(data) >= 2 and data[0] | data[1] << 8 == 0x0F:
+            out.append(m)
+        elif 0x601 <= cid <= 0x67F and data[1:4] == b"\x40\x60\x00" and data[4] == 0x0F:
+            out.append(m)
+        elif cid == 0 and data[:1] == bytes((cia402.NmtCommand.START,)):
+            out.append(m)
+    return out
+
+
+def test_the_second_run_starts_where_the_first_left_the_links(bench):
+    """Run 1 moves the links 0 -> 1 rad; run 2, whose trajectory says q0 = 0 again, starts its
+    reference at the measured ~1 rad: no following-error fault, exit 0."""
+    first, _ = bench.run(hil_scenario(duration_s=1.2))  # the move ends at 1 s
+    assert first.exit_code == ExitCode.OK, first.fault
+    left_at = first.last_output.q
+    assert np.all(np.abs(left_at - 1.0) < 0.05), left_at
+
+    second, log = bench.run(hil_scenario(duration_s=0.5))
+    assert second.exit_code == ExitCode.OK, second.fault
+    c = log.cycles
+    assert c.seq[0] == 0
+    # The reference starts at the measurement (the trajectory's q0_rad is 0.0) ...
+    assert np.array_equal(c.q_ref[0], c.q[0])
+    assert np.all(np.abs(c.q[0] - 1.0) < 0.05)
+    # ... and moves from there to q1 = 1 rad: never farther from it than the start.
+    assert np.all(np.abs(c.q_ref - 1.0) <= np.abs(c.q[0] - 1.0) + 1e-12)
+    assert np.max(np.abs(c.q - c.q_ref)) < FOLLOWING_ERROR_RAD
+    lines = [t for t in event_texts(log) if t.startswith("reference starts at")]
+    assert len(lines) == 1, event_texts(log)
+    assert lines[0].startswith("reference starts at the measured position: link 1: measured ")
+    for j in range(3):
+        assert f"link {j + 1}: measured {float(c.q[0][j])!r} rad" in lines[0]
+        assert f"offset {float(c.q[0][j])!r} rad" in lines[0]  # q0_rad = 0
+    # replay takes the same start from the log (its first measurement): bit for bit.
+    result = replay_log(second.log_paths)
+    assert result.matched and result.first_by_field == {}, result.first
+    replayer = Replayer(logged_scenario(log.metadata), 3)
+    replayer.step(0, c.q[0])
+    assert np.array_equal(replayer.state.start_q_rad, c.q[0])
+
+
+def test_a_demanded_start_the_links_are_not_at_is_refused_before_any_enable(bench):
+    first, _ = bench.run(hil_scenario(duration_s=1.2))
+    assert first.exit_code == ExitCode.OK, first.fault
+    before = len(bench.frames)
+    demanding = dataclasses.replace(
+        hil_scenario(duration_s=0.5), start=Start(require_q0=True, tolerance_rad=0.05)
+    )
+    with pytest.raises(StartRefused) as info:
+        bench.run(demanding)
+    text = str(info.value)
+    assert "\n" not in text
+    assert text.startswith("embedded scenario hil_fig9c: start.require_q0: link 1 (drive node 1)")
+    assert "not within 0.05 rad of the trajectory's q0_rad 0; nothing was enabled" in text
+    # Bring-up happened (reset, SDO), but no NMT start and no controlword 0x0F: nothing enabled.
+    during = bench.frames[before:]
+    assert any(0x601 <= m.arbitration_id <= 0x603 for m in during)  # it did talk SDO
+    assert _enables(during) == []
+    assert _enables(bench.frames[:before])  # the check sees the first run's enables
+    for node in bench.emulator.status()["nodes"].values():
+        assert node["nmt"] == "PRE_OPERATIONAL" and node["applied_per_mille"] == 0
+
+
+def test_a_demanded_start_the_links_are_at_runs_as_written(bench):
+    demanding = dataclasses.replace(
+        hil_scenario(duration_s=0.3), start=Start(require_q0=True, tolerance_rad=0.05)
+    )
+    report, log = bench.run(demanding)
+    assert report.exit_code == ExitCode.OK, report.fault
+    assert np.array_equal(log.cycles.q_ref[0], np.zeros(3))
+    assert any(
+        t.startswith("reference starts at q0_rad (start.require_q0)") for t in event_texts(log)
+    )
+
+
+def _at(q0_rad: float, duration_s: float):
+    """hil_fig9c with the links standing at q0_rad (the plant's), the trajectory still from 0."""
+    s = hil_scenario(duration_s=duration_s)
+    links = tuple(dataclasses.replace(link, q0_rad=q0_rad) for link in s.plant.links)
+    return dataclasses.replace(s, plant=dataclasses.replace(s.plant, links=links))
+
+
+def test_hil_from_a_measured_start_is_bit_identical_to_simulate(tmp_path):
+    scenario = _at(1.0, duration_s=1.6)
+    run = run_hil(tmp_path, scenario, daemon={"faults.max_following_error_rad": 0.5})
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    trace = simulate.run(scenario, keep_trace=True)
+    c = run.log.cycles
+    for name in ("u", "q_ref", "dq_ref", "d_hat"):
+        assert np.array_equal(getattr(c, name), trace.cycle[name]), name
+    assert not np.array_equal(c.q_ref[0], np.zeros(3))  # it did start elsewhere than q0
+
+
+def test_simulate_refuses_a_demanded_start_the_plant_is_not_at():
+    scenario = dataclasses.replace(_at(0.2, 0.1), start=Start(require_q0=True, tolerance_rad=0.1))
+    refused = r"start.require_q0: link 1 at 0.19999\d rad, .* not within 0.1 rad of"
+    with pytest.raises(ConfigError, match=refused):
+        simulate.run(scenario)
+    within = dataclasses.replace(scenario, start=Start(require_q0=True, tolerance_rad=0.25))
+    trace = simulate.run(within, keep_trace=True)
+    assert np.array_equal(trace.cycle["q_ref"][0], np.zeros(3))  # as written, from q0 = 0
+
+
+def test_simulate_cli_refuses_with_one_line_exit_2_and_no_log(tmp_path, capsys):
+    text = (REPO / "config" / "scenarios" / "fig10_link2_unstable_de.yaml").read_text()
+    path = tmp_path / "demand.yaml"
+    # The links stand at 1.0 rad (plant q0_rad); a trajectory from 0 that demands its start.
+    path.write_text(
+        text.replace("q0_rad: 1.0, q1_rad: 1.2", "q0_rad: 0.0, q1_rad: 1.2")
+        + "start: {require_q0: true, tolerance_rad: 0.05}\n"
+    )
+    out = tmp_path / "o.mcap"
+    assert hil_main(["simulate", str(path), "--out", str(out)]) == ExitCode.USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "start.require_q0: link 1 at 1.000000 rad, not within 0.05 rad" in err[0]
+    assert not out.exists()
