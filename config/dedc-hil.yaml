@@ -30,6 +30,15 @@ drives:
   nmt_timeout_s: 1.0         # NMT start -> a heartbeat saying OPERATIONAL
   state_timeout_s: 1.0       # per CiA 402 transition, and 0x6060 -> 0x6061
 
+master:                      # the daemon as CANopen master (CiA 301 heartbeat producer)
+  node_id: 127               # its heartbeat is 0x700 + node_id (0x77F), payload 0x05 operational
+  heartbeat_ms: 50           # a python-can periodic task (SocketCAN: the kernel's broadcast
+                             # manager: on time whatever the process does, gone when it dies);
+                             # 0 = no heartbeat and no 0x1016 written
+  consumer_time_ms: null     # 0x1016:01 on every drive = (node_id << 16) | this; null = 3 x
+                             # heartbeat_ms (150 ms): a drive that hears no heartbeat this long ...
+  abort_connection: quick_stop  # ... acts by 0x6007: quick_stop (3) | disable_voltage (2) | fault (1)
+
 cycle:
   mode: lockstep             # lockstep (HIL against dedc-sim, deterministic) | realtime; --mode
   tpdo_deadline_fraction: 0.7   # realtime: the TPDO1s are due this fraction of a period after SYNC

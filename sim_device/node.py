@@ -307,6 +307,7 @@ class DriveNode:
         timeout_ms = raw & 0xFFFF
         self._master_timeout_s = timeout_ms / 1000.0 if self.master_id and timeout_ms else 0.0
         self._master_last: float | None = None  # monitoring starts with the first heartbeat
+        self._master_last_seen = 0.0  # for the log: the last heartbeat, even once timed out
 
     def boot(self, now: float) -> None:
         """INITIALISING -> boot-up message -> PRE-OPERATIONAL; the drive initialises itself."""
@@ -355,18 +356,28 @@ class DriveNode:
         """CiA 402 abort connection (0x6007): the power may not stay on without PDOs."""
         if not self.powered:
             return
+        self._abort_connection(EmcyCode.COMMUNICATION, Reason.NMT_LEFT_OPERATIONAL, emcy=False)
+        log.warning(
+            "node %d: NMT left OPERATIONAL while enabled -> %s", self.node_id, self.state.value
+        )
+
+    def _abort_connection(self, code: int, reason: int, emcy: bool) -> None:
+        """The reaction 0x6007 configures to a lost connection (CiA 402: 1 fault signal,
+        2 disable voltage command, 3 quick stop command): in every case the current is 0 at
+        once. A quick stop ends as 0x605A says: 5..8 stay in QUICK STOP ACTIVE, 1..4 go on to
+        SWITCH ON DISABLED (the ramp itself takes no time here: the stage opens).
+        ``emcy``: announce the cause (a fault announces itself)."""
         option = self.od.stored(0x6007)
         if option == 2:
             self.state = State402.SWITCH_ON_DISABLED
         elif option == 3:
-            self.state = State402.QUICK_STOP_ACTIVE
+            stays = self.od.stored(0x605A) in (5, 6, 7, 8)
+            self.state = State402.QUICK_STOP_ACTIVE if stays else State402.SWITCH_ON_DISABLED
         else:
-            self.raise_fault(
-                EmcyCode.COMMUNICATION, ErrorRegister.COMMUNICATION, Reason.NMT_LEFT_OPERATIONAL
-            )
-        log.warning(
-            "node %d: NMT left OPERATIONAL while enabled -> %s", self.node_id, self.state.value
-        )
+            self.raise_fault(code, ErrorRegister.COMMUNICATION, reason)
+            return
+        if emcy:
+            self._emcy(code, self.error_register | ErrorRegister.COMMUNICATION, reason)
 
     def on_sdo(self, data: bytes, timestamp: float) -> None:
         if self.nmt is NmtState.STOPPED:
@@ -443,7 +454,7 @@ class DriveNode:
 
     def on_master_heartbeat(self, now: float) -> None:
         if self._master_timeout_s:
-            self._master_last = now
+            self._master_last = self._master_last_seen = now
 
     def on_sync(self, now: float) -> None:
         """Watchdog bookkeeping at a SYNC, before the emulator advances the physics."""
@@ -507,9 +518,14 @@ class DriveNode:
                 and now - self._master_last > self._master_timeout_s
             ):
                 self._master_last = None  # re-armed by the master's next heartbeat
-                self.raise_fault(
-                    EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, Reason.MASTER_HEARTBEAT
+                log.warning(
+                    "node %d: master heartbeat lost (%.0f ms > %.0f ms): 0x6007 = %d",
+                    self.node_id,
+                    (now - self._master_last_seen) * 1000.0,
+                    self._master_timeout_s * 1000.0,
+                    self.od.stored(0x6007),
                 )
+                self._abort_connection(EmcyCode.HEARTBEAT, Reason.MASTER_HEARTBEAT, emcy=True)
         elif (
             self._master_timeout_s
             and self._master_last is not None
@@ -517,6 +533,12 @@ class DriveNode:
         ):
             self._master_last = None
             self._bad("master_heartbeat_lost", "master heartbeat lost (drive not enabled)")
+        if self._master_timeout_s and self._master_last is not None:
+            # Woken at the consumer's deadline, not only at the housekeeping tick: the loss
+            # is acted on within a fraction of a millisecond of the consumer time.
+            due = self._master_last + self._master_timeout_s + 1e-4
+            if self._next_heartbeat is None or due < self._next_heartbeat:
+                return due
         return self._next_heartbeat
 
     def _send_heartbeat_now(self, now: float) -> None:

@@ -97,6 +97,11 @@ class BringupSettings:
     nmt_timeout_s: float = 1.0
     state_timeout_s: float = 1.0
     config_where: str = "config"  # file name for DriveMismatch messages
+    # The master's heartbeat as each drive consumes it (0x1016 sub 1), and the drive's
+    # reaction to its loss (0x6007); written where the EDS has them. 0 = not written.
+    master_node_id: int = 127
+    consumer_time_ms: int = 0
+    abort_connection_option: int = 3  # CiA 402: 1 fault, 2 disable voltage, 3 quick stop
 
 
 @dataclass(frozen=True)
@@ -454,6 +459,8 @@ class Bringup:
         self.write(n, 0x1400, 1, rpdo_cob, step)
 
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
+        if s.consumer_time_ms:
+            self._master_watch(n)
         if 0x1007 in self.nodes[n].object_dictionary:
             # TPDO1 carries no sample number: a drive that answers after the cycle stopped
             # waiting would have its sample taken as the next cycle's. In the window it is not
@@ -475,6 +482,28 @@ class Bringup:
             max_current_per_mille=max_current,
             mode_display=mode,
         )
+
+    def _master_watch(self, n: int) -> None:
+        """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""
+        s = self.settings
+        od = self.nodes[n].object_dictionary
+        if 0x1016 in od:
+            word = s.master_node_id << 16 | s.consumer_time_ms
+            self.write(n, 0x1016, 1, word, "heartbeat consumer 0x1016:01")
+        else:
+            log.warning(
+                "drive node %d: no 0x1016 in its EDS: it will not notice a dead master "
+                "(only its own watchdogs, if any, stop it)",
+                n,
+            )
+        if 0x6007 in od:
+            self.write(n, 0x6007, 0, s.abort_connection_option, "abort connection 0x6007")
+        else:
+            log.warning(
+                "drive node %d: no 0x6007 in its EDS: its reaction to a lost master is the "
+                "vendor's default",
+                n,
+            )
 
     def _poll(self, n: int, index: int, ok: Callable[[int], bool], step: str) -> int:
         deadline = time.monotonic() + self.settings.state_timeout_s

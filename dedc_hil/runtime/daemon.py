@@ -53,6 +53,7 @@ from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO, Sample
 from dedc_hil.runtime.daemon_config import as_yaml
+from dedc_hil.runtime.heartbeat import MasterHeartbeat
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
 from dedc_hil.runtime.recovery import recover_bus
@@ -129,6 +130,8 @@ class Daemon:
             on_frame=self.recording.on_frame if self.cfg.record.can else None,
         )
         self.node_ids = self.cfg.drives.node_ids
+        m = self.cfg.master
+        self.heartbeat = MasterHeartbeat(self.bus, m.node_id, m.heartbeat_ms)
         self.io = CyclicIO(self.bus, self.node_ids)
         self.watch = DriveWatch(self.cfg, self.io, self.recording)
         self.stopper = SafeStop(
@@ -222,6 +225,7 @@ class Daemon:
         if self._stop_requested.is_set():
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return
+        self._start_heartbeat()
         try:
             with self.bringup.pump():
                 words = self.bringup.activate()
@@ -316,6 +320,7 @@ class Daemon:
                     self.report,
                     self._stop_requested,
                     clock,
+                    on_reopen=self.heartbeat.ensure,
                 )
                 continue
             self._seq = seq
@@ -403,6 +408,19 @@ class Daemon:
             )
             log.warning("%s", msg)
             self.recording.event(LogLevel.WARNING, msg)
+
+    def _start_heartbeat(self) -> None:
+        """The master's heartbeat from before NMT start on: the drives' consumers (0x1016,
+        written at bring-up) arm with its first frame and stop them if it stops."""
+        m = self.cfg.master
+        if not m.heartbeat_ms:
+            return
+        self.heartbeat.start()
+        self.recording.event(
+            LogLevel.INFO,
+            f"master heartbeat 0x{0x700 + m.node_id:03X} every {m.heartbeat_ms} ms; without it "
+            f"for {m.consumer_ms} ms the drives act by 0x6007 ({m.abort_connection})",
+        )
 
     # -- stopping and faults ------------------------
 

@@ -123,6 +123,35 @@ class RecordCfg:
     rotate_s: float | None = rule(None, gt=0)
 
 
+ABORT_CONNECTION_OPTION = {"fault": 1, "disable_voltage": 2, "quick_stop": 3}  # CiA 402 0x6007
+
+
+@dataclass(frozen=True)
+class MasterCfg:
+    """The daemon as a CANopen master: its own heartbeat, and what the drives do without it.
+
+    Each drive's heartbeat consumer 0x1016 watches this node's heartbeat and, after the
+    consumer time without one, acts by its abort connection option 0x6007 (both written at
+    bring-up where the EDS has them): a daemon that dies leaves no drive powered."""
+
+    node_id: int = rule(127, ge=1, le=127)  # 0x700 + node_id; not one of drives.node_ids
+    heartbeat_ms: int = rule(50, ge=0, le=65535)  # producer period; 0 = no heartbeat, no 0x1016
+    consumer_time_ms: int | None = rule(None, ge=1, le=65535)  # 0x1016; None = 3 x heartbeat
+    abort_connection: Literal["fault", "disable_voltage", "quick_stop"] = "quick_stop"  # 0x6007
+
+    @property
+    def consumer_ms(self) -> int:
+        """The drives' consumer time: 3 periods by default (one lost frame is no loss)."""
+        if self.heartbeat_ms == 0:
+            return 0
+        return self.consumer_time_ms if self.consumer_time_ms is not None else 3 * self.heartbeat_ms
+
+    def check(self):
+        if self.consumer_time_ms is not None and self.consumer_time_ms <= self.heartbeat_ms:
+            return ("consumer_time_ms", f"must be > heartbeat_ms ({self.heartbeat_ms})")
+        return None
+
+
 @dataclass(frozen=True)
 class DaemonConfig:
     scenario: str = "scenarios/hil_fig9c.yaml"  # relative to this file
@@ -134,6 +163,12 @@ class DaemonConfig:
     stop: StopCfg = StopCfg()
     realtime: RealtimeCfg = RealtimeCfg()
     record: RecordCfg = RecordCfg()
+    master: MasterCfg = MasterCfg()
+
+    def check(self):
+        if self.master.heartbeat_ms and self.master.node_id in self.drives.node_ids:
+            return ("master.node_id", f"{self.master.node_id} is one of drives.node_ids")
+        return None
 
 
 def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 from dedc_hil.fieldbus.bringup import Bringup, BringupError
 from dedc_hil.fieldbus.bus import FieldBus
@@ -32,6 +33,7 @@ def recover_bus(
     report: Report,
     stop_requested: threading.Event,
     clock: rt.CycleClock | None,
+    on_reopen: Callable[[], None] | None = None,  # e.g. restart the master heartbeat
 ) -> None:
     reason = bus.bus_off_reason
     msg = f"CAN bus off ({reason}): drives are without commands; reopening with backoff"
@@ -51,6 +53,8 @@ def recover_bus(
                     frozenset(node_ids),
                 )
             time.sleep(min(0.05, max(0.001, bus.next_reopen_in_s)))
+        if on_reopen is not None:
+            on_reopen()
         # A socket opens on an interface that is down (`ip link set can0 down`); only a
         # send tells, so re-enabling is part of the recovery and is retried with it.
         try:

@@ -16,7 +16,7 @@ from dedc_hil.control import start, units
 from dedc_hil.fieldbus.bringup import Bringup, BringupSettings, DriveInfo
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.runtime.daemon_config import DaemonConfig, DrivesCfg
+from dedc_hil.runtime.daemon_config import ABORT_CONNECTION_OPTION, DaemonConfig, DrivesCfg
 from dedc_hil.runtime.recording import Recording
 
 log = logging.getLogger("dedc_hil.daemon")
@@ -78,6 +78,9 @@ def bringup_settings(
         nmt_timeout_s=d.nmt_timeout_s,
         state_timeout_s=d.state_timeout_s,
         config_where=config_where,
+        master_node_id=cfg.master.node_id,
+        consumer_time_ms=cfg.master.consumer_ms,
+        abort_connection_option=ABORT_CONNECTION_OPTION[cfg.master.abort_connection],
     )
 
 

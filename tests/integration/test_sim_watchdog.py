@@ -154,3 +154,26 @@ def test_disabled_drives_do_not_time_out(rig):
         master.cycle()
     assert all(n.state is State402.SWITCH_ON_DISABLED for n in emu.nodes)
     assert master.emcy == []
+
+
+@pytest.mark.parametrize(
+    ("option", "state"),
+    [(3, State402.QUICK_STOP_ACTIVE), (2, State402.SWITCH_ON_DISABLED), (1, State402.FAULT)],
+)
+def test_master_heartbeat_lost_acts_by_0x6007(rig, option, state):
+    """CiA 402 abort connection option: 3 quick stop (0x605A = 6 in the EDS: stay in QUICK
+    STOP ACTIVE), 2 disable voltage, 1 fault; the current is 0 and EMCY 0x8130 goes out."""
+    emu, master = rig(master_heartbeat_timeout_ms=100, master_node_id=0x7F, sync_timeout_s=0.0)
+    for n in master.node_ids:
+        master.sdo_download(n, 0x6007, 0, option, 2)
+    cmd = enabled_and_pushing(master)
+    heartbeat = can.Message(arbitration_id=0x77F, is_extended_id=False, data=b"\x05")
+    master.bus.send(heartbeat)
+    master.cycle(cmd)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end and not all(n.state is state for n in emu.nodes):
+        master.cycle(cmd)
+        time.sleep(0.005)
+    assert all(n.state is state and n.applied_per_mille() == 0 for n in emu.nodes)
+    master.drain(0.1)
+    assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}
