@@ -519,7 +519,7 @@ class DriveNode:
             ):
                 self._master_last = None  # re-armed by the master's next heartbeat
                 log.warning(
-                    "node %d: master heartbeat lost (%.0f ms > %.0f ms): 0x6007 = %d",
+                    "node %d: master heartbeat lost (%.1f ms > %.0f ms): 0x6007 = %d",
                     self.node_id,
                     (now - self._master_last_seen) * 1000.0,
                     self._master_timeout_s * 1000.0,

@@ -121,3 +121,42 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0, step_s: flo
 
 def event_texts(data: LogData) -> list[str]:
     return [e.message for e in data.events]
+
+
+class Bench:
+    """One emulator on a virtual channel, a listener for every frame on it, daemons in turn
+    (the emulator, its links and their positions outlive each daemon, as on a lab bench)."""
+
+    def __init__(self, tmp_path, scenario, **sim):
+        self.tmp_path = tmp_path
+        self.channel = fresh_channel()
+        self.frames: list[can.Message] = []
+        self._emu_bus = can.Bus(interface="virtual", channel=self.channel)
+        self._tap = can.Bus(interface="virtual", channel=self.channel)
+        self._notifier = can.Notifier(self._tap, [self.frames.append])
+        base = default_config()
+        cfg = dataclasses.replace(base, interface="virtual", channel=self.channel, **sim)
+        self.emulator = Emulator(cfg, scenario, self._emu_bus, mode="lockstep")
+        self.emulator.start()
+        self.runs = 0
+    def daemon(self, scenario, duration_s: float | None = None, **overrides) -> Daemon:
+        """A daemon for this bench (lockstep); ``overrides``: dotted config keys."""
+        self.runs += 1
+        cfg = with_overrides(
+            load_config(None),
+            **{"cycle.mode": "lockstep", "bus.interface": "virtual", "bus.channel": self.channel},
+            **overrides,
+        )
+        out = self.tmp_path / f"run{self.runs}.mcap"
+        plan = prepare(cfg, scenario=scenario, out=out, duration_s=duration_s)
+        return Daemon(plan, notifier=Notifier(None), install_signals=False)
+
+    def run(self, scenario, **overrides):
+        report = self.daemon(scenario, **overrides).run()
+        return report, read_log(report.log_paths)
+
+    def close(self):
+        self.emulator.stop()
+        self._notifier.stop()
+        self._tap.shutdown()
+        self._emu_bus.shutdown()

@@ -15,62 +15,18 @@ from dedc_hil.analysis.replay import Replayer, logged_scenario, replay_log
 from dedc_hil.cli import main as hil_main
 from dedc_hil.config import ConfigError, ExitCode, Start
 from dedc_hil.fieldbus import cia402
-from dedc_hil.recorder.reader import read_log
-from dedc_hil.runtime.daemon import Daemon
-from dedc_hil.runtime.daemon_config import load_config, with_overrides
-from dedc_hil.runtime.runplan import prepare
-from dedc_hil.runtime.sdnotify import Notifier
 from dedc_hil.runtime.startup import StartRefused
-from sim_device.config import default_config
-from sim_device.emulator import Emulator
 from tests.integration.test_daemon_support import (
     REPO,
+    Bench,
     event_texts,
-    fresh_channel,
     hil_scenario,
     run_hil,
 )
 
 FOLLOWING_ERROR_RAD = 0.5  # the shipped config's check: a 1 rad start error would trip it
+CHECKED = {"faults.max_following_error_rad": FOLLOWING_ERROR_RAD}
 ENABLE_OPERATION = int(cia402.Controlword.ENABLE_OPERATION)
-
-
-class Bench:
-    """One emulator on a virtual channel, a listener for every frame on it, daemons in turn."""
-
-    def __init__(self, tmp_path, scenario):
-        self.tmp_path = tmp_path
-        self.channel = fresh_channel()
-        self.frames: list[can.Message] = []
-        self._emu_bus = can.Bus(interface="virtual", channel=self.channel)
-        self._tap = can.Bus(interface="virtual", channel=self.channel)
-        self._notifier = can.Notifier(self._tap, [self.frames.append])
-        cfg = dataclasses.replace(default_config(), interface="virtual", channel=self.channel)
-        self.emulator = Emulator(cfg, scenario, self._emu_bus, mode="lockstep")
-        self.emulator.start()
-        self.runs = 0
-
-    def run(self, scenario):
-        self.runs += 1
-        cfg = with_overrides(
-            load_config(None),
-            **{
-                "cycle.mode": "lockstep",
-                "bus.interface": "virtual",
-                "bus.channel": self.channel,
-                "faults.max_following_error_rad": FOLLOWING_ERROR_RAD,
-            },
-        )
-        out = self.tmp_path / f"run{self.runs}.mcap"
-        plan = prepare(cfg, scenario=scenario, out=out)
-        report = Daemon(plan, notifier=Notifier(None), install_signals=False).run()
-        return report, read_log(report.log_paths)
-
-    def close(self):
-        self.emulator.stop()
-        self._notifier.stop()
-        self._tap.shutdown()
-        self._emu_bus.shutdown()
 
 
 @pytest.fixture
@@ -97,12 +53,12 @@ def _enables(frames: list[can.Message]) -> list[can.Message]:
 def test_the_second_run_starts_where_the_first_left_the_links(bench):
     """Run 1 moves the links 0 -> 1 rad; run 2, whose trajectory says q0 = 0 again, starts its
     reference at the measured ~1 rad: no following-error fault, exit 0."""
-    first, _ = bench.run(hil_scenario(duration_s=1.2))  # the move ends at 1 s
+    first, _ = bench.run(hil_scenario(duration_s=1.2), **CHECKED)  # the move ends at 1 s
     assert first.exit_code == ExitCode.OK, first.fault
     left_at = first.last_output.q
     assert np.all(np.abs(left_at - 1.0) < 0.05), left_at
 
-    second, log = bench.run(hil_scenario(duration_s=0.5))
+    second, log = bench.run(hil_scenario(duration_s=0.5), **CHECKED)
     assert second.exit_code == ExitCode.OK, second.fault
     c = log.cycles
     assert c.seq[0] == 0
@@ -127,14 +83,14 @@ def test_the_second_run_starts_where_the_first_left_the_links(bench):
 
 
 def test_a_demanded_start_the_links_are_not_at_is_refused_before_any_enable(bench):
-    first, _ = bench.run(hil_scenario(duration_s=1.2))
+    first, _ = bench.run(hil_scenario(duration_s=1.2), **CHECKED)
     assert first.exit_code == ExitCode.OK, first.fault
     before = len(bench.frames)
     demanding = dataclasses.replace(
         hil_scenario(duration_s=0.5), start=Start(require_q0=True, tolerance_rad=0.05)
     )
     with pytest.raises(StartRefused) as info:
-        bench.run(demanding)
+        bench.run(demanding, **CHECKED)
     text = str(info.value)
     assert "\n" not in text
     assert text.startswith("embedded scenario hil_fig9c: start.require_q0: link 1 (drive node 1)")
@@ -152,7 +108,7 @@ def test_a_demanded_start_the_links_are_at_runs_as_written(bench):
     demanding = dataclasses.replace(
         hil_scenario(duration_s=0.3), start=Start(require_q0=True, tolerance_rad=0.05)
     )
-    report, log = bench.run(demanding)
+    report, log = bench.run(demanding, **CHECKED)
     assert report.exit_code == ExitCode.OK, report.fault
     assert np.array_equal(log.cycles.q_ref[0], np.zeros(3))
     assert any(
