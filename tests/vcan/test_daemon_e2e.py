@@ -48,6 +48,7 @@ PRODUCT_SIM = {
 # daemon_config records /can for the fault matrix; these tests judge /cycle and the events,
 # and the 100 Hz one measures timing on one CPU: no /can, as in config/dedc-hil.yaml.
 NO_CAN = {"can": False}
+NO_HEARTBEAT = {"heartbeat_ms": 0}  # the drives' own watchdogs alone (no 0x1016 written)
 
 
 def _cycle_payloads(path: Path) -> list[bytes]:
@@ -126,7 +127,9 @@ def test_sigterm_mid_run_ramps_disables_finishes_exit_0(tmp_path, sims):
 def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sims):
     sim = sims(watchdog=PATIENT_SIM)  # the SYNC-count watchdog, not the timeout, acts
     max_syncs = 10  # config/sim.yaml watchdog.max_syncs_without_rpdo
-    config = daemon_config(tmp_path, cycle=PATIENT_CYCLE, record=NO_CAN)
+    # No master heartbeat: the drives' 0x1016 consumer would quick-stop them first (that is
+    # tests/vcan/test_master_loss.py); here the emulator's own RPDO watchdog is under test.
+    config = daemon_config(tmp_path, cycle=PATIENT_CYCLE, record=NO_CAN, master=NO_HEARTBEAT)
     daemon = Daemon(tmp_path, config, HIL_FIG9C, "--duration", "0", name="kill")
     with can.Bus(
         interface="socketcan",

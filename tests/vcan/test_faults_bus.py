@@ -328,7 +328,9 @@ def test_babbling_node_lockstep_stays_bit_identical_realtime_keeps_deadlines(tmp
 def test_sigkill_drives_stop_within_the_sync_budget_restart_recovers_from_fault(tmp_path, sims):
     scenario = rt_scenario(tmp_path)
     sim = sims(scenario, mode="realtime", watchdog={"sync_timeout_s": SYNC_TIMEOUT_S})
-    config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS)
+    # No master heartbeat: its 0x1016 consumer would quick-stop the drives first (that case
+    # is test_master_loss.py); here the drives' SYNC timeout is under test.
+    config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, master={"heartbeat_ms": 0})
     a = Daemon(tmp_path, config, scenario, "--mode", "realtime", "--duration", "0", name="a")
     assert count_frames(0x080, 200) == 200
     a.proc.kill()
