@@ -236,6 +236,7 @@ class Emulator:
         stop = self._stop
         now = self._now = clock()
         self._wake = now
+        heard = now  # the time up to which the bus has been read (see node.tick)
         # A frame's time is its receive timestamp (the kernel's CLOCK_REALTIME on socketcan),
         # mapped onto our monotonic clock: no clock read per frame, which is a syscall inside
         # some VMs and would cost as much as the frame. The mapping is renewed at every
@@ -257,7 +258,7 @@ class Emulator:
                 stop.wait(TICK_S)
                 msg = None
             if msg is None:
-                now = clock()
+                now = heard = clock()  # the socket is empty: every frame so far is in
             else:
                 frames += 1
                 stamp = msg.timestamp
@@ -271,11 +272,13 @@ class Emulator:
                 if self._down_since is not None:
                     self._bus_back()
                 on_message(msg, now)
+                # Read up to this frame's own time (not the clock: more may be queued behind)
+                heard = min(now, stamp + offset) if use_stamps and stamp else now
             self._now = now
             if now >= self._wake:
                 now = self._now = clock()
                 offset = now - time.time()
-                self._wake = self._housekeeping(now)
+                self._wake = self._housekeeping(now, heard)
 
     # -- frames in: sim_device.frames_in -------------------------------------------------------
 
@@ -394,12 +397,12 @@ class Emulator:
         """Run housekeeping no later than ``t`` (a delayed frame falls due)."""
         self._wake = min(self._wake, t)
 
-    def _housekeeping(self, now: float) -> float:
+    def _housekeeping(self, now: float, heard: float | None = None) -> float:
         self.timing.on_tick(now)
         self.effects.on_tick(self.bank.k)
         next_due = now + TICK_S
         for node in self.nodes:
-            wake = node.tick(now)
+            wake = node.tick(now, heard)
             if wake is not None and wake < next_due:
                 next_due = wake
         wake = self.effects.send_due(now)

@@ -502,8 +502,14 @@ class DriveNode:
 
     # -- time -----------------------------------------------------------------------------------
 
-    def tick(self, now: float) -> float | None:
-        """Heartbeat and timeouts; returns when it wants to be called again (or None)."""
+    def tick(self, now: float, heard: float | None = None) -> float | None:
+        """Heartbeat and timeouts; returns when it wants to be called again (or None).
+
+        ``heard``: the time up to which the bus has been read. A master's heartbeat that is
+        still queued in the socket (the emulator stalled, as a one-CPU guest does for tens of
+        ms) has not stopped: the consumer judges at that time, not at ``now``.
+        """
+        seen = now if heard is None else min(now, heard)
         if self._next_heartbeat is not None and now >= self._next_heartbeat:
             self._send_heartbeat_now(now)
         if self.powered:
@@ -515,13 +521,13 @@ class DriveNode:
             elif (
                 self._master_timeout_s
                 and self._master_last is not None
-                and now - self._master_last > self._master_timeout_s
+                and seen - self._master_last > self._master_timeout_s
             ):
                 self._master_last = None  # re-armed by the master's next heartbeat
                 log.warning(
                     "node %d: master heartbeat lost (%.1f ms > %.0f ms): 0x6007 = %d",
                     self.node_id,
-                    (now - self._master_last_seen) * 1000.0,
+                    (seen - self._master_last_seen) * 1000.0,
                     self._master_timeout_s * 1000.0,
                     self.od.stored(0x6007),
                 )
@@ -529,7 +535,7 @@ class DriveNode:
         elif (
             self._master_timeout_s
             and self._master_last is not None
-            and now - self._master_last > self._master_timeout_s
+            and seen - self._master_last > self._master_timeout_s
         ):
             self._master_last = None
             self._bad("master_heartbeat_lost", "master heartbeat lost (drive not enabled)")

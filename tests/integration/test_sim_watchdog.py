@@ -174,6 +174,7 @@ def test_master_heartbeat_lost_acts_by_0x6007(rig, option, state):
     while time.monotonic() < end and not all(n.state is state for n in emu.nodes):
         master.cycle(cmd)
         time.sleep(0.005)
-    assert all(n.state is state and n.applied_per_mille() == 0 for n in emu.nodes)
+    states = [(n.state, n.applied_per_mille()) for n in emu.nodes]
+    assert all(s is state and i == 0 for s, i in states), states
     master.drain(0.1)
-    assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}
+    assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}, master.emcy

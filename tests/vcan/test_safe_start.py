@@ -20,7 +20,8 @@ from tests.vcan.test_faults_support import (
     daemon_config,
 )
 
-PATIENT = {"cycle": {"lockstep_timeout_s": 3.0}}
+# Each run for its scenario's duration_s (config/dedc-hil.yaml runs until SIGTERM).
+PATIENT = {"cycle": {"lockstep_timeout_s": 3.0, "duration_s": None}}
 
 
 def _scenario(tmp, name, duration_s, **extra):
