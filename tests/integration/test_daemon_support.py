@@ -25,6 +25,10 @@ from sim_device.emulator import Emulator
 REPO = Path(__file__).resolve().parents[2]
 HIL_FIG9C = REPO / "config" / "scenarios" / "hil_fig9c.yaml"
 _channels = itertools.count()
+# The drives' heartbeat consumer in these tests: the master's heartbeat is a python-can thread
+# here, and a host loaded by a parallel test run can stall it past the product's 150 ms (a
+# false "master lost"). test_master_heartbeat.py measures the product's value.
+PATIENT_MASTER = {"master.consumer_time_ms": 5000}
 
 
 def hil_scenario(duration_s: float | None = None, path: Path = HIL_FIG9C) -> Scenario:
@@ -68,7 +72,7 @@ def run_hil(
     cfg = with_overrides(
         cfg,
         **{"cycle.mode": mode, "bus.interface": "virtual", "bus.channel": channel},
-        **(daemon or {}),
+        **{**PATIENT_MASTER, **(daemon or {})},
     )
     if scenario_file is not None:
         plan = prepare(
@@ -145,7 +149,7 @@ class Bench:
         cfg = with_overrides(
             load_config(None),
             **{"cycle.mode": "lockstep", "bus.interface": "virtual", "bus.channel": self.channel},
-            **overrides,
+            **{**PATIENT_MASTER, **overrides},
         )
         out = self.tmp_path / f"run{self.runs}.mcap"
         plan = prepare(cfg, scenario=scenario, out=out, duration_s=duration_s)

@@ -18,6 +18,7 @@ from tests.integration.test_daemon_support import Bench, hil_scenario, wait_for
 
 HEARTBEAT_ID = 0x77F
 CONSUMER_MS = 150  # 3 x master.heartbeat_ms (50 ms), the default
+PRODUCT = {"master.consumer_time_ms": None}  # not the harness's patient value
 
 
 @pytest.fixture
@@ -37,7 +38,7 @@ def _heartbeats(frames) -> list[float]:
 
 
 def test_heartbeat_consumer_and_abort_option_are_configured_and_the_heartbeat_runs(bench):
-    d = bench.daemon(hil_scenario(), duration_s=0)
+    d = bench.daemon(hil_scenario(), duration_s=0, **PRODUCT)
     runner = threading.Thread(target=d.run, daemon=True)
     runner.start()
     assert wait_for(lambda: d.lifecycle.state is Lifecycle.ACTIVE and d.report.cycles > 100)
@@ -64,7 +65,7 @@ def test_drives_quick_stop_within_the_consumer_time_when_the_heartbeat_stops(ben
     """The heartbeat stops while everything else goes on (SYNCs, RPDOs with torque): only the
     drives' consumers can notice. Each drive quick-stops (current 0, QUICK STOP ACTIVE as 0x605A
     = 6 says) and sends EMCY 0x8130 within the consumer time of the last heartbeat frame."""
-    d = bench.daemon(hil_scenario(), duration_s=0)
+    d = bench.daemon(hil_scenario(), duration_s=0, **PRODUCT)
     runner = threading.Thread(target=d.run, daemon=True)
     runner.start()
     assert wait_for(lambda: d.lifecycle.state is Lifecycle.ACTIVE and d.report.cycles > 100)

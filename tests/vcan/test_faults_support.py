@@ -40,6 +40,9 @@ LIMIT_PER_MILLE = round(1000 * LIMIT_A / RATED_A)  # 2500: no RPDO may carry mor
 # Controlwords the daemon may send while cycling or stopping (CiA 402 commands).
 CONTROLWORDS = {0x00, 0x02, 0x06, 0x07, 0x0F, 0x80}
 PATIENT_SYNC_TIMEOUT_S = 5.0  # the guest freezes for longer than the product's 0.5 s at times
+# ... and so for the drives' heartbeat consumer (0x1016): a frozen guest looks like a dead
+# master. The product's 150 ms is measured in test_master_loss.py.
+PATIENT_CONSUMER_MS = 5000
 
 
 def fault_scenario(
@@ -72,6 +75,7 @@ def daemon_config(tmp: Path, **sections: dict) -> Path:
     base["drives"]["eds"] = str(REPO / "config" / "drive.eds")
     base["record"]["can"] = True
     base["record"]["folder"] = str(tmp)
+    base["master"]["consumer_time_ms"] = PATIENT_CONSUMER_MS
     cfg = _merge(base, sections)
     path = tmp / f"daemon-{time.monotonic_ns()}.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))

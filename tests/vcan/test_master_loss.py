@@ -57,7 +57,9 @@ def _sine(tmp):
 
 
 def test_sigkill_of_the_daemon_quick_stops_the_drives_through_0x1016(tmp_path, sim):
-    config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS)
+    # The product's consumer time (3 x heartbeat), not the harness's patient one.
+    master = {"consumer_time_ms": None}
+    config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, master=master)
     scenario = _sine(tmp_path)
     heartbeat_ns: list[int] = []
     emcy: dict[int, int] = {}  # node -> kernel time (ns) of its EMCY 0x8130
