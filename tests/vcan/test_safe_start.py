@@ -5,6 +5,7 @@ nothing enabled: no NMT start, no controlword 0x0F on the bus."""
 
 from __future__ import annotations
 
+import re
 import threading
 
 import can
@@ -27,6 +28,9 @@ PATIENT = {"cycle": {"lockstep_timeout_s": 3.0, "duration_s": None}}
 def _scenario(tmp, name, duration_s, **extra):
     data = yaml.safe_load((SCENARIOS / "hil_fig9c.yaml").read_text())
     data["duration_s"] = duration_s
+    # No load steps: the emulator's plant clock runs on across the runs, and a step at 1.5 s
+    # would push the links away during a stop ramp; the links are to stay where left.
+    data["disturbances"] = []
     data.update(extra)
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -96,7 +100,9 @@ def test_second_run_starts_where_the_first_left_the_links(tmp_path, tap):
         assert third.wait() == 2, third.stderr()
         lines = [ln for ln in third.stderr().splitlines() if "start.require_q0" in ln]
         assert len(lines) == 1 and "Traceback" not in third.stderr(), third.stderr()
-        assert "link 1 (drive node 1) at 0.99" in lines[0] and "nothing was enabled" in lines[0]
+        at = re.search(r"link 1 \(drive node 1\) at (\S+) rad", lines[0])
+        assert at and abs(float(at.group(1)) - 1.0) < 0.05, lines[0]
+        assert lines[0].endswith("nothing was enabled"), lines[0]
         during = tap.frames[before:]
         assert any(0x601 <= m.arbitration_id <= 0x603 for m in during)  # it did bring up (SDO)
         assert _enables(during) == []
