@@ -13,6 +13,7 @@ from pathlib import Path
 import can
 
 from dedc_hil.config import Scenario, load_scenario
+from dedc_hil.fieldbus import cia402
 from dedc_hil.recorder.reader import LogData, read_log
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
@@ -164,3 +165,17 @@ class Bench:
         self._notifier.stop()
         self._tap.shutdown()
         self._emu_bus.shutdown()
+
+
+def enabling_frames(frames: list[can.Message]) -> list[can.Message]:
+    """Frames that would enable a drive: controlword 0x0F by RPDO1 or SDO, or NMT start."""
+    out = []
+    for m in frames:
+        cid, data = m.arbitration_id, bytes(m.data)
+        if 0x201 <= cid <= 0x27F and len(data) >= 2 and data[0] | data[1] << 8 == 0x0F:
+            out.append(m)
+        elif 0x601 <= cid <= 0x67F and data[1:4] == b"\x40\x60\x00" and data[4] == 0x0F:
+            out.append(m)
+        elif cid == 0 and data[:1] == bytes((int(cia402.NmtCommand.START),)):
+            out.append(m)
+    return out

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import can
 import numpy as np
 import pytest
 
@@ -19,6 +18,7 @@ from dedc_hil.runtime.startup import StartRefused
 from tests.integration.test_daemon_support import (
     REPO,
     Bench,
+    enabling_frames,
     event_texts,
     hil_scenario,
     run_hil,
@@ -34,20 +34,6 @@ def bench(tmp_path):
     b = Bench(tmp_path, hil_scenario())
     yield b
     b.close()
-
-
-def _enables(frames: list[can.Message]) -> list[can.Message]:
-    """Frames that would enable a drive: controlword 0x0F by RPDO1 or SDO, or NMT start."""
-    out = []
-    for m in frames:
-        cid, data = m.arbitration_id, bytes(m.data)
-        if 0x201 <= cid <= 0x27F and len(data) >= 2 and data[0] | data[1] << 8 == 0x0F:
-            out.append(m)
-        elif 0x601 <= cid <= 0x67F and data[1:4] == b"\x40\x60\x00" and data[4] == 0x0F:
-            out.append(m)
-        elif cid == 0 and data[:1] == bytes((cia402.NmtCommand.START,)):
-            out.append(m)
-    return out
 
 
 def test_the_second_run_starts_where_the_first_left_the_links(bench):
@@ -98,8 +84,8 @@ def test_a_demanded_start_the_links_are_not_at_is_refused_before_any_enable(benc
     # Bring-up happened (reset, SDO), but no NMT start and no controlword 0x0F: nothing enabled.
     during = bench.frames[before:]
     assert any(0x601 <= m.arbitration_id <= 0x603 for m in during)  # it did talk SDO
-    assert _enables(during) == []
-    assert _enables(bench.frames[:before])  # the check sees the first run's enables
+    assert enabling_frames(during) == []
+    assert enabling_frames(bench.frames[:before])  # the check sees the first run's enables
     for node in bench.emulator.status()["nodes"].values():
         assert node["nmt"] == "PRE_OPERATIONAL" and node["applied_per_mille"] == 0
 

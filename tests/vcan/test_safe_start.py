@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.integration.test_daemon_support import enabling_frames
 from tests.vcan.test_faults_support import (
     CHANNEL,
     SCENARIOS,
@@ -29,7 +30,7 @@ def _scenario(tmp, name, duration_s, **extra):
     data = yaml.safe_load((SCENARIOS / "hil_fig9c.yaml").read_text())
     data["duration_s"] = duration_s
     # No load steps: the emulator's plant clock runs on across the runs, and a step at 1.5 s
-    # would push the links away during a stop ramp; the links are to stay where left.
+    # would push the links away during a stop ramp (current to 0, the load still on).
     data["disturbances"] = []
     data.update(extra)
     path = tmp / f"{name}.yaml"
@@ -59,19 +60,6 @@ class Tap:
         self.bus.shutdown()
 
 
-def _enables(frames):
-    out = []
-    for m in frames:
-        cid, data = m.arbitration_id, bytes(m.data)
-        if 0x201 <= cid <= 0x27F and len(data) >= 2 and data[0] | data[1] << 8 == 0x0F:
-            out.append(m)
-        elif 0x601 <= cid <= 0x67F and data[1:4] == b"\x40\x60\x00" and data[4] == 0x0F:
-            out.append(m)
-        elif cid == 0 and data[:1] == b"\x01":
-            out.append(m)
-    return out
-
-
 @pytest.fixture
 def tap():
     t = Tap()
@@ -80,7 +68,8 @@ def tap():
 
 
 def test_second_run_starts_where_the_first_left_the_links(tmp_path, tap):
-    sim = Sim(tmp_path, SCENARIOS / "hil_fig9c.yaml")  # PATIENT_SYNC_TIMEOUT_S: the guest
+    # The emulator's plant without load steps too: its plant clock runs on across the runs.
+    sim = Sim(tmp_path, _scenario(tmp_path, "plant", 5.0))  # PATIENT_SYNC_TIMEOUT_S: the guest
     try:
         config = daemon_config(tmp_path, faults={"max_following_error_rad": 0.5}, **PATIENT)
         first = Daemon(tmp_path, config, _scenario(tmp_path, "first", 1.2), name="first")
@@ -105,8 +94,8 @@ def test_second_run_starts_where_the_first_left_the_links(tmp_path, tap):
         assert lines[0].endswith("nothing was enabled"), lines[0]
         during = tap.frames[before:]
         assert any(0x601 <= m.arbitration_id <= 0x603 for m in during)  # it did bring up (SDO)
-        assert _enables(during) == []
-        assert _enables(tap.frames[:before])  # the check sees the earlier runs' enables
+        assert enabling_frames(during) == []
+        assert enabling_frames(tap.frames[:before])  # the check sees the earlier runs' enables
         states = {n: v["state"] for n, v in sim.status()["nodes"].items()}
         assert all(v["nmt"] == "PRE_OPERATIONAL" for v in sim.status()["nodes"].values()), states
     finally:
