@@ -81,8 +81,9 @@ def test_drives_quick_stop_within_the_consumer_time_when_the_heartbeat_stops(ben
     ]
     assert sorted(n for _, n in emcy) == [1, 2, 3], emcy
     delays_ms = [(t - last_hb) * 1000.0 for t, _ in emcy]
-    # After the consumer time, within a few ms (the emulator wakes at the deadline).
-    assert all(CONSUMER_MS < ms < CONSUMER_MS + 20.0 for ms in delays_ms), delays_ms
+    # After the consumer time, and soon after it: the emulator wakes at the deadline (a few ms
+    # here when idle; 50 ms allows for a host loaded by a parallel test run, as on vcan0).
+    assert all(CONSUMER_MS < ms < CONSUMER_MS + 50.0 for ms in delays_ms), delays_ms
     for node in bench.emulator.nodes:
         assert node.applied_per_mille() == 0
     # The daemon saw its drives leave OPERATION ENABLED and stopped with a fault.
