@@ -108,7 +108,8 @@ def test_schema_records_in_the_log_validate_every_message(simulated) -> None:
         for _, channel, message in mcap_reader.iter_messages():
             validators[channel.id].validate(json.loads(message.data))
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-    assert counts == {"/cycle": 5000, "/sim/truth": 5000, "/events": 2}
+    # /events: the run, where the reference started, done
+    assert counts == {"/cycle": 5000, "/sim/truth": 5000, "/events": 3}
     # And a message that breaks the contract is caught by the same schema.
     cycle_channel = next(c for c in summary.channels.values() if c.topic == "/cycle")
     with pytest.raises(jsonschema.ValidationError):

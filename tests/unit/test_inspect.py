@@ -78,7 +78,8 @@ def test_inspect_json_matches_figures_from_the_arrays(name, paper_logs, capsys) 
 
     assert report["truncated"] is False and report["files"][0]["complete"]
     assert report["metadata"] == {"version": "0.1.0", "scenario": name, "mode": "simulate"}
-    assert report["topics"] == {"/cycle": n, "/sim/truth": len(tr), "/events": 2, "/can": 0}
+    # /events: the run, where the reference started, done
+    assert report["topics"] == {"/cycle": n, "/sim/truth": len(tr), "/events": 3, "/can": 0}
     cy = report["cycles"]
     assert (cy["count"], cy["recovered"], cy["n_links"]) == (n, n, links)
     assert (cy["first_seq"], cy["last_seq"]) == (int(c.seq[0]), int(c.seq[-1]))
@@ -90,7 +91,7 @@ def test_inspect_json_matches_figures_from_the_arrays(name, paper_logs, capsys) 
     assert report["timing"] is None
     assert report["seq_gaps"] == {"count": 0, "missing_cycles": 0, "backwards": 0, "first": []}
     assert report["missed_tpdo"] == {"cycles": 0, "per_link": [0] * links}
-    assert report["events"]["count"] == 2 and report["events"]["faults"] == 0
+    assert report["events"]["count"] == 3 and report["events"]["faults"] == 0
 
     ctl = report["control"]
     after = scenario.trajectory.t1_s if scenario.trajectory.kind == "min_jerk" else 0.0
