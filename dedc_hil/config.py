@@ -81,36 +81,36 @@ def _convert(tp: Any, value: Any, where: str, depth: int) -> Any:
                 errors.append(exc)
         if len(errors) == 1:
             raise errors[0]
-        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {_describe(value)}")
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {describe(value)}")
     if origin is Literal:
         if value in typing.get_args(tp) and type(value) is type(typing.get_args(tp)[0]):
             return value
         raise ConfigError(f"{where}: expected one of {_type_name(tp)}, got {value!r}")
     if origin is tuple:
         if not isinstance(value, list):
-            raise ConfigError(f"{where}: expected a list, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected a list, got {describe(value)}")
         (item_tp, _) = typing.get_args(tp)
         return tuple(_convert(item_tp, v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value))
     if dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, where, depth + 1)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected a number, got {describe(value)}")
         out = float(value)
         if not math.isfinite(out):
             raise ConfigError(f"{where}: must be finite, got {value!r}")
         return out
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected an integer, got {describe(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected true or false, got {describe(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected a string, got {describe(value)}")
         return value
     raise TypeError(f"schema type {tp!r} not supported")  # a bug in a schema, not in a file
 
@@ -121,7 +121,8 @@ def _takes_shape(tp: Any, value: dict | list) -> bool:
     return typing.get_origin(tp) is tuple
 
 
-def _describe(value: Any) -> str:
+def describe(value: Any) -> str:
+    """A value as error messages name it (kind and a short repr)."""
     if value is None:
         return "null"
     if isinstance(value, dict):
@@ -182,7 +183,7 @@ def from_mapping(
     """
     label = where or "(top level)"
     if not isinstance(data, dict):
-        raise ConfigError(f"{label}: expected a mapping, got {_describe(data)}")
+        raise ConfigError(f"{label}: expected a mapping, got {describe(data)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
@@ -249,9 +250,9 @@ def parse_yaml(text: str) -> Any:
     return yaml.load(text, Loader=YamlLoader)  # noqa: S506 - a SafeLoader subclass
 
 
-def load(cls: type, path: str | Path, parts: tuple[str, ...] | None = None) -> Any:
-    """Read ``path`` (UTF-8 YAML, `YamlLoader`) and validate it as ``cls``; every problem,
-    an unreadable, binary or non-UTF-8 file too, is one ConfigError line naming the file."""
+def read_yaml(path: str | Path) -> Any:
+    """The data of a UTF-8 YAML file (`YamlLoader`); every problem, an unreadable, binary or
+    non-UTF-8 file too, is one ConfigError line naming the file."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -278,6 +279,13 @@ def load(cls: type, path: str | Path, parts: tuple[str, ...] | None = None) -> A
         raise ConfigError(f"{path}: not valid YAML{at}: {problem}") from None
     except RecursionError:
         raise ConfigError(f"{path}: nested too deeply") from None
+    return data
+
+
+def load(cls: type, path: str | Path, parts: tuple[str, ...] | None = None) -> Any:
+    """Read ``path`` (`read_yaml`) and validate it as ``cls``, one ConfigError line naming
+    the file for every problem."""
+    data = read_yaml(path)
     try:
         return from_mapping(cls, data, parts=parts)
     except ConfigError as exc:

@@ -35,7 +35,15 @@ import numpy as np
 import yaml
 
 from dedc_hil import resources
-from dedc_hil.config import ConfigError, Scenario, from_mapping, load_scenario, to_plain
+from dedc_hil.config import (
+    ConfigError,
+    Scenario,
+    describe,
+    from_mapping,
+    load_scenario,
+    read_yaml,
+    to_plain,
+)
 
 KINDS = ("values", "range", "distribution")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "sigma"),
@@ -104,12 +112,7 @@ class Spec:
 
 def load_spec(path: str | Path) -> Spec:
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
+    data = read_yaml(path)  # the one loader: YAML 1.2 floats, one line for a bad file
     try:
         return parse_spec(data, path)
     except ConfigError as exc:
@@ -189,7 +192,7 @@ def _axis(data: Any, where: str, base: dict) -> Axis:
             value = get(base, found)
             if not _is_number(value):
                 raise ConfigError(
-                    f"{where}.path: {text} is {_kind(value)} in the base scenario, not a number"
+                    f"{where}.path: {text} is {describe(value)} in the base scenario, not a number"
                 )
     kinds = [k for k in KINDS if k in data]
     if len(kinds) != 1:
@@ -283,19 +286,19 @@ def expand(doc: Any, path: tuple, where: str) -> list[tuple]:
             node = node_of[prefix]
             if step == "*":
                 if not isinstance(node, list):
-                    raise ConfigError(f"{where}: [*] on {_kind(node)}, not a list")
+                    raise ConfigError(f"{where}: [*] on {describe(node)}, not a list")
                 keys = list(range(len(node)))
             elif isinstance(step, int):
                 if not isinstance(node, list) or not 0 <= step < len(node):
                     size = len(node) if isinstance(node, list) else None
                     raise ConfigError(
                         f"{where}: no element [{step}] ("
-                        + (f"{size} entries)" if size is not None else f"{_kind(node)})")
+                        + (f"{size} entries)" if size is not None else f"{describe(node)})")
                     )
                 keys = [step]
             else:
                 if not isinstance(node, dict) or step not in node:
-                    known = ", ".join(sorted(node)) if isinstance(node, dict) else _kind(node)
+                    known = ", ".join(sorted(node)) if isinstance(node, dict) else describe(node)
                     raise ConfigError(f"{where}: unknown key {step!r} (here: {known})")
                 keys = [step]
             for key in keys:
@@ -390,7 +393,7 @@ def member_yaml(spec: Spec, member: int) -> str:
 
 def _mapping(data: Any, where: str, known: tuple[str, ...]) -> dict:
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {_kind(data)}")
+        raise ConfigError(f"{where}: expected a mapping, got {describe(data)}")
     for key in data:
         if key not in known:
             prefix = "" if where == "(top level)" else f"{where}."
@@ -405,13 +408,13 @@ def _required(data: dict, key: str, tp: Any, where: str = "") -> Any:
     value = data[key]
     if tp is not object and not isinstance(value, tp):
         raise ConfigError(f"{name}: expected {getattr(tp, '__name__', 'a path')}, got "
-                          f"{_kind(value)}")
+                          f"{describe(value)}")
     return value
 
 
 def _number(value: Any, where: str, gt: float | None = None, ge: float | None = None) -> float:
     if not _is_number(value) or not math.isfinite(value):
-        raise ConfigError(f"{where}: expected a finite number, got {_kind(value)}")
+        raise ConfigError(f"{where}: expected a finite number, got {describe(value)}")
     if gt is not None and not value > gt:
         raise ConfigError(f"{where}: must be > {gt}, got {value!r}")
     if ge is not None and not value >= ge:
@@ -427,11 +430,3 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _kind(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, dict):
-        return "a mapping"
-    if isinstance(value, list):
-        return "a list"
-    return f"{type(value).__name__} {value!r}"[:60]
