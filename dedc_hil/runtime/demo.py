@@ -93,13 +93,22 @@ def demo_config(
     In realtime the emulator's thread and the daemon's share one GIL, so a TPDO is often late
     by a scheduling quantum: the demo allows most of the period for it and holds a value for
     up to 0.25 s before calling a drive lost (a service on a real bus keeps the defaults).
+    For the same reason the emulated drives' heartbeat consumer (0x1016) waits as long as
+    their SYNC watchdog, 0.5 s, instead of 3 heartbeat periods: on the virtual bus the
+    master's heartbeat is a Python thread, and a stall of the shared interpreter under load
+    (200 ms seen) is no dead master here, where master and drives live and die together.
     """
     if base is None:
         cfg = load_config(None)
         cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, eds=str(eds)))
     else:
         cfg = base
-    overrides = {"cycle.mode": mode, "bus.interface": interface, "bus.channel": channel}
+    overrides = {
+        "cycle.mode": mode,
+        "bus.interface": interface,
+        "bus.channel": channel,
+        "master.consumer_time_ms": 500,
+    }
     if mode == "realtime":
         overrides["cycle.tpdo_deadline_fraction"] = 0.9
     return with_overrides(cfg, **overrides)

@@ -170,7 +170,9 @@ def test_master_heartbeat_lost_acts_by_0x6007(rig, option, state):
     heartbeat = can.Message(arbitration_id=0x77F, is_extended_id=False, data=b"\x05")
     master.bus.send(heartbeat)
     master.cycle(cmd)
-    end = time.monotonic() + 1.0
+    # A failure bound, not the reaction time (tests/vcan/test_master_loss.py measures that):
+    # the drives judge the 100 ms by the bus they have read, and a loaded host delays that.
+    end = time.monotonic() + 5.0
     while time.monotonic() < end and not all(n.state is state for n in emu.nodes):
         master.cycle(cmd)
         time.sleep(0.005)
