@@ -385,10 +385,20 @@ class Emulator:
         if self._down_since is None:
             self._down_since = time.monotonic()
             self.counters["bus_down"] += 1
-            log.warning("bus down (%s): the drives stay powered, waiting for it", exc)
+            # The physics cycle too: what the drives applied during the outage is judged in
+            # the emulator's own time (the truth's seq), not from a wall clock outside it.
+            log.warning(
+                "bus down at cycle %d (%s): the drives stay powered, waiting for it",
+                self.bank.k,
+                exc,
+            )
 
     def _bus_back(self) -> None:
-        log.warning("bus back after %.2f s", time.monotonic() - self._down_since)
+        log.warning(
+            "bus back at cycle %d after %.2f s",
+            self.bank.k,
+            time.monotonic() - self._down_since,
+        )
         self._down_since = None
 
     def position_counts(self, node_id: int) -> int:

@@ -11,6 +11,7 @@ CLOCK_MONOTONIC, and the drives use the product's 0.5 s SYNC timeout. Determinis
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -97,6 +98,17 @@ def _wait_for_line(daemon: Daemon, text: str, timeout_s: float) -> bool:
     return False
 
 
+def _sim_outage(sim_log: str) -> tuple[int, int]:
+    """The physics cycles at which dedc-sim found the bus down (first) and back (last).
+
+    First and last: a frame that was queued before the link went down can still be read
+    after it, and counts as the bus back for a moment."""
+    downs = re.findall(r"bus down at cycle (\d+)", sim_log)
+    backs = re.findall(r"bus back at cycle (\d+)", sim_log)
+    assert downs and backs, sim_log
+    return int(downs[0]), int(backs[-1])
+
+
 @pytest.fixture
 def sims(tmp_path):
     made: list[Sim] = []
@@ -128,16 +140,16 @@ def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sim
     a = Daemon(tmp_path, config, scenario, "--mode", "realtime", "--duration", "0", name="a")
     assert count_frames(0x080, 150) == 150
     # The link changes state somewhere inside each `ip` call (a process start in the guest
-    # takes a good part of a second at times): the outage is taken as from the end of the
-    # "down" call to the start of the "up" call, and the call's own time is reported.
+    # takes more than a second under load): it is down for DOWN_S from the end of the "down"
+    # call, whatever that call took (reported). Counted from the call's start, a slow call
+    # left less of the outage than the SYNC budget.
     t_down = time.monotonic()
     _ip_link("down")
-    ip_call_s = time.monotonic() - t_down
-    t_down_ns = time.time_ns()
+    down_from = time.monotonic()
+    ip_call_s = down_from - t_down
     seen = _wait_for_line(a, "CAN bus off (", 5.0)
     seen_s = time.monotonic() - t_down
-    time.sleep(max(0.0, DOWN_S - seen_s))
-    t_up_ns = time.time_ns()
+    time.sleep(max(0.0, DOWN_S - (time.monotonic() - down_from)))
     _ip_link("up")
     t_up = time.monotonic()
     recovered = _wait_for_line(a, "CAN bus reopened, drives re-enabled", 30.0)
@@ -157,10 +169,11 @@ def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sim
     assert any(e.message.startswith("CAN bus reopened, drives re-enabled") for e in log_a.events)
     cmds_a = check_commands(log_a)
     # The drives' side, from the truth: 0 A within the SYNC budget of the link going down,
-    # 0 A until it was up again, current again after the daemon re-enabled them.
+    # 0 A until it was up again, current again after the daemon re-enabled them. The outage
+    # in the emulator's own cycles, as it logged it: a wall-clock instant outside the
+    # emulator is only known to within an `ip` call.
     truth = sim.truth()
-    k_down = realtime_k(truth, t_down_ns, RT_PERIOD_S)
-    k_up = realtime_k(truth, t_up_ns, RT_PERIOD_S)
+    k_down, k_up = _sim_outage(sim.log_text())
     on = np.any(truth.i != 0.0, axis=1)
     outage = (truth.seq >= k_down) & (truth.seq < k_up)
     still_on = truth.seq[outage & on]
@@ -189,6 +202,7 @@ def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sim
         down_s=DOWN_S,
         ip_down_call_s=round(ip_call_s, 2),
         bus_off_seen_s=round(seen_s, 2),
+        outage_cycles=k_up - k_down,
         zero_current_cycles=zero - k_down,
         sync_budget_cycles=round(SYNC_TIMEOUT_S / RT_PERIOD_S),
         recovered_after_up_s=round(recovered_s, 2),

@@ -147,7 +147,8 @@ class Sim:
         return reply
 
     def log_text(self) -> str:
-        self._stderr.flush()
+        if not self._stderr.closed:  # closed by stop(); the file stays readable
+            self._stderr.flush()
         return self.log_path.read_text(errors="replace")
 
     def stop(self) -> int | None:
