@@ -138,7 +138,7 @@ def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sim
         tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, bus={"recover_timeout_s": 20.0}
     )
     a = Daemon(tmp_path, config, scenario, "--mode", "realtime", "--duration", "0", name="a")
-    assert count_frames(0x080, 150) == 150
+    assert count_frames(0x080, 150) == 150, a.stderr()
     # The link changes state somewhere inside each `ip` call (a process start in the guest
     # takes more than a second under load): it is down for DOWN_S from the end of the "down"
     # call, whatever that call took (reported). Counted from the call's start, a slow call
@@ -187,7 +187,7 @@ def test_bus_down_then_up_is_reported_recovered_or_ends_per_config(tmp_path, sim
         tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, bus={"recover_timeout_s": 0.0}
     )
     b = Daemon(tmp_path, config0, scenario, "--mode", "realtime", "--duration", "0", name="b")
-    assert count_frames(0x080, 150) == 150
+    assert count_frames(0x080, 150) == 150, b.stderr()
     t_down_b = time.monotonic()
     _ip_link("down")
     rc_b = b.wait(30)
