@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -90,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        print(f"dedc-hil {args.command}: {exc}", file=sys.stderr)
+        from dedc_hil.runtime.logsetup import journal_prefix
+
+        print(f"{journal_prefix(logging.ERROR)}dedc-hil {args.command}: {exc}", file=sys.stderr)
         return ExitCode.USAGE
     except KeyboardInterrupt:
         return 130

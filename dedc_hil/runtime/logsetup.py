@@ -75,6 +75,14 @@ def _is_journal_stream(environ: Mapping[str, str], stream: TextIO) -> bool:
     return (info.st_dev, info.st_ino) == (device, inode)
 
 
+def journal_prefix(levelno: int, stream: TextIO | None = None) -> str:
+    """``<N>`` for a line written straight to ``stream`` (default stderr) when that is the
+    journal (journald files it at priority N, `SyslogLevelPrefix=` being on by default), else
+    nothing: a one-line config error printed under systemd is an error, not INFO."""
+    stream = sys.stderr if stream is None else stream
+    return f"<{journal_priority(levelno)}>" if _is_journal_stream(os.environ, stream) else ""
+
+
 def _level_number(level: str | int) -> int:
     if isinstance(level, int):
         return level

@@ -201,6 +201,11 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
     cycling_past(0, 20)
     cycling_s = time.monotonic() - stopped
     assert int(show("dedc-hil")["NRestarts"]) == restarts + 1
+    # The new process took its reference from where the first left the links (the safe
+    # start), and said so: the last start line of the journal is the new process's.
+    starts = [ln for ln in journal().splitlines() if "reference starts at" in ln]
+    assert starts and "measured" in starts[-1], starts[-1:]
+    print(f"restart: {starts[-1]}")
     # Nothing but the watchdog acts on a stopped process here (PID 1's own "Watchdog timeout"
     # line does not reach this guest's journal): it is gone, and systemd counted one restart.
     assert not Path(f"/proc/{old_pid}").exists()
@@ -245,7 +250,8 @@ def test_a_bad_config_fails_once_and_is_not_restarted(installed):
         )
         assert props["ExecMainStatus"] == "2" and props["Result"] == "exit-code", props
         assert int(props["NRestarts"]) == restarts
-        assert "drives.node_ids: 2 drives [1, 2] for 3 links" in journal()
+        # The one-line refusal is an error in the journal (<3> on stderr), not INFO.
+        assert "drives.node_ids: 2 drives [1, 2] for 3 links" in journal("err")
     finally:
         (dropin / "bad.conf").unlink()
         sh("systemctl daemon-reload && systemctl reset-failed dedc-hil", check=False)

@@ -128,3 +128,19 @@ def test_priority_mapping_covers_custom_levels():
     assert journal_priority(logging.WARNING + 5) == 4
     assert journal_priority(logging.DEBUG - 5) == 7
     assert journal_priority(logging.CRITICAL + 10) == 2
+
+
+def test_a_config_error_printed_under_journald_is_filed_as_an_error(tmp_path, capsys, monkeypatch):
+    """`journalctl -p warning` must show why a service refused to start (exit 2): the one-line
+    error carries journald's <3> where stderr is the journal, and nothing elsewhere."""
+    from dedc_hil import cli
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nperiod_s: -1\n")
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    assert cli.main(["simulate", str(bad), "--out", str(tmp_path / "x.mcap")]) == 2
+    plain = capsys.readouterr().err
+    assert plain.startswith("dedc-hil simulate: ") and "\n" == plain[-1] and plain.count("\n") == 1
+    monkeypatch.setenv("JOURNAL_STREAM", "1:2")  # a stream without an fd trusts the variable
+    assert cli.main(["simulate", str(bad), "--out", str(tmp_path / "x.mcap")]) == 2
+    assert capsys.readouterr().err == "<3>" + plain
