@@ -135,6 +135,7 @@ class Emulator:
                 checks=cfg.checks,
                 rated_current_A=d.rated_current_A,
                 rated_torque_Nm=torque_Nm,
+                full_scale_A=d.full_scale_A,
                 counts_per_rev=d.encoder_counts_per_rev,
                 max_current_per_mille=max_pm,
                 period_s=scenario.period_s,
@@ -144,8 +145,12 @@ class Emulator:
             self.nodes.append(DriveNode(settings, self, self.counters))
         self.by_id = {n.node_id: n for n in self.nodes}
         self._column = {n.node_id: j for j, n in enumerate(self.nodes)}
+        # One reused frame per TPDO of each node (its COB-ID follows the mapping).
         self._tpdo_msgs = [
-            can.Message(arbitration_id=n.tpdo.cob_id, is_extended_id=False, data=bytes(8))
+            [
+                can.Message(arbitration_id=t.cob_id, is_extended_id=False, data=bytes(8))
+                for t in n.tpdos
+            ]
             for n in self.nodes
         ]
         self.faults = FaultInjector(cfg.node_ids, scenario.period_s, cfg.faults.seed)
@@ -157,7 +162,9 @@ class Emulator:
         n = len(self.nodes)
         self._torque_pm = [0] * n
         self._applied = [0.0] * n
-        self._counts = self.bank.measure().counts
+        first = self.bank.measure()
+        self._counts = first.counts
+        self._velocity = first.velocity_counts
         self._check_encoder = cfg.checks.encoder_max_step_counts > 0
         self.sync_count = 0  # SYNCs received
         self._down_since: float | None = None  # monotonic time the bus went down
@@ -295,8 +302,9 @@ class Emulator:
 
     def dispatch_changed(self) -> None:
         self.frames_in.changed()
-        for node, msg in zip(self.nodes, self._tpdo_msgs, strict=True):
-            msg.arbitration_id = node.tpdo.cob_id
+        for node, msgs in zip(self.nodes, self._tpdo_msgs, strict=True):
+            for t, msg in zip(node.tpdos, msgs, strict=True):
+                msg.arbitration_id = t.cob_id
 
     def on_sync(self, now: float) -> None:
         """A SYNC that decoded: the watchdogs, the physics clock, then this sample's TPDOs."""
@@ -333,30 +341,34 @@ class Emulator:
         effects = self.effects
         if faults.active or effects.were_active:
             effects.before_sample(k, now)
-        counts = bank.measure().counts
+        m = bank.measure()
+        counts = m.counts
         if faults.active:
             counts = faults.freeze(k, counts)
         self._counts = counts
+        self._velocity = m.velocity_counts
         counts_list = counts.tolist()
+        velocity_list = None if m.velocity_counts is None else m.velocity_counts.tolist()
         sync_count = self.sync_count
         for j, node in enumerate(self.nodes):
             c = counts_list[j]
             if self._check_encoder:
                 node.check_encoder(c)
-            if not node.tpdo_due(sync_count):
-                continue
-            payload = node.tpdo_payload(c, self._torque_pm[j])
-            if faults.active:
-                payload = effects.tpdo(node, payload, k, now)
-                if payload is None:
+            v = None if velocity_list is None else velocity_list[j]
+            msgs = self._tpdo_msgs[j]
+            for i in node.tpdos_due(sync_count):
+                payload = node.tpdo_payload(i, c, self._torque_pm[j], v)
+                msg = msgs[i]
+                if faults.active:
+                    payload = effects.tpdo(node, msg.arbitration_id, payload, k, now)
+                    if payload is None:
+                        continue
+                if node.silent:
+                    self.counters["tx_suppressed_silent"] += 1
                     continue
-            if node.silent:
-                self.counters["tx_suppressed_silent"] += 1
-                continue
-            msg = self._tpdo_msgs[j]
-            msg.data = payload
-            msg.dlc = len(payload)
-            self.send_frame(msg)
+                msg.data = payload
+                msg.dlc = len(payload)
+                self.send_frame(msg)
 
     # -- NodeHost -------------------------------------------------------------------------------
 
@@ -393,6 +405,17 @@ class Emulator:
 
     def position_counts(self, node_id: int) -> int:
         return int(self._counts[self._column[node_id]])
+
+    def velocity_counts(self, node_id: int) -> int:
+        """0x606C, counts/s: the sampled one where the links' profiles map it, else the
+        links' velocity now (between two SYNCs the bank holds the sample's state)."""
+        j = self._column[node_id]
+        if self._velocity is not None:
+            return int(self._velocity[j])
+        cpr = self.bank.counts_per_rev
+        if cpr is None:
+            return 0
+        return int(units.rad_to_counts(self.bank.state.dq_rad_s[j], cpr[j]))
 
     def actual_per_mille(self, node_id: int) -> tuple[int, int]:
         j = self._column[node_id]

@@ -71,8 +71,11 @@ class FaultEffects:
             self.apply_silence(k)
         self.were_active = faults.active
 
-    def tpdo(self, node: DriveNode, payload: bytes, k: int, now: float) -> bytes | None:
-        """The TPDO to send now after the plan's action on it; None if dropped or delayed."""
+    def tpdo(
+        self, node: DriveNode, cob_id: int, payload: bytes, k: int, now: float
+    ) -> bytes | None:
+        """The TPDO (``cob_id``) to send now after the plan's action on it; None if dropped
+        or delayed."""
         counters = self.emu.counters
         action, arg = self.faults.tpdo_action(node.node_id, k)
         if action is TpdoAction.DROP:
@@ -86,7 +89,7 @@ class FaultEffects:
                 counters["tpdo_outside_window"] += 1
                 return None
             counters["tpdo_delayed"] += 1
-            item = _Delayed(now + arg, next(self._seq), node.node_id, node.tpdo.cob_id, payload)
+            item = _Delayed(now + arg, next(self._seq), node.node_id, cob_id, payload)
             heapq.heappush(self._delayed, item)
             self.emu.wake_by(item.due)
             return None

@@ -65,8 +65,9 @@ class FramesIn:
         for node in emu.nodes:
             table[node.sync_cob_id] = self._on_sync
             table[cia402.sdo_rx_id(node.node_id)] = self._sdo_handler(node)
-            if node.rpdo.valid:
-                table[node.rpdo.cob_id] = self._rpdo_handler(node)
+            for i, rpdo in enumerate(node.rpdos):
+                if rpdo.valid:
+                    table[rpdo.cob_id] = self._rpdo_handler(node, i)
             if node.master_id and node.master_id not in emu.by_id:
                 table[cia402.heartbeat_id(node.master_id)] = self._on_master_heartbeat
         self._dispatch = table
@@ -116,15 +117,15 @@ class FramesIn:
 
         return on_sdo
 
-    def _rpdo_handler(self, node: DriveNode) -> Handler:
+    def _rpdo_handler(self, node: DriveNode, i: int) -> Handler:
         timing = self.emu.timing
         if isinstance(timing, Lockstep):  # nothing to do before a command in lockstep
-            return lambda msg, now: node.on_rpdo(msg.data, now)
+            return lambda msg, now: node.on_rpdo(msg.data, now, i)
         before = timing.before_command
 
         def on_rpdo(msg: can.Message, now: float) -> None:
             before(now)
-            node.on_rpdo(msg.data, now)
+            node.on_rpdo(msg.data, now, i)
 
         return on_rpdo
 

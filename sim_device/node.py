@@ -11,7 +11,8 @@ emulator (sim_device.emulator) that owns all nodes of one bus:
   (modes, PDO mapping) so a master gets the CiA 301 abort code it expects.
 - CiA 402 power state machine, driven by the controlword (RPDO or SDO) through the tables of
   `dedc_hil.fieldbus.cia402`; modes of operation 0x6060 with CST (10).
-- TPDO1 / RPDO1 with the mapping the master configured; EMCY for its faults.
+- The TPDOs and RPDOs its EDS has (0x1800.. / 0x1400..), each with the mapping the master
+  configured (the profile's at boot); EMCY for its faults.
 - The command watchdog: while powered, no valid RPDO for N SYNCs, a missed master heartbeat,
   or no SYNC for a while -> quick stop, current 0, FAULT, EMCY.
 
@@ -22,6 +23,8 @@ seconds) in and sends what the node hands to its `NodeHost`.
 from __future__ import annotations
 
 import logging
+import math
+import struct
 from collections import Counter
 from dataclasses import dataclass
 from enum import IntEnum
@@ -30,7 +33,7 @@ from typing import Protocol
 from canopen import LocalNode, Network
 from canopen.sdo import SdoAbortedError
 
-from dedc_hil.control.units import I32_MIN, I32_SPAN
+from dedc_hil.control.units import I16_MAX, I32_MIN, I32_SPAN
 from dedc_hil.fieldbus import cia402, pdo
 from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.cia402 import (
@@ -47,6 +50,7 @@ from sim_device.config import DriveChecks, Watchdog
 
 log = logging.getLogger("sim_device")
 
+MAX_PDOS = 4  # the pre-defined connection set's TPDO1-4 / RPDO1-4, where the EDS has them
 SUPPORTED_MODES = frozenset({OpMode.NO_MODE, OpMode.CYCLIC_SYNC_TORQUE})
 ERROR_HISTORY_LEN = 4  # 0x1003 sub1..4
 
@@ -86,6 +90,9 @@ class NodeSettings:
     checks: DriveChecks
     rated_current_A: float
     rated_torque_Nm: float
+    # The current of target torque 1000 (0x6076 through the drive's torque constant): target
+    # torque is per-mille of 0x6076, 0x6073 per-mille of 0x6075, so the two limits meet here.
+    full_scale_A: float
     counts_per_rev: int
     max_current_per_mille: int  # 0x6073 at boot
     period_s: float
@@ -95,6 +102,41 @@ class NodeSettings:
     gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
 
 
+@dataclass(frozen=True)
+class PdoChannel:
+    """One PDO as the drive runs it: its config and the packer compiled from its mapping."""
+
+    cfg: pdo.PdoConfig
+    struct: struct.Struct  # empty while the PDO is invalid (nothing goes through it)
+    fast: bool  # DESIGN.md's TPDO1 / RPDO1 layout: packed without a dict
+
+    @property
+    def keys(self) -> tuple[int, ...]:
+        return self.cfg.keys
+
+    @property
+    def cob_id(self) -> int:
+        return self.cfg.cob_id
+
+    @property
+    def valid(self) -> bool:
+        return self.cfg.valid
+
+    @property
+    def every(self) -> int:
+        return self.cfg.trans_type or 1  # 0 (acyclic synchronous): every SYNC here
+
+
+_EMPTY = struct.Struct("<")
+
+
+def compile_pdo(od, cfg: pdo.PdoConfig) -> PdoChannel:
+    if not cfg.valid:
+        return PdoChannel(cfg, _EMPTY, False)
+    fast_keys = cia402.TPDO1_KEYS if cfg.direction == "tx" else cia402.RPDO1_KEYS
+    return PdoChannel(cfg, pdo.layout(od, cfg), cfg.keys == fast_keys)
+
+
 class NodeHost(Protocol):
     """The emulator as a node sees it."""
 
@@ -102,6 +144,7 @@ class NodeHost(Protocol):
     def send(self, node_id: int, can_id: int, data: bytes) -> None: ...
     def position_counts(self, node_id: int) -> int: ...
     def actual_per_mille(self, node_id: int) -> tuple[int, int]: ...  # (torque, current)
+    def velocity_counts(self, node_id: int) -> int: ...  # 0x606C, counts/s
     def dispatch_changed(self) -> None: ...  # COB-IDs changed: rebuild the receive table
 
 
@@ -196,7 +239,7 @@ class DriveNode:
         if self.powered:
             if self.mode == OpMode.CYCLIC_SYNC_TORQUE:
                 sw |= cia402.SW.DRIVE_FOLLOWS_COMMAND
-            if abs(self.target) > self.max_current:
+            if abs(self.target) > self.torque_limit:
                 sw |= cia402.SW.INTERNAL_LIMIT
         return sw
 
@@ -204,25 +247,41 @@ class DriveNode:
         """The target torque the power stage applies now: 0 unless enabled in CST."""
         if not self.powered or self.mode != OpMode.CYCLIC_SYNC_TORQUE:
             return 0
-        limit = self.max_current
+        limit = self.torque_limit
         return max(-limit, min(limit, self.target))
 
-    def tpdo_due(self, sync_index: int) -> bool:
-        """TPDO1 goes out on this SYNC (``sync_index``: SYNCs received so far, from 1).
+    def _update_torque_limit(self) -> None:
+        """The largest target torque (per-mille of 0x6076) within both limits: 0x6072 max
+        torque (per-mille of 0x6076) and 0x6073 max current (per-mille of 0x6075), the latter
+        as the torque of that current, ``0x6073 x 0x6075 / full scale``. The tolerance keeps
+        a limit that is a whole number of per-mille in both units from flooring one below."""
+        s = self.settings
+        by_current = math.floor(self.max_current * s.rated_current_A / s.full_scale_A + 1e-6)
+        self.torque_limit = min(self.max_torque, by_current)
 
-        Transmission type n sends on every n-th SYNC; 0 (acyclic synchronous) on every one.
-        """
-        if self.nmt is not NmtState.OPERATIONAL or not self._tpdo_valid:
-            return False
-        n = self._tpdo_every
-        return n == 1 or sync_index % n == 0
+    def tpdos_due(self, sync_index: int) -> tuple[int, ...]:
+        """The TPDOs (positions in ``tpdos``) that go out on this SYNC (``sync_index``: SYNCs
+        received so far, from 1): transmission type n sends on every n-th SYNC."""
+        if self.nmt is not NmtState.OPERATIONAL:
+            return ()
+        if self._tx_every_sync:
+            return self._tx_valid
+        return tuple(i for i in self._tx_valid if sync_index % self.tpdos[i].every == 0)
 
-    def tpdo_payload(self, position_counts: int, torque: int) -> bytes:
-        if self._tpdo_fast:
+    def tpdo_payload(
+        self, i: int, position_counts: int, torque: int, velocity: int | None = None
+    ) -> bytes:
+        """TPDO ``i``'s data from this sample (``velocity``: 0x606C where the emulator
+        samples it; else asked of the host)."""
+        channel = self.tpdos[i]
+        if channel.fast:
             return cia402.TPDO1_STRUCT.pack(self.statusword, position_counts, torque)
+        if velocity is None and 0x606C in channel.keys:
+            velocity = self.host.velocity_counts(self.node_id)
         values = {
             0x6041: self.statusword,
             0x6064: position_counts,
+            0x606C: velocity,
             0x6077: torque,
             0x6078: self.host.actual_per_mille(self.node_id)[1],
             0x6061: self.mode_display,
@@ -232,7 +291,7 @@ class DriveNode:
             0x6040: self.controlword,
             0x6071: self.target,
         }
-        return self._tpdo_struct.pack(*(values[k] for k in self._tpdo_keys))
+        return channel.struct.pack(*(values[k] for k in channel.keys))
 
     @property
     def mode_display(self) -> int:
@@ -253,12 +312,15 @@ class DriveNode:
             self.od.store(0x6091, 1, s.gear_ratio[0])
             self.od.store(0x6091, 2, s.gear_ratio[1])
         self.od.store(0x6073, 0, s.max_current_per_mille)
+        has_max_torque = 0x6072 in self.od.object_dictionary
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._decided: State402 | None = None
         self.controlword = 0
         self.target = 0
         self.mode = int(self.od.stored(0x6060))
         self.max_current = int(self.od.stored(0x6073))
+        self.max_torque = int(self.od.stored(0x6072)) if has_max_torque else I16_MAX
+        self._update_torque_limit()
         self.error_code = 0
         self.error_register = 0
         self.error_history: list[int] = []
@@ -279,9 +341,18 @@ class DriveNode:
         if s.profile is not None:
             for index, sub, value in profile_mod.default_mapping(s.profile, self.node_id):
                 self.od.store(index, sub, value)
-        self.tpdo = self._read_pdo("tx")
-        self.rpdo = self._read_pdo("rx")
-        self._update_pdo_packers()
+        self._pdo_at: dict[int, tuple[pdo.Direction, int]] = {}
+        self.tpdos: list[PdoChannel] = []
+        self.rpdos: list[PdoChannel] = []
+        for direction, channels in (("tx", self.tpdos), ("rx", self.rpdos)):
+            for number in range(MAX_PDOS):
+                comm = pdo.COMM_INDEX[direction] + number
+                mapping = pdo.MAP_INDEX[direction] + number
+                if comm not in self.od.object_dictionary:
+                    continue
+                self._pdo_at[comm] = self._pdo_at[mapping] = (direction, len(channels))
+                channels.append(self._compile(self._read_pdo(direction, number)))
+        self._pdos_changed()
         self._heartbeat_s = s.heartbeat_ms / 1000.0
         self._next_heartbeat: float | None = None
         self._set_consumer(self.od.stored(0x1016, 1))
@@ -292,8 +363,9 @@ class DriveNode:
     def _sync_window(self, us: int) -> float | None:
         return us / 1e6 if us else None
 
-    def _read_pdo(self, direction: pdo.Direction) -> pdo.PdoConfig:
-        comm, mapping = pdo.COMM_INDEX[direction], pdo.MAP_INDEX[direction]
+    def _read_pdo(self, direction: pdo.Direction, number: int) -> pdo.PdoConfig:
+        comm = pdo.COMM_INDEX[direction] + number
+        mapping = pdo.MAP_INDEX[direction] + number
         return pdo.PdoConfig(
             direction=direction,
             cob_raw=self.od.stored(comm, 1),
@@ -302,18 +374,13 @@ class DriveNode:
             raw_entries=tuple(self.od.stored(mapping, i) for i in range(1, pdo.MAX_ENTRIES + 1)),
         )
 
-    def _update_pdo_packers(self) -> None:
-        od = self.od.object_dictionary
-        self._tpdo_valid = self.tpdo.valid
-        self._tpdo_every = self.tpdo.trans_type or 1
-        self._tpdo_keys = self.tpdo.keys
-        self._tpdo_struct = pdo.layout(od, self.tpdo)
-        self._tpdo_fast = self._tpdo_keys == cia402.TPDO1_KEYS
-        self._rpdo_keys = self.rpdo.keys
-        self._rpdo_struct = pdo.layout(od, self.rpdo)
-        self._rpdo_fast = self._rpdo_keys == cia402.RPDO1_KEYS
-        self._rpdo_valid = self.rpdo.valid
-        self._rpdo_size = self._rpdo_struct.size
+    def _compile(self, cfg: pdo.PdoConfig) -> PdoChannel:
+        return compile_pdo(self.od.object_dictionary, cfg)
+
+    def _pdos_changed(self) -> None:
+        """What the SYNC path reads of the TPDOs, after a mapping or COB-ID change."""
+        self._tx_valid = tuple(i for i, c in enumerate(self.tpdos) if c.valid)
+        self._tx_every_sync = all(self.tpdos[i].every == 1 for i in self._tx_valid)
 
     def _set_consumer(self, raw: int) -> None:
         self.master_id = (raw >> 16) & 0x7F
@@ -402,11 +469,13 @@ class DriveNode:
         except Exception as exc:  # a stack bug must not take the bus loop down
             self._bad("sdo_error", f"SDO server raised {type(exc).__name__}: {exc}")
 
-    def on_rpdo(self, data: bytes, now: float) -> bool:
-        """A receive PDO; True if it was valid (feeds the watchdog)."""
-        if self.nmt is not NmtState.OPERATIONAL or not self._rpdo_valid:
+    def on_rpdo(self, data: bytes, now: float, i: int = 0) -> bool:
+        """Receive PDO ``i`` (position in ``rpdos``); True if it was valid (feeds the
+        watchdog)."""
+        channel = self.rpdos[i]
+        if self.nmt is not NmtState.OPERATIONAL or not channel.valid:
             return False
-        size = self._rpdo_size
+        size = channel.struct.size
         if len(data) != size:
             code = EmcyCode.PDO_LENGTH if len(data) < size else EmcyCode.PDO_LENGTH_EXCEEDED
             self._bad("rpdo_wrong_dlc", f"RPDO of {len(data)} bytes, mapping has {size}")
@@ -417,14 +486,14 @@ class DriveNode:
         if self._rpdo_length_error:
             self._rpdo_length_error = False
             self._emcy_clear_if_ok()
-        if self._rpdo_fast:
+        if channel.fast:
             controlword, self.target = cia402.RPDO1_STRUCT.unpack(data)
             if controlword == self.controlword and self._state is self._decided:
                 self._rpdo_since_sync = True  # the steady state: same word, nothing to decide
                 return True
         else:
             controlword = None
-            for key, value in zip(self._rpdo_keys, self._rpdo_struct.unpack(data), strict=True):
+            for key, value in zip(channel.keys, channel.struct.unpack(data), strict=True):
                 if key == 0x6040:
                     controlword = value
                 elif key == 0x6071:
@@ -476,7 +545,7 @@ class DriveNode:
             return
         trip = self.settings.checks.overcurrent_trip_syncs
         if trip:
-            if abs(self.target) > self.max_current:
+            if abs(self.target) > self.torque_limit:
                 self._overcurrent_syncs += 1
                 if self._overcurrent_syncs >= trip:
                     self.raise_fault(
@@ -593,6 +662,8 @@ class DriveNode:
             return self.statusword
         if index == 0x6064:
             return self.host.position_counts(self.node_id)
+        if index == 0x606C:
+            return self.host.velocity_counts(self.node_id)
         if index in (0x6077, 0x6078):
             torque, current = self.host.actual_per_mille(self.node_id)
             return torque if index == 0x6077 else current
@@ -606,6 +677,8 @@ class DriveNode:
             return self.target
         if index == 0x6073:
             return self.max_current
+        if index == 0x6072:
+            return self.max_torque
         if index == 0x1001:
             return self.error_register
         if index == 0x603F:
@@ -629,6 +702,10 @@ class DriveNode:
             self.target = value
         elif index == 0x6073:
             self.max_current = value
+            self._update_torque_limit()
+        elif index == 0x6072:
+            self.max_torque = value
+            self._update_torque_limit()
         elif index == 0x6007:
             if value not in (1, 2, 3):  # 0 (no reaction) would leave the current on
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
@@ -656,35 +733,14 @@ class DriveNode:
             if value != 0:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
             self.error_history.clear()
-        elif index in (0x1400, 0x1600):
-            self.rpdo = pdo.apply_write(
-                self.od.object_dictionary, self.rpdo, index, subindex, value
-            )
-            self._pdo_changed()
-        elif index in (0x1800, 0x1A00):
-            self.tpdo = pdo.apply_write(
-                self.od.object_dictionary, self.tpdo, index, subindex, value
-            )
-            self._pdo_changed()
-
-    def _pdo_changed(self) -> None:
-        self._tpdo_valid = self.tpdo.valid
-        self._tpdo_every = self.tpdo.trans_type or 1
-        if self.tpdo.valid:
-            self._tpdo_keys, self._tpdo_struct = (
-                self.tpdo.keys,
-                pdo.layout(self.od.object_dictionary, self.tpdo),
-            )
-            self._tpdo_fast = self._tpdo_keys == cia402.TPDO1_KEYS
-        self._rpdo_valid = self.rpdo.valid
-        if self.rpdo.valid:
-            self._rpdo_keys, self._rpdo_struct = (
-                self.rpdo.keys,
-                pdo.layout(self.od.object_dictionary, self.rpdo),
-            )
-            self._rpdo_fast = self._rpdo_keys == cia402.RPDO1_KEYS
-            self._rpdo_size = self._rpdo_struct.size
-        self.host.dispatch_changed()
+        elif index in self._pdo_at:
+            direction, i = self._pdo_at[index]
+            channels = self.tpdos if direction == "tx" else self.rpdos
+            old = channels[i].cfg
+            cfg = pdo.apply_write(self.od.object_dictionary, old, index, subindex, value)
+            channels[i] = self._compile(cfg)
+            self._pdos_changed()
+            self.host.dispatch_changed()
 
     # -- out --------------------------------------------------------------------------------------
 

@@ -59,6 +59,8 @@ class BusSettings:
     interface: str = "socketcan"
     channel: str = "vcan0"
     node_ids: tuple[int, ...] = (1, 2, 3)
+    # The drives' TPDOs beyond the pre-defined TPDO1 (a profile's TPDO2-4 or given COB-IDs).
+    tpdo_ids: tuple[int, ...] = ()
     bitrate: int | None = None
     reopen_initial_s: float = 0.1  # first reopen attempt this long after a bus-off
     reopen_max_s: float = 2.0  # backoff doubles up to this
@@ -84,15 +86,16 @@ class BusCounters:
         return dict(self.__dict__)
 
 
-def drive_rx_ids(node_ids: Iterable[int]) -> frozenset[int]:
-    """Ids of every frame the drives send us: EMCY, TPDO1, SDO response, heartbeat."""
-    return frozenset(base + n for n in node_ids for base in DRIVE_RX_BASES)
+def drive_rx_ids(node_ids: Iterable[int], tpdo_ids: Iterable[int] = ()) -> frozenset[int]:
+    """Ids of every frame the drives send us: EMCY, TPDO1, SDO response, heartbeat, and the
+    profiles' other TPDOs."""
+    return frozenset(base + n for n in node_ids for base in DRIVE_RX_BASES) | set(tpdo_ids)
 
 
-def drive_filters(node_ids: Iterable[int]) -> list[dict[str, Any]]:
+def drive_filters(node_ids: Iterable[int], tpdo_ids: Iterable[int] = ()) -> list[dict[str, Any]]:
     return [
         {"can_id": can_id, "can_mask": 0x7FF, "extended": False}
-        for can_id in sorted(drive_rx_ids(node_ids))
+        for can_id in sorted(drive_rx_ids(node_ids, tpdo_ids))
     ]
 
 
@@ -140,7 +143,7 @@ class FieldBus:
         self.bus_off_reason = ""
         self._opener = opener
         self._clock = clock
-        self._accept = drive_rx_ids(settings.node_ids)
+        self._accept = drive_rx_ids(settings.node_ids, settings.tpdo_ids)
         self._backoff = _Backoff(settings.reopen_initial_s, settings.reopen_max_s)
 
     # lifecycle
@@ -149,7 +152,7 @@ class FieldBus:
         s = self.settings
         kwargs: dict[str, Any] = dict(s.options)
         if s.interface not in SOFTWARE_FILTERED:
-            kwargs["can_filters"] = drive_filters(s.node_ids)
+            kwargs["can_filters"] = drive_filters(s.node_ids, s.tpdo_ids)
         if s.bitrate is not None:
             kwargs["bitrate"] = s.bitrate
         try:

@@ -38,6 +38,15 @@ from dedc_hil.fieldbus.profile import (
 # The track's field each object of a TPDO goes to (others are decoded and not kept).
 _FIELD = {STATUSWORD: "statusword", POSITION: "counts", TORQUE: "torque", VELOCITY: "velocity"}
 
+
+def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> tuple[int, ...]:
+    """The COB-IDs of every TPDO the drives send as their profiles map them."""
+    profiles = profiles or (load_profile(DEFAULT_PROFILE),) * len(node_ids)
+    return tuple(
+        c.cob_id for n, p in zip(node_ids, profiles, strict=True) for c in codecs(p, "tx", n)
+    )
+
+
 _SYNC = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
 
 

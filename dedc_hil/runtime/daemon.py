@@ -51,7 +51,7 @@ from dedc_hil.fieldbus.bus import BusOpenError, BusSettings, FieldBus
 from dedc_hil.fieldbus.cia402 import Controlword, State402
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
-from dedc_hil.runtime.cycle import CyclicIO, Sample
+from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import as_yaml
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
@@ -118,6 +118,7 @@ class Daemon:
                 interface=b.interface,
                 channel=b.channel,
                 node_ids=self.cfg.drives.node_ids,
+                tpdo_ids=tpdo_ids(self.cfg.drives.node_ids, plan.profiles),
                 bitrate=b.bitrate,
                 reopen_initial_s=b.reopen_initial_s,
                 reopen_max_s=b.reopen_max_s,

@@ -14,7 +14,7 @@ from dedc_hil.fieldbus import profile
 from sim_device.truth import MemoryTruth
 from tests.integration.test_daemon_support import hil_scenario, run_hil
 
-PROFILES = ["cst_default", "rated_torque_mismatch"]
+PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
 
 
 def _on_profile(name: str, duration_s: float):

@@ -160,7 +160,7 @@ def test_sdo_aborts_with_the_cia301_codes(rig):
     assert info.value.code == SdoAbort.MAPPING_TOO_LONG
     node.sdo[0x1A00][0].raw = 2
     node.sdo[0x1800][1].raw = 0x182
-    assert emu.by_id[2].tpdo.keys == (0x6064, 0x6064)
+    assert emu.by_id[2].tpdos[0].keys == (0x6064, 0x6064)
     # the node is still fine after all that
     assert node.sdo[0x1000].raw == 0x00020192
 
