@@ -10,9 +10,12 @@ import pytest
 
 from dedc_hil import simulate
 from dedc_hil.config import DriveUnits, ExitCode
-from dedc_hil.fieldbus import profile
+from dedc_hil.fieldbus import cia402, profile
+from sim_device.config import DriveChecks, default_config
 from sim_device.truth import MemoryTruth
 from tests.integration.test_daemon_support import hil_scenario, run_hil
+from tests.integration.test_sim_physics import Rig, make_scenario
+from tests.unit.helpers import TABLE_II
 
 PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
 
@@ -52,3 +55,32 @@ def test_torque_is_per_mille_of_rated_torque_not_rated_current(tmp_path):
     moving = np.abs(u) > 0.05
     assert moving.sum() > 100
     assert np.array_equal(applied[moving], u[moving])
+
+
+def test_emulated_drive_limits_torque_in_the_standards_units():
+    """0x6073 max current is per-mille of 0x6075 (2 A), target torque per-mille of 0x6076
+    (120 mN·m = 2.4 A through K_t): a 1.5 A limit is 0x6073 = 750 but 625 per-mille of
+    torque. Clipping the target at 750 (the two taken as one unit) would let 700 per-mille
+    (1.68 A) through unlimited, without the internal-limit bit or the over-current trip."""
+    links = [dict(link, current_limit_A=1.5) for link in TABLE_II]
+    scenario = make_scenario(links=links, drive={"profile": "rated_torque_mismatch"})
+    cfg = dataclasses.replace(default_config(), checks=DriveChecks(overcurrent_trip_syncs=3))
+    with Rig(scenario, cfg) as rig:
+        m = rig.master
+        m.start_and_enable()
+        below = {n: (0x0F, 620) for n in m.node_ids}  # 1.488 A
+        for _ in range(5):
+            rows = m.cycle(below)
+        rows = m.cycle(below)
+        assert all(not s.statusword & cia402.SW.INTERNAL_LIMIT for s in rows.values())
+        assert [v["applied_per_mille"] for v in rig.emu.status()["nodes"].values()] == [620] * 3
+        m.cycle({1: (0x0F, 700), 2: (0x0F, 620), 3: (0x0F, 620)})  # node 1 over the limit
+        rows = m.cycle({1: (0x0F, 700), 2: (0x0F, 620), 3: (0x0F, 620)})
+        assert rows[1].statusword & cia402.SW.INTERNAL_LIMIT
+        assert rig.emu.status()["nodes"]["1"]["applied_per_mille"] == 625  # 1.5 A
+        for _ in range(3):
+            rows = m.cycle({1: (0x0F, 700), 2: (0x0F, 620), 3: (0x0F, 620)})
+        assert (
+            rig.emu.status()["nodes"]["1"]["error_code"] == cia402.EmcyCode.CONTINUOUS_OVER_CURRENT
+        )
+        assert rig.emu.status()["nodes"]["2"]["error_code"] == 0
