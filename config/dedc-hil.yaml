@@ -19,6 +19,7 @@ drives:
   node_ids: [1, 2, 3]        # one drive per scenario link, in link order
   profile: null              # drive profile per node (config/drives/NAME.yaml): one name, a list
                              # per node, or null: the scenario's drive section's (cst_default)
+  profile_folder: drives      # profile names are looked up here first (NAME.yaml), then shipped
   eds: null                  # null: each profile's EDS; a path: every node's object dictionary
   device_type: 0x00020192    # 0x1000 must read this (CiA 402, servo drive)
   heartbeat_ms: 100          # producer heartbeat 0x1017 written to every drive (0 = off)

@@ -149,6 +149,28 @@ def profile_path(name: str) -> Path:
     return PROFILES_DIR / f"{name}.yaml"
 
 
+def find_profile(name: str, folder: str | Path | None) -> str:
+    """A profile name as the file it means: ``folder/NAME.yaml`` where a config's own
+    profile folder has it (a user's edited or added profile), else the name (the shipped
+    one). Files (``x.yaml``) stay as they are."""
+    if folder is None or name.endswith((".yaml", ".yml")):
+        return name
+    local = Path(folder) / f"{name}.yaml"
+    return str(local) if local.is_file() else name
+
+
+def with_profiles_from(scenario: Scenario, folder: str | Path | None) -> Scenario:
+    """The scenario with its drive section's profile names looked up in ``folder`` first."""
+    per_link = scenario.drive_units()
+    if per_link is None or folder is None:
+        return scenario
+    found = tuple(
+        d if d.profile is None else dataclasses.replace(d, profile=find_profile(d.profile, folder))
+        for d in per_link
+    )
+    return scenario if found == per_link else dataclasses.replace(scenario, drive=found)
+
+
 _CACHE: dict[Path, tuple[float, DriveProfile]] = {}
 
 

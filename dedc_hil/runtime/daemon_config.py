@@ -17,6 +17,7 @@ from typing import Literal
 import yaml
 
 from dedc_hil.config import ConfigError, Scenario, from_mapping, load, rule, to_plain
+from dedc_hil.fieldbus.profile import find_profile
 from dedc_hil.resources import config_dir
 
 Mode = Literal["lockstep", "realtime"]
@@ -45,6 +46,10 @@ class DrivesCfg:
     # this file): one name for all, or one per node. None: the scenario's drive section's
     # profiles, the default profile where it names none.
     profile: str | tuple[str, ...] | None = None
+    # Profile names (here and in the scenario's drive section) are looked up in this folder
+    # (relative to this file) first, then among the shipped ones: an exported config's
+    # drives/ holds editable copies.
+    profile_folder: str = "drives"
     eds: str | None = None  # None: each profile's EDS; a path (relative to this file): every node's
     device_type: int = rule(0x00020192, ge=0)  # 0x1000 must read this (CiA 402 servo)
     heartbeat_ms: int = rule(100, ge=0, le=65535)  # producer heartbeat 0x1017 set on each drive
@@ -156,17 +161,19 @@ def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:
         drives=dataclasses.replace(
             cfg.drives,
             eds=None if cfg.drives.eds is None else rel(cfg.drives.eds),
-            profile=_rel_profiles(cfg.drives.profile, rel),
+            profile=_rel_profiles(cfg.drives.profile, rel, rel(cfg.drives.profile_folder)),
+            profile_folder=rel(cfg.drives.profile_folder),
         ),
         record=dataclasses.replace(cfg.record, folder=rel(cfg.record.folder)),
     )
 
 
-def _rel_profiles(profile, rel):
-    """Profile names stay names; profile files become paths relative to the config file."""
+def _rel_profiles(profile, rel, folder: str):
+    """Profile files become paths relative to the config file; names become the config's own
+    profile file where its profile folder has one, else stay names (the shipped ones)."""
 
     def one(name: str) -> str:
-        return rel(name) if name.endswith((".yaml", ".yml")) else name
+        return rel(name) if name.endswith((".yaml", ".yml")) else find_profile(name, folder)
 
     if profile is None:
         return None

@@ -25,6 +25,7 @@ from dedc_hil.fieldbus.profile import (
     resolve_scenario,
     resolve_units,
     units_of,
+    with_profiles_from,
 )
 from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
 
@@ -85,6 +86,7 @@ def prepare(
         where = str(path)
     else:
         where = f"embedded scenario {scenario.name}"
+    scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
     check_against_scenario(cfg, scenario, config_where)
     profiles = node_profiles(cfg, scenario)
     for prof in dict.fromkeys(profiles):

@@ -3,6 +3,7 @@ of config/ covered by the wheel's package-data globs, exported for editing."""
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import subprocess
 import sys
@@ -12,9 +13,10 @@ from pathlib import Path
 import pytest
 
 from dedc_hil.cli import main
-from dedc_hil.config import ConfigError
+from dedc_hil.config import ConfigError, DriveUnits, load_scenario
 from dedc_hil.resources import config_dir, export_config, shipped, shipped_files
 from dedc_hil.runtime.daemon_config import load_config
+from dedc_hil.runtime.runplan import node_profiles, prepare
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -54,6 +56,18 @@ def test_export_writes_a_config_that_loads_and_refuses_to_overwrite(tmp_path):
     # Relative paths in the exported daemon config point into the export, not the package.
     assert cfg.drives.eds is None  # each node's object dictionary is its drive profile's
     assert Path(cfg.scenario).is_file() and Path(cfg.scenario).is_relative_to(tmp_path)
+    # A profile name means the export's own drives/NAME.yaml (the user may edit it), for the
+    # config's and for the scenario's drive section alike.
+    exported = tmp_path / "drives" / "cst_default.yaml"
+    exported.write_text(exported.read_text().replace("name: cst_default", "name: edited"))
+    scenario = dataclasses.replace(
+        load_scenario(cfg.scenario), drive=DriveUnits(profile="cst_default")
+    )
+    plan = prepare(cfg, scenario=scenario, out=tmp_path / "run.mcap")
+    assert [p.name for p in plan.profiles] == ["edited"] * len(cfg.drives.node_ids)
+    assert all(Path(p.eds).is_relative_to(tmp_path) for p in plan.profiles)
+    assert {d.profile for d in plan.scenario.drive_units()} == {str(exported)}
+    assert all(p.name == "edited" for p in node_profiles(cfg, plan.scenario))
 
     edited = tmp_path / "dedc-hil.yaml"
     edited.write_text(edited.read_text() + "# edited\n")
