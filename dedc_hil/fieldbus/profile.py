@@ -226,6 +226,19 @@ def codecs(prof: DriveProfile, direction: pdo.Direction, node_id: int) -> tuple[
     )
 
 
+def frame_dlcs(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> list[int]:
+    """The data lengths of one cycle's frames (fieldbus.busload): a SYNC, then every TPDO and
+    RPDO of every node's profile (() = the default profile for all)."""
+    profiles = profiles or (load_profile(DEFAULT_PROFILE),) * len(node_ids)
+    sizes = [
+        c.size
+        for n, prof in zip(node_ids, profiles, strict=True)
+        for direction in ("tx", "rx")
+        for c in codecs(prof, direction, n)
+    ]
+    return [0, *sizes]  # SYNC: no counter (DESIGN.md)
+
+
 TPDO_EVERY_SYNC = 1
 
 

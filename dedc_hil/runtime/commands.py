@@ -49,6 +49,20 @@ def register(subparsers) -> None:
     )
     p.set_defaults(func=cmd_run)
 
+    c = subparsers.add_parser(
+        "check",
+        help="validate the daemon config, scenario, drive profiles and EDS files (no bus)",
+        description="Offline: every mapped object in its EDS, PDO-mappable with the right "
+        "access and size; each PDO within 8 bytes; startup SDOs writable and in range; units; "
+        "the bus load of the configured frames. One line per problem and exit 2, or a summary "
+        "and exit 0. `dedc-hil run` runs the same checks before it opens the bus.",
+    )
+    c.add_argument(
+        "--config", help=f"daemon config (default {DEFAULT_CONFIG} when it exists, else built-in)"
+    )
+    c.add_argument("--scenario", help="scenario YAML (default: the config's `scenario`)")
+    c.set_defaults(func=cmd_check)
+
     d = subparsers.add_parser(
         "demo",
         help="emulator + daemon in one process on a virtual bus (fig9c, lockstep) and a summary",
@@ -100,6 +114,26 @@ def cmd_run(args: argparse.Namespace) -> int:
         report = Daemon(plan, live=live).run()
     print(_run_summary(report, plan), file=sys.stderr)
     return int(report.exit_code)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from dedc_hil.config import ExitCode, load_controller_part
+    from dedc_hil.runtime.daemon_config import load_config
+    from dedc_hil.runtime.runplan import check_setup
+
+    config_path = args.config
+    if config_path is None and Path(DEFAULT_CONFIG).is_file():
+        config_path = DEFAULT_CONFIG
+    where = config_path or "built-in config"
+    cfg = load_config(config_path)
+    scenario_path = args.scenario or cfg.scenario
+    _, result = check_setup(cfg, load_controller_part(scenario_path), where)
+    for line in (*result.problems, *result.warnings):
+        print(line, file=sys.stderr)
+    if result.problems:
+        return int(ExitCode.USAGE)
+    print(f"dedc-hil check: {where} with {scenario_path}: OK: {result.summary(cfg)}")
+    return int(ExitCode.OK)
 
 
 @contextlib.contextmanager

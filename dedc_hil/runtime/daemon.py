@@ -49,6 +49,7 @@ from dedc_hil.fieldbus.bringup import (
 )
 from dedc_hil.fieldbus.bus import BusOpenError, BusSettings, FieldBus
 from dedc_hil.fieldbus.cia402 import Controlword, State402
+from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
@@ -179,7 +180,7 @@ class Daemon:
     def _run(self) -> None:
         cfg = self.cfg
         _, warning = busload.check(
-            busload.cycle_frame_dlcs(len(self.node_ids)), self.period_s, cfg.bus.bitrate
+            frame_dlcs(self.node_ids, self.plan.profiles), self.period_s, cfg.bus.bitrate
         )
         if warning:
             log.warning("%s", warning)

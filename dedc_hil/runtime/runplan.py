@@ -16,17 +16,16 @@ import can
 import yaml
 
 from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_controller_part, to_plain
-from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch, check_eds
+from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch
 from dedc_hil.fieldbus.profile import (
-    DEFAULT_PROFILE,
     DriveProfile,
     load_profile,
-    profile_names,
     resolve_scenario,
     resolve_units,
     units_of,
     with_profiles_from,
 )
+from dedc_hil.runtime.check import CheckResult, check_drives, node_profile_names
 from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
 
 
@@ -43,13 +42,19 @@ class RunPlan:
 
 def node_profiles(cfg: DaemonConfig, scenario: Scenario) -> tuple[DriveProfile, ...]:
     """Each node's drive profile: the config's, else the scenario's, else the default."""
-    n = len(cfg.drives.node_ids)
-    names = cfg.drives.profile
-    if names is None:
-        names = profile_names(scenario) or (DEFAULT_PROFILE,) * n
-    elif isinstance(names, str):
-        names = (names,) * n
-    return tuple(load_profile(name) for name in names)
+    return tuple(load_profile(name) for name in node_profile_names(cfg, scenario))
+
+
+def check_setup(
+    cfg: DaemonConfig, scenario: Scenario, config_where: str
+) -> tuple[Scenario, CheckResult]:
+    """`dedc-hil check`'s checks (and run's, before the bus): the config against the
+    scenario (one line, ConfigError), then every node's profile and EDS and the bus load (all
+    problems). The scenario comes back with its profile names found (the config's folder
+    first)."""
+    scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
+    check_against_scenario(cfg, scenario, config_where)
+    return scenario, check_drives(cfg, scenario, config_where)
 
 
 def prepare(
@@ -86,11 +91,10 @@ def prepare(
         where = str(path)
     else:
         where = f"embedded scenario {scenario.name}"
-    scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
-    check_against_scenario(cfg, scenario, config_where)
-    profiles = node_profiles(cfg, scenario)
-    for prof in dict.fromkeys(profiles):
-        check_eds(cfg.drives.eds or prof.eds, cfg.drives.device_type, prof)
+    scenario, checked = check_setup(cfg, scenario, config_where)
+    if checked.problems:
+        raise ConfigError("\n".join(checked.problems))
+    profiles = checked.profiles
     if out is not None:
         out_path = Path(out)
         if not out_path.parent.is_dir():

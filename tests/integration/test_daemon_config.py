@@ -145,7 +145,7 @@ def test_bad_config_one_line_exit_2_nothing_sent(tmp_path, capsys, listener, cas
 @pytest.mark.parametrize(
     ("variant", "expect"),
     [
-        ("lacks 6071", "not a CiA 402 CST drive EDS: lacks 0x6071 target torque"),
+        ("lacks 6071", "cst_default.yaml: 0x6071: RPDO1: missing from the EDS"),
         ("garbage", "not a readable EDS"),
         ("device type", "0x1000 device type: EDS says 0x00020191, the config expects 0x00020192"),
     ],

@@ -1,0 +1,138 @@
+"""A drive profile checked against its EDS, offline: what `dedc-hil check` and `dedc-hil run`
+refuse before anything is sent (CiA 301 / 402 rules a drive would answer with an SDO abort,
+found here in one pass, one problem per line).
+
+Each problem is (file, object, what is wrong); the caller adds the nodes that use the profile.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from dedc_hil.config import ConfigError
+from dedc_hil.fieldbus import eds as eds_mod
+from dedc_hil.fieldbus import pdo
+from dedc_hil.fieldbus.bringup import check_eds, required_objects
+from dedc_hil.fieldbus.profile import (
+    TYPE_BITS,
+    DriveProfile,
+    eds_unit_objects,
+    units_of,
+)
+
+PDO_MAX_BITS = pdo.MAX_BITS  # 8 bytes
+
+
+class Problem(NamedTuple):
+    file: str
+    obj: str  # "0x6077", "TPDO2", "units", ...
+    what: str
+
+
+def _access(var) -> str:
+    return getattr(var, "access_type", "?")
+
+
+def _mapping_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> list[Problem]:
+    out = []
+    for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
+        kind = "TPDO" if direction == "tx" else "RPDO"
+        for spec in specs:
+            name = f"{kind}{spec.number}"
+            bits = sum(TYPE_BITS[m.type] for m in spec.map)
+            if bits > PDO_MAX_BITS:
+                out.append(
+                    Problem(prof_file, name, f"maps {bits // 8} bytes; a PDO carries at most 8")
+                )
+            for m in spec.map:
+                obj = f"{m.index:#06x}" + (f":{m.sub:02X}" if m.sub else "")
+                var = eds_mod.variable(od, m.index, m.sub)
+                if var is None:
+                    out.append(Problem(prof_file, obj, f"{name}: missing from the EDS {eds_name}"))
+                    continue
+                if not var.pdo_mappable:
+                    out.append(
+                        Problem(prof_file, obj, f"{name}: not PDO-mappable (EDS PDOMapping=0)")
+                    )
+                if direction == "tx" and not var.readable:
+                    out.append(
+                        Problem(prof_file, obj, f"{name}: not readable (AccessType={_access(var)})")
+                    )
+                if direction == "rx" and not var.writable:
+                    out.append(
+                        Problem(prof_file, obj, f"{name}: not writable (AccessType={_access(var)})")
+                    )
+                eds_bits = eds_mod.TYPE_BITS.get(var.data_type)
+                signed = m.type.startswith("i")
+                if eds_bits != TYPE_BITS[m.type] or (var.data_type in eds_mod.SIGNED) != signed:
+                    has = f"{eds_bits}-bit" if eds_bits else "a non-integer"
+                    out.append(
+                        Problem(
+                            prof_file,
+                            obj,
+                            f"{name}: mapped as {m.type}, the EDS has {has} "
+                            f"{'signed' if var.data_type in eds_mod.SIGNED else 'unsigned'} type",
+                        )
+                    )
+    return out
+
+
+def _sdo_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> list[Problem]:
+    out = []
+    for w in prof.startup_sdo:
+        obj = f"{w.index:#06x}" + (f":{w.sub:02X}" if w.sub else "")
+        var = eds_mod.variable(od, w.index, w.sub)
+        if var is None:
+            out.append(Problem(prof_file, obj, f"startup SDO: missing from the EDS {eds_name}"))
+        elif not var.writable:
+            out.append(
+                Problem(prof_file, obj, f"startup SDO: read-only (AccessType={_access(var)})")
+            )
+        elif not eds_mod.value_fits(var, w.value):
+            out.append(Problem(prof_file, obj, f"startup SDO: value {w.value} does not fit"))
+    return out
+
+
+def _unit_problems(prof: DriveProfile, prof_file: str) -> list[Problem]:
+    p, t = prof.position, prof.torque
+    stated = [
+        ("position.counts_per_rev", p.counts_per_rev),
+        ("position.gear_ratio", p.gear_ratio),
+        ("torque.rated_torque", t.rated_torque),
+    ]
+    out = [
+        Problem(prof_file, name, f"must be > 0, got {value}")
+        for name, value in stated
+        if value != "drive" and not value > 0
+    ]
+    if out:
+        return out
+    try:  # the values the drive holds by default, through the one conversion of the run
+        units_of(prof, eds_unit_objects(prof), prof_file)
+    except ConfigError as exc:
+        out.append(Problem(prof_file, "units", str(exc).removeprefix(f"{prof_file}: ")))
+    return out
+
+
+def problems(prof: DriveProfile, prof_file: str, eds_path: str, device_type: int) -> list[Problem]:
+    """Everything wrong with running ``prof`` on a drive described by ``eds_path``."""
+    try:
+        od = eds_mod.read(eds_path)
+    except ConfigError as exc:
+        return [Problem(eds_path, "EDS", str(exc).removeprefix(f"{eds_path}: "))]
+    mapped = {m.index for s in (*prof.tpdo, *prof.rpdo) for m in s.map}
+    written = {w.index for w in prof.startup_sdo}
+    out = [
+        Problem(eds_path, f"{index:#06x}", f"{name}: missing from the EDS")
+        for index, name in required_objects(prof).items()
+        if index not in od and index not in mapped | written
+    ]
+    out += _mapping_problems(prof, prof_file, od, eds_path)
+    out += _sdo_problems(prof, prof_file, od, eds_path)
+    out += _unit_problems(prof, prof_file)
+    if not out:
+        try:  # the device type and the records' shapes: bring-up's own check
+            check_eds(eds_path, device_type, prof)
+        except ConfigError as exc:
+            out.append(Problem(eds_path, "EDS", str(exc).removeprefix(f"{eds_path}: ")))
+    return out

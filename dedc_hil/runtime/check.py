@@ -1,0 +1,88 @@
+"""`dedc-hil check`: the daemon config, its scenario, the drive profiles and their EDS files
+validated together, offline (no bus). `dedc-hil run` runs the same checks before it opens the
+bus (`runplan.prepare`), so what `check` passes, `run` accepts, and the other way round.
+
+One line per problem, naming the file, the object and the nodes it concerns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dedc_hil.config import ConfigError, Scenario
+from dedc_hil.fieldbus import busload, profile_check
+from dedc_hil.fieldbus.profile import (
+    DEFAULT_PROFILE,
+    DriveProfile,
+    frame_dlcs,
+    load_profile,
+    profile_file,
+    profile_names,
+)
+from dedc_hil.runtime.daemon_config import DaemonConfig
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    problems: tuple[str, ...]
+    warnings: tuple[str, ...]
+    profiles: tuple[DriveProfile | None, ...]  # per node; None where it has none
+    load: float | None  # worst-case bus load of the cyclic frames (None: not computed)
+    rate_bps: float | None = None
+
+    def summary(self, cfg: DaemonConfig) -> str:
+        names = sorted({p.name for p in self.profiles if p is not None})
+        n_pdos = sum(len(p.tpdo) + len(p.rpdo) for p in self.profiles if p is not None)
+        return (
+            f"{len(self.profiles)} nodes {list(cfg.drives.node_ids)}, profiles "
+            f"{', '.join(names)}, {n_pdos} PDOs per cycle, bus load {self.load:.0%} "
+            f"(worst case, {self.rate_bps / 1000:g} kbit/s{'' if cfg.bus.bitrate else ' assumed'})"
+        )
+
+
+def node_profile_names(cfg: DaemonConfig, scenario: Scenario) -> tuple[str, ...]:
+    """Each node's drive profile name: the config's, else the scenario's, else the default."""
+    n = len(cfg.drives.node_ids)
+    names = cfg.drives.profile
+    if names is None:
+        return profile_names(scenario) or (DEFAULT_PROFILE,) * n
+    return (names,) * n if isinstance(names, str) else names
+
+
+def _nodes(nodes: list[int]) -> str:
+    return f"node{'s' if len(nodes) > 1 else ''} {', '.join(map(str, nodes))}"
+
+
+def check_drives(cfg: DaemonConfig, scenario: Scenario, config_where: str) -> CheckResult:
+    """Every node's profile against its EDS, and the bus load of the frames they configure."""
+    names = node_profile_names(cfg, scenario)
+    users: dict[str, list[int]] = {}
+    for node, name in zip(cfg.drives.node_ids, names, strict=True):
+        users.setdefault(name, []).append(node)
+    problems, warnings, loaded = [], [], {}
+    for name, nodes in users.items():
+        try:
+            prof = load_profile(name)
+        except ConfigError as exc:
+            problems.append(f"{config_where}: {_nodes(nodes)}: no drive profile: {exc}")
+            continue
+        loaded[name] = prof
+        eds = cfg.drives.eds or prof.eds
+        for p in profile_check.problems(prof, profile_file(name), eds, cfg.drives.device_type):
+            obj = "" if p.obj == "EDS" else f"{p.obj}: "
+            problems.append(f"{p.file}: {obj}{p.what} ({_nodes(nodes)})")
+    profiles = tuple(loaded.get(name) for name in names)
+    if problems:
+        return CheckResult(tuple(problems), (), profiles, None)
+    rate = cfg.bus.bitrate or busload.CLASSICAL_MAX_BITRATE
+    dlcs = frame_dlcs(cfg.drives.node_ids, profiles)
+    load, warning = busload.check(dlcs, scenario.period_s, cfg.bus.bitrate)
+    bus = f"bus {cfg.bus.interface} {cfg.bus.channel}"
+    # Over 100 % the frames cannot all go out in a period: refused where the bitrate is known.
+    # Without one (a vcan has no bit time; a real interface left as configured) the figure
+    # is for 1 Mbit/s, an assumption: a warning.
+    if load > 1.0 and cfg.bus.bitrate is not None:
+        problems.append(f"{config_where}: {bus}: the cyclic frames do not fit: {warning}")
+    elif warning:
+        warnings.append(f"{config_where}: {bus}: {warning}")
+    return CheckResult(tuple(problems), tuple(warnings), profiles, load, rate)

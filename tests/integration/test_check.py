@@ -1,0 +1,130 @@
+"""`dedc-hil check`: config, scenario, profiles and EDS validated together, offline; and
+`dedc-hil run` refusing the same configs with the same lines before it opens the bus."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from dedc_hil.cli import main as cli_main
+from tests.integration.test_daemon_config import (  # noqa: F401 - fixtures
+    _logging_back_to_real_stderr,
+    _master_frames,
+    _run,
+    listener,
+)
+from tests.integration.test_daemon_support import HIL_FIG9C, REPO
+
+DEFAULT = yaml.safe_load((REPO / "config" / "drives" / "cst_default.yaml").read_text())
+EDS = str(REPO / "config" / "drive.eds")
+
+
+def _profile(tmp_path, name: str, **changes) -> str:
+    data = {**DEFAULT, "name": name, "eds": EDS, **changes}
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def _tpdo(*entries):
+    return [{"number": 1, "map": [{"index": i, "type": t} for i, t in entries]}]
+
+
+STANDARD = ((0x6041, "u16"), (0x6064, "i32"), (0x6077, "i16"))
+
+# case -> (profile changes, or None for a profile name that resolves to nothing; the line)
+CASES = {
+    "unmapped object": (
+        {"tpdo": _tpdo(*STANDARD[:2], (0x6073, "u16"))},  # max current: PDOMapping=0
+        "0x6073: TPDO1: not PDO-mappable (EDS PDOMapping=0)",
+    ),
+    "object missing from the EDS": (
+        {"tpdo": _tpdo(*STANDARD[:2], (0x6074, "i16"))},  # torque demand: not in drive.eds
+        "0x6074: TPDO1: missing from the EDS",
+    ),
+    "PDO over 8 bytes": (
+        {"tpdo": _tpdo(*STANDARD, (0x6078, "i16"))},
+        "TPDO1: maps 10 bytes; a PDO carries at most 8",
+    ),
+    "read-only startup SDO": (
+        {"startup_sdo": [{"index": 0x6075, "value": 3000}]},  # motor rated current: ro
+        "0x6075: startup SDO: read-only (AccessType=ro)",
+    ),
+    "node with no profile": (None, "node 2: no drive profile: "),
+}
+
+
+def _config(tmp_path, case: str) -> str:
+    changes, _ = CASES[case]
+    if changes is None:
+        profiles = ["cst_default", "no_such_drive", "cst_default"]
+    else:
+        profiles = _profile(tmp_path, "bad", **changes)
+    data = {
+        "scenario": str(HIL_FIG9C),
+        "drives": {"profile": profiles},
+        "record": {"folder": str(tmp_path)},
+    }
+    path = tmp_path / "dedc-hil.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_check_one_line_per_problem_exit_2(tmp_path, capsys, case):
+    config = _config(tmp_path, case)
+    assert cli_main(["check", "--config", config]) == 2
+    out = capsys.readouterr()
+    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert len(lines) == 1, lines
+    assert CASES[case][1] in lines[0]
+    where = config if CASES[case][0] is None else str(tmp_path / "bad.yaml")
+    assert lines[0].startswith(f"{where}: ")
+    assert "node" in lines[0]
+    assert out.out == ""
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_run_refuses_the_same_before_the_bus(tmp_path, capsys, listener, case):  # noqa: F811
+    channel, bus = listener
+    config = _config(tmp_path, case)
+    code, lines = _run(capsys, channel, "--config", config, "--out", str(tmp_path / "r.mcap"))
+    assert code == 2
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("dedc-hil run: ") and CASES[case][1] in lines[0]
+    assert bus.recv(0.1) is None  # nothing sent: the bus was not opened
+    assert _master_frames(bus) == []
+    assert not (tmp_path / "r.mcap").exists()
+
+
+@pytest.mark.parametrize("profile", ["cst_default", "rated_torque_mismatch", "geared_velocity"])
+def test_check_of_each_shipped_profile_passes_with_a_summary(tmp_path, capsys, profile):
+    path = tmp_path / "dedc-hil.yaml"
+    path.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))
+    assert cli_main(["check", "--config", str(path)]) == 0
+    out = capsys.readouterr()
+    if profile == "geared_velocity":  # 10 frames per ms: 1030 bits, 103 % of 1 Mbit/s
+        assert "bus socketcan vcan0: bus load 103%" in out.err
+        assert "(bitrate not configured: 1 Mbit/s assumed)" in out.err
+    else:
+        assert out.err == ""
+    assert "OK: 3 nodes [1, 2, 3]" in out.out and f"profiles {profile}" in out.out
+    pdos = 9 if profile == "geared_velocity" else 6
+    assert f"{pdos} PDOs per cycle, bus load" in out.out
+
+
+def test_check_refuses_a_bus_load_over_100_percent_naming_the_bus(tmp_path, capsys):
+    path = tmp_path / "dedc-hil.yaml"
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "scenario": str(HIL_FIG9C),
+                "bus": {"interface": "socketcan", "channel": "can1", "bitrate": 500000},
+                "drives": {"profile": "geared_velocity"},
+            }
+        )
+    )
+    assert cli_main(["check", "--config", str(path)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1, lines
+    assert "bus socketcan can1: the cyclic frames do not fit: bus load" in lines[0]
