@@ -18,8 +18,9 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
 
+from dedc_hil.config import DriveUnits
 from dedc_hil.fieldbus.cia402 import SdoAbort
-from dedc_hil.fieldbus.profile import DEFAULT_EDS
+from dedc_hil.fieldbus.profile import DEFAULT_EDS, load_profile, resolve_units
 from sim_device.config import build_scenario, default_config
 from sim_device.emulator import Emulator
 
@@ -226,3 +227,71 @@ def test_emcy_reaches_the_canopen_consumer_and_fault_reset_recovers(rig):
     node.reset_from_fault()
     assert _wait(lambda: node.state == "OPERATION ENABLED")
     assert node.sdo[0x1001].raw == 0 and node.emcy.active == []  # the reset EMCY (0x0000)
+
+
+PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
+
+
+def bring_up_profile(net, nodes, profile: str, sync_s: float, wait=_wait) -> None:
+    """canopen's BaseNode402 nodes (loaded from the profile's own EDS) against drives that
+    emulate ``profile``: the PDOs they boot with are the profile's (read back by SDO), the
+    unit objects are there, and torque moves them; on the geared drive TPDO2's 0x606C
+    follows the motor's velocity. Shared with tests/vcan/test_sim_interop.py."""
+    prof = load_profile(profile)
+    units = resolve_units(DriveUnits(profile=profile), "test")
+    for n, node in nodes.items():
+        assert node.sdo[0x6075].raw == round(units.rated_current_A * 1000)
+        node.tpdo.read()
+        node.rpdo.read()
+        for spec in prof.tpdo:
+            assert [v.index for v in node.tpdo[spec.number].map] == [m.index for m in spec.map]
+            assert node.tpdo[spec.number].cob_id == 0x80 + 0x100 * spec.number + n
+        assert [v.index for v in node.rpdo[1].map] == [0x6040, 0x6071]
+    if profile == "geared_velocity":
+        assert 0x608F not in nodes[1].object_dictionary
+        assert (nodes[1].sdo[0x6091][1].raw, nodes[1].sdo[0x6091][2].raw) == (5, 1)
+    if profile == "rated_torque_mismatch":
+        assert nodes[1].sdo[0x6076].raw == 120  # mN·m, not K_t x 0x6075
+    for node in nodes.values():
+        node.nmt.state = "OPERATIONAL"
+        node.setup_402_state_machine()
+    net.sync.start(sync_s)
+    for node in nodes.values():
+        node.rpdo[1].start(sync_s)
+        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED"
+    start = {n: node.tpdo[1]["Position actual value"].raw for n, node in nodes.items()}
+    for n, node in nodes.items():
+        node.rpdo[1]["Target torque"].raw = 50 * n
+    assert wait(
+        lambda: all(
+            node.tpdo[1]["Position actual value"].raw - start[n] > 20 for n, node in nodes.items()
+        )
+    )
+    if prof.velocity_measured:
+        assert wait(lambda: nodes[3].tpdo[2]["Velocity actual value"].raw > 100)
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_canopen_master_brings_up_each_emulated_profile(profile):
+    base = default_config()
+    cfg = replace(base, watchdog=replace(base.watchdog, max_syncs_without_rpdo=100))
+    scenario = replace(build_scenario(cfg), drive=DriveUnits(profile=profile))
+    channel = f"interop-{uuid.uuid4()}"
+    net = canopen.Network()
+    net.connect(interface="virtual", channel=channel)
+    eds = load_profile(profile).eds
+    nodes = {n: net.add_node(BaseNode402(n, eds)) for n in cfg.node_ids}
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    emu = Emulator(cfg, scenario, emu_bus)
+    emu.start()
+    try:
+        bring_up_profile(net, nodes, profile, SYNC_S)
+    finally:
+        net.sync.stop()
+        for node in nodes.values():
+            node.rpdo.stop()
+        emu.stop()
+        net.disconnect()
+        emu_bus.shutdown()

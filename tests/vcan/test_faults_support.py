@@ -96,6 +96,7 @@ class Sim:
         checks: dict | None = None,
         seed: int = 7,
         name: str = "sim",
+        eds: str | None = str(REPO / "config" / "drive.eds"),  # None: each profile's EDS
     ):
         self.tmp = tmp
         self.name = name
@@ -103,7 +104,7 @@ class Sim:
         self.control = tmp / f"{name}-{time.monotonic_ns()}.sock"
         self.log_path = tmp / f"{name}.log"
         cfg = yaml.safe_load((REPO / "config" / "sim.yaml").read_text())
-        cfg["eds"] = str(REPO / "config" / "drive.eds")
+        cfg["eds"] = eds
         cfg["watchdog"].update({"sync_timeout_s": PATIENT_SYNC_TIMEOUT_S, **(watchdog or {})})
         cfg["checks"].update(checks or {})
         cfg["faults"]["plan"] = plan or []

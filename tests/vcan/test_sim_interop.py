@@ -18,6 +18,9 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
 
+from dedc_hil.fieldbus.profile import load_profile
+from tests.integration.test_sim_interop import bring_up_profile
+
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "config" / "drive.eds"
 SYNC_S = 0.01
@@ -29,10 +32,19 @@ CANOPEN_WATCHDOG = "{max_syncs_without_rpdo: 100, sync_timeout_s: 2.0}"
 
 
 def start_sim(
-    tmp_path: Path, mode: str = "lockstep", watchdog: str = CANOPEN_WATCHDOG
+    tmp_path: Path,
+    mode: str = "lockstep",
+    watchdog: str = CANOPEN_WATCHDOG,
+    profile: str | None = None,
 ) -> subprocess.Popen:
+    """dedc-sim with config/drive.eds, or emulating ``profile`` (its EDS, its units)."""
     cfg = tmp_path / "sim.yaml"
-    cfg.write_text(f"eds: {EDS}\nmode: {mode}\nheartbeat_ms: 50\nwatchdog: {watchdog}\n")
+    text = f"mode: {mode}\nheartbeat_ms: 50\nwatchdog: {watchdog}\n"
+    if profile is None:
+        text += f"eds: {EDS}\n"
+    else:
+        text += f"drive: {{profile: {profile}}}\n"
+    cfg.write_text(text)
     with open(tmp_path / "sim.log", "w") as log:  # the child keeps its own copy of the fd
         return subprocess.Popen(
             [sys.executable, "-m", "sim_device", "--config", str(cfg)]
@@ -134,3 +146,31 @@ def test_canopen_master_brings_the_drives_up_across_processes(rig):
     )
     assert wait(lambda: nodes[1].tpdo[1]["Current actual value"].raw == 100)
     assert nodes[3].tpdo[1]["Torque actual value"].raw == 300
+
+
+@pytest.mark.parametrize("profile", ["rated_torque_mismatch", "geared_velocity"])
+def test_canopen_master_brings_up_each_new_profile_across_processes(tmp_path, profile):
+    """The profiles besides config/drive.eds's (whose cases are above), across processes."""
+    net = canopen.Network()
+    net.connect(interface="socketcan", channel="vcan0")
+    eds = load_profile(profile).eds
+    nodes, bootups = {}, []
+    for node_id in (1, 2, 3):
+        node = net.add_node(BaseNode402(node_id, eds))
+        node.nmt.add_heartbeat_callback(lambda state, n=node_id: bootups.append((n, state)))
+        nodes[node_id] = node
+    proc = start_sim(tmp_path, profile=profile)
+    try:
+        assert wait(lambda: {n for n, s in bootups if s == 0} == {1, 2, 3}, 60.0), (
+            tmp_path / "sim.log"
+        ).read_text()
+        bring_up_profile(net, nodes, profile, SYNC_S, wait)
+    finally:
+        net.sync.stop()
+        for node in nodes.values():
+            node.rpdo.stop()
+        code = stop_sim(proc)
+        net.disconnect()
+    log = (tmp_path / "sim.log").read_text()
+    assert code == 0, log
+    assert "Traceback" not in log
