@@ -7,7 +7,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from dedc_hil.config import ConfigError, ModelParams, Scenario, per_link
-from dedc_hil.control import supervision
+from dedc_hil.control import supervision, units
 from dedc_hil.control.consensus import adjacency, laplacian
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.control.de import make_de
@@ -59,6 +59,10 @@ def controller_params(scenario: Scenario) -> ControllerParams:
                 "scenario: drive: every link's profile maps 0x606C velocity, or none does"
             )
         kwargs["velocity_from_position"] = not measured.pop()
+        kwargs["position_quantum_rad"] = np.array(
+            [units.TWO_PI / d.counts_per_link_rev for d in drive]
+        )
+    kwargs["start_from_measured"] = not part.start.require_q0
     return ControllerParams(
         n_links=n,
         period_s=part.period_s,

@@ -40,7 +40,7 @@ from dedc_hil import __version__
 from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import ExitCode, Scenario
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import stepper, supervision
+from dedc_hil.control import start, stepper, supervision
 from dedc_hil.fieldbus import busload, cia402
 from dedc_hil.fieldbus.bringup import (
     Bringup,
@@ -54,6 +54,7 @@ from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import as_yaml
+from dedc_hil.runtime.heartbeat import MasterHeartbeat
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
 from dedc_hil.runtime.recovery import recover_bus
@@ -63,9 +64,12 @@ from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
 from dedc_hil.runtime.safestop import SafeStop, final_statuswords, pre_operational
 from dedc_hil.runtime.sdnotify import Notifier, WatchdogPetter
 from dedc_hil.runtime.startup import (
+    StartRefused,
     bringup_settings,
     check_max_current,
+    check_start,
     drive_summary,
+    measured_positions,
     presence_check,
 )
 from dedc_hil.runtime.watch import DriveWatch, Fault
@@ -128,6 +132,8 @@ class Daemon:
             on_frame=self.recording.on_frame if self.cfg.record.can else None,
         )
         self.node_ids = self.cfg.drives.node_ids
+        m = self.cfg.master
+        self.heartbeat = MasterHeartbeat(self.bus, m.node_id, m.heartbeat_ms)
         self.io = CyclicIO(self.bus, self.node_ids, profiles=plan.profiles)
         self.watch = DriveWatch(self.cfg, self.io, self.recording)
         self.stopper = SafeStop(
@@ -204,7 +210,12 @@ class Daemon:
             self.scenario = effective_scenario(self.plan, info)
             self.params = controller_params(self.scenario)
             check_max_current(self.params, self.node_ids, info, self.recording)
-        except DriveMismatch:
+            if self.scenario.start.require_q0:
+                cpr = np.array([d.counts_per_link_rev for d in self.scenario.drive_units()])
+                with self.bringup.pump():
+                    y0 = measured_positions(self.bringup, self.node_ids, cpr)
+                check_start(self.scenario, self.node_ids, y0, self.plan.scenario_where)
+        except (DriveMismatch, StartRefused):
             pre_operational(self.bringup, self.bus, self.recording)
             self.bus.close()
             raise
@@ -218,6 +229,7 @@ class Daemon:
         if self._stop_requested.is_set():
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return
+        self._start_heartbeat()
         try:
             with self.bringup.pump():
                 words = self.bringup.activate()
@@ -312,6 +324,7 @@ class Daemon:
                     self.report,
                     self._stop_requested,
                     clock,
+                    on_reopen=self.heartbeat.ensure,
                 )
                 continue
             self._seq = seq
@@ -334,7 +347,12 @@ class Daemon:
 
             # update; a control check that trips stops the run before this command goes out
             # (the fault reaction's zero-current commands are the next frames)
+            first = along.core is None
             along, out = stepper.step_counts(p, along, seq, sample.counts, cpr, sample.velocity)
+            if first:  # where the reference started, for the journal, /events and replay
+                line = start.describe_core(p, out.q, along.core)
+                log.info("%s", line)
+                self.recording.event(LogLevel.INFO, line)
             sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
             if trip is not None:
                 raise Fault.of(trip)
@@ -394,6 +412,19 @@ class Daemon:
             )
             log.warning("%s", msg)
             self.recording.event(LogLevel.WARNING, msg)
+
+    def _start_heartbeat(self) -> None:
+        """The master's heartbeat from before NMT start on: the drives' consumers (0x1016,
+        written at bring-up) arm with its first frame and stop them if it stops."""
+        m = self.cfg.master
+        if not m.heartbeat_ms:
+            return
+        self.heartbeat.start()
+        self.recording.event(
+            LogLevel.INFO,
+            f"master heartbeat 0x{0x700 + m.node_id:03X} every {m.heartbeat_ms} ms; without it "
+            f"for {m.consumer_ms} ms the drives act by 0x6007 ({m.abort_connection})",
+        )
 
     # -- stopping and faults ------------------------
 

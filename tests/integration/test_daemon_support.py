@@ -13,6 +13,7 @@ from pathlib import Path
 import can
 
 from dedc_hil.config import Scenario, load_scenario
+from dedc_hil.fieldbus import cia402
 from dedc_hil.recorder.reader import LogData, read_log
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
@@ -25,6 +26,10 @@ from sim_device.emulator import Emulator
 REPO = Path(__file__).resolve().parents[2]
 HIL_FIG9C = REPO / "config" / "scenarios" / "hil_fig9c.yaml"
 _channels = itertools.count()
+# The drives' heartbeat consumer in these tests: the master's heartbeat is a python-can thread
+# here, and a host loaded by a parallel test run can stall it past the product's 150 ms (a
+# false "master lost"). test_master_heartbeat.py measures the product's value.
+PATIENT_MASTER = {"master.consumer_time_ms": 5000}
 
 
 def hil_scenario(duration_s: float | None = None, path: Path = HIL_FIG9C) -> Scenario:
@@ -69,7 +74,7 @@ def run_hil(
     cfg = with_overrides(
         cfg,
         **{"cycle.mode": mode, "bus.interface": "virtual", "bus.channel": channel},
-        **(daemon or {}),
+        **{**PATIENT_MASTER, **(daemon or {})},
     )
     if scenario_file is not None:
         plan = prepare(
@@ -123,3 +128,56 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0, step_s: flo
 
 def event_texts(data: LogData) -> list[str]:
     return [e.message for e in data.events]
+
+
+class Bench:
+    """One emulator on a virtual channel, a listener for every frame on it, daemons in turn
+    (the emulator, its links and their positions outlive each daemon, as on a lab bench)."""
+
+    def __init__(self, tmp_path, scenario, **sim):
+        self.tmp_path = tmp_path
+        self.channel = fresh_channel()
+        self.frames: list[can.Message] = []
+        self._emu_bus = can.Bus(interface="virtual", channel=self.channel)
+        self._tap = can.Bus(interface="virtual", channel=self.channel)
+        self._notifier = can.Notifier(self._tap, [self.frames.append])
+        base = default_config()
+        cfg = dataclasses.replace(base, interface="virtual", channel=self.channel, **sim)
+        self.emulator = Emulator(cfg, scenario, self._emu_bus, mode="lockstep")
+        self.emulator.start()
+        self.runs = 0
+    def daemon(self, scenario, duration_s: float | None = None, **overrides) -> Daemon:
+        """A daemon for this bench (lockstep); ``overrides``: dotted config keys."""
+        self.runs += 1
+        cfg = with_overrides(
+            load_config(None),
+            **{"cycle.mode": "lockstep", "bus.interface": "virtual", "bus.channel": self.channel},
+            **{**PATIENT_MASTER, **overrides},
+        )
+        out = self.tmp_path / f"run{self.runs}.mcap"
+        plan = prepare(cfg, scenario=scenario, out=out, duration_s=duration_s)
+        return Daemon(plan, notifier=Notifier(None), install_signals=False)
+
+    def run(self, scenario, **overrides):
+        report = self.daemon(scenario, **overrides).run()
+        return report, read_log(report.log_paths)
+
+    def close(self):
+        self.emulator.stop()
+        self._notifier.stop()
+        self._tap.shutdown()
+        self._emu_bus.shutdown()
+
+
+def enabling_frames(frames: list[can.Message]) -> list[can.Message]:
+    """Frames that would enable a drive: controlword 0x0F by RPDO1 or SDO, or NMT start."""
+    out = []
+    for m in frames:
+        cid, data = m.arbitration_id, bytes(m.data)
+        if 0x201 <= cid <= 0x27F and len(data) >= 2 and data[0] | data[1] << 8 == 0x0F:
+            out.append(m)
+        elif 0x601 <= cid <= 0x67F and data[1:4] == b"\x40\x60\x00" and data[4] == 0x0F:
+            out.append(m)
+        elif cid == 0 and data[:1] == bytes((int(cia402.NmtCommand.START),)):
+            out.append(m)
+    return out
