@@ -49,9 +49,10 @@ from dedc_hil.fieldbus.bringup import (
 )
 from dedc_hil.fieldbus.bus import BusOpenError, BusSettings, FieldBus
 from dedc_hil.fieldbus.cia402 import Controlword, State402
+from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
-from dedc_hil.runtime.cycle import CyclicIO, Sample
+from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import as_yaml
 from dedc_hil.runtime.heartbeat import MasterHeartbeat
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
@@ -122,6 +123,7 @@ class Daemon:
                 interface=b.interface,
                 channel=b.channel,
                 node_ids=self.cfg.drives.node_ids,
+                tpdo_ids=tpdo_ids(self.cfg.drives.node_ids, plan.profiles),
                 bitrate=b.bitrate,
                 reopen_initial_s=b.reopen_initial_s,
                 reopen_max_s=b.reopen_max_s,
@@ -184,7 +186,7 @@ class Daemon:
     def _run(self) -> None:
         cfg = self.cfg
         _, warning = busload.check(
-            busload.cycle_frame_dlcs(len(self.node_ids)), self.period_s, cfg.bus.bitrate
+            frame_dlcs(self.node_ids, self.plan.profiles), self.period_s, cfg.bus.bitrate
         )
         if warning:
             log.warning("%s", warning)
