@@ -230,6 +230,21 @@ class Daemon:
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return
         self._start_heartbeat()
+        # The realtime knobs before the enable, not after: mlockall of a few hundred MB can take
+        # over a second (measured under user-mode Linux), and enabled drives waiting that long
+        # for their first SYNC fault on their SYNC watchdog. After the heartbeat's start, which
+        # must not inherit the control thread's SCHED_FIFO and CPU (python-can starts its thread).
+        warnings = rt.apply_realtime(
+            rt.RealtimeSettings(
+                cfg.realtime.priority,
+                cfg.realtime.lock_memory,
+                cfg.realtime.cpus,
+                cfg.realtime.timer_slack_ns,
+            )
+        )
+        for w in warnings:
+            log.warning("%s", w)
+            self.recording.event(LogLevel.WARNING, w)
         try:
             with self.bringup.pump():
                 words = self.bringup.activate()
@@ -242,17 +257,6 @@ class Daemon:
             + ", ".join(f"node {n} sw {w:#06x}" for n, w in words.items()),
         )
         self.lifecycle.to(Lifecycle.ACTIVE, "drives enabled")
-        warnings = rt.apply_realtime(
-            rt.RealtimeSettings(
-                cfg.realtime.priority,
-                cfg.realtime.lock_memory,
-                cfg.realtime.cpus,
-                cfg.realtime.timer_slack_ns,
-            )
-        )
-        for w in warnings:
-            log.warning("%s", w)
-            self.recording.event(LogLevel.WARNING, w)
         loop_started = time.monotonic()
         try:
             self._loop()

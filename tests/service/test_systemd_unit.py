@@ -113,12 +113,9 @@ def installed():
     # The limits of the unit allow both; the guest has one CPU.
     cfg["realtime"].update(priority=50, lock_memory=True, cpus=[0])
     (ETC / "dedc-hil.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-    # The daemon calls mlockall after the drives are enabled, before its first SYNC; under
-    # user-mode Linux that takes over a second, longer than the emulator's 0.5 s SYNC watchdog
-    # (the drives then fault with EMCY 0x8100 before cycle 0). Measured, and left to the daemon.
-    sim = yaml.safe_load((ETC / "sim.yaml").read_text())
-    sim["watchdog"]["sync_timeout_s"] = 5.0
-    (ETC / "sim.yaml").write_text(yaml.safe_dump(sim, sort_keys=False))
+    # The emulator keeps the shipped 0.5 s SYNC watchdog: the daemon locks its memory (over a
+    # second under user-mode Linux) before it enables the drives, not between the enable and
+    # the first SYNC.
     sh(f"cp {ETC}/dedc-hil.service {UNITS}/dedc-hil.service")
     (UNITS / "dedc-sim.service").write_text(SIM_UNIT)
     sh("systemctl daemon-reload")
