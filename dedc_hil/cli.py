@@ -1,5 +1,7 @@
-"""``dedc-hil``: the command line (argparse subcommands). Exit codes: 0 done, 1 runtime fault
-(drive or bus), 2 bad usage or config (one line naming file, field and problem)."""
+"""dedc-hil: fieldbus HIL controller (PD + disturbance estimator + consensus, CiA 402 drives).
+
+The command line (argparse subcommands). Exit codes: 0 done, 1 runtime fault (drive or bus),
+2 bad usage or config (one line naming file, field and problem)."""
 
 from __future__ import annotations
 
