@@ -24,13 +24,11 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections import Counter
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Protocol
 
-from canopen import LocalNode, Network
 from canopen.sdo import SdoAbortedError
 
 from dedc_hil.control.units import I16_MAX, I32_MIN, I32_SPAN
@@ -47,6 +45,7 @@ from dedc_hil.fieldbus.cia402 import (
 )
 from dedc_hil.fieldbus.profile import DriveProfile
 from sim_device.config import DriveChecks, Watchdog
+from sim_device.dictionary import DriveDictionary, PdoChannel, compile_pdo
 
 log = logging.getLogger("sim_device")
 
@@ -102,41 +101,6 @@ class NodeSettings:
     gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
 
 
-@dataclass(frozen=True)
-class PdoChannel:
-    """One PDO as the drive runs it: its config and the packer compiled from its mapping."""
-
-    cfg: pdo.PdoConfig
-    struct: struct.Struct  # empty while the PDO is invalid (nothing goes through it)
-    fast: bool  # DESIGN.md's TPDO1 / RPDO1 layout: packed without a dict
-
-    @property
-    def keys(self) -> tuple[int, ...]:
-        return self.cfg.keys
-
-    @property
-    def cob_id(self) -> int:
-        return self.cfg.cob_id
-
-    @property
-    def valid(self) -> bool:
-        return self.cfg.valid
-
-    @property
-    def every(self) -> int:
-        return self.cfg.trans_type or 1  # 0 (acyclic synchronous): every SYNC here
-
-
-_EMPTY = struct.Struct("<")
-
-
-def compile_pdo(od, cfg: pdo.PdoConfig) -> PdoChannel:
-    if not cfg.valid:
-        return PdoChannel(cfg, _EMPTY, False)
-    fast_keys = cia402.TPDO1_KEYS if cfg.direction == "tx" else cia402.RPDO1_KEYS
-    return PdoChannel(cfg, pdo.layout(od, cfg), cfg.keys == fast_keys)
-
-
 class NodeHost(Protocol):
     """The emulator as a node sees it."""
 
@@ -146,63 +110,6 @@ class NodeHost(Protocol):
     def actual_per_mille(self, node_id: int) -> tuple[int, int]: ...  # (torque, current)
     def velocity_counts(self, node_id: int) -> int: ...  # 0x606C, counts/s
     def dispatch_changed(self) -> None: ...  # COB-IDs changed: rebuild the receive table
-
-
-class _SendOnly(Network):
-    """A canopen Network that only sends, through the node; the emulator does the receiving.
-
-    ``send_message`` is canopen's documented hook for a custom backend.
-    """
-
-    def __init__(self, node: DriveNode):
-        super().__init__(bus=None)
-        self._node = node
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        self._node.send(can_id, bytes(data))
-
-    def send_periodic(self, *args, **kwargs):  # pragma: no cover - nothing here may call it
-        raise RuntimeError("the emulated drive schedules its own periodic frames")
-
-
-class DriveDictionary(LocalNode):
-    """canopen's LocalNode as the drive's object dictionary and SDO server, and no more.
-
-    NMT and the heartbeat are the drive's own (they follow the emulator's clock and fault
-    injection), so LocalNode's hook that would start a python-can periodic task on a write
-    of 0x1017 is taken out.
-    """
-
-    def __init__(self, node: DriveNode, eds: str):
-        super().__init__(node.node_id, eds)
-        self._write_callbacks.remove(self.nmt.on_write)
-        # SdoServer.abort() formats the index of the transfer in progress; before the first
-        # one it is None and a malformed first request would raise instead of aborting.
-        self.sdo._index, self.sdo._subindex = 0, 0
-        self.associate_network(_SendOnly(node))
-
-    def value(self, index: int, subindex: int = 0):
-        """The current value of an object, decoded (callbacks, stored data, EDS default)."""
-        obj = self._find_object(index, subindex)
-        return obj.decode_raw(self.get_data(index, subindex))
-
-    def stored(self, index: int, subindex: int = 0):
-        """The stored value (or the EDS default), without the live read hooks."""
-        obj = self._find_object(index, subindex)
-        try:
-            return obj.decode_raw(self.data_store[index][subindex])
-        except KeyError:
-            return obj.value if obj.value is not None else obj.default
-
-    def store(self, index: int, subindex: int, value) -> None:
-        """Set an object's stored value without the SDO write checks (boot values)."""
-        obj = self._find_object(index, subindex)
-        self.data_store.setdefault(index, {})[subindex] = obj.encode_raw(value)
-
-    def reset_range(self, lo: int, hi: int) -> None:
-        """Back to the EDS defaults for indices lo..hi (reset node / reset communication)."""
-        for index in [i for i in self.data_store if lo <= i <= hi]:
-            del self.data_store[index]
 
 
 class DriveNode:
