@@ -170,11 +170,12 @@ def test_master_heartbeat_lost_acts_by_0x6007(rig, option, state):
     heartbeat = can.Message(arbitration_id=0x77F, is_extended_id=False, data=b"\x05")
     master.bus.send(heartbeat)
     master.cycle(cmd)
-    # A failure bound, not the reaction time (tests/vcan/test_master_loss.py measures that):
-    # the drives judge the 100 ms by the bus they have read, and a loaded host delays that.
+    # Then silence, as from a dead master: a master that went on sending "enable operation"
+    # would take a quick-stopped drive back to OPERATION ENABLED (CiA 402 transition 16, which
+    # 0x605A = 6 allows), and a poll under load could miss the state in between.
+    # A failure bound, not the reaction time (tests/vcan/test_master_loss.py measures that).
     end = time.monotonic() + 5.0
     while time.monotonic() < end and not all(n.state is state for n in emu.nodes):
-        master.cycle(cmd)
         time.sleep(0.005)
     states = [(n.state, n.applied_per_mille()) for n in emu.nodes]
     assert all(s is state and i == 0 for s, i in states), states
