@@ -259,7 +259,11 @@ BAD = {
     "node id out of range": ({"drives": {"node_ids": [1, 2, 200]}}, (), "must be <= 127"),
     "period of 0": ({}, ("--scenario", "PERIOD0"), "period_s: must be > 0, got 0"),
     "missing log folder": ({"record": {"folder": "/nonexistent/logs"}}, (), "record.folder"),
-    "wrong EDS": ({"drives": {"eds": "LACKS6071"}}, (), "lacks 0x6071 target torque"),
+    "wrong EDS": (
+        {"drives": {"eds": "LACKS6071"}},
+        (),
+        "cst_default.yaml: 0x6071: RPDO1: missing from the EDS",
+    ),
 }
 
 
