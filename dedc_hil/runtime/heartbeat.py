@@ -23,6 +23,7 @@ import can
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import NmtState
+from dedc_hil.threads import helper_thread
 
 log = logging.getLogger("dedc_hil.daemon")
 
@@ -35,7 +36,8 @@ class MasterHeartbeat:
         self.node_id = node_id
         self.period_ms = period_ms
         self._task: can.broadcastmanager.CyclicSendTaskABC | None = None
-        self._on: can.BusABC | None = None  # the python-can bus the task runs on
+        self._on: can.BusABC | None = None  # the python-can bus the task runs on (or failed on)
+        self._restarting = False
 
     def start(self) -> None:
         if self.period_ms <= 0 or self.bus.raw is None:
@@ -48,16 +50,30 @@ class MasterHeartbeat:
         try:
             self._task = self.bus.raw.send_periodic(msg, self.period_ms / 1000.0)
         except (can.CanError, OSError, NotImplementedError) as exc:
+            # Once per bus: the next attempt is on the next reopened bus, not every cycle.
             log.error("master heartbeat 0x%03X not started: %s", msg.arbitration_id, exc)
             self._task = None
-            return
         self._on = self.bus.raw
 
     def ensure(self) -> None:
         """Restart on a reopened bus (a bus-off reopen replaces the python-can bus, and the
-        old one's periodic tasks end with it). Cheap: the control loop calls it every cycle."""
-        if self._on is not None and self.bus.raw is not self._on and self.bus.active:
+        old one's periodic tasks end with it). Cheap: the control loop calls it every cycle.
+
+        The restart runs in a helper thread: off SocketCAN python-can's periodic task is a
+        thread of its own, and one started from the control thread would inherit its
+        SCHED_FIFO priority and CPU (`dedc_hil.threads`)."""
+        if self._restarting or self._on is None:
+            return
+        if self.bus.raw is not self._on and self.bus.active:
+            self._restarting = True
+            self._task = None  # it ended with the old bus
+            helper_thread(self._restart, "master-heartbeat").start()
+
+    def _restart(self) -> None:
+        try:
             self.start()
+        finally:
+            self._restarting = False
 
     def stop(self) -> None:
         task, self._task, self._on = self._task, None, None

@@ -232,3 +232,12 @@ def test_bad_drive_units_name_the_field(tmp_path, case):
     with pytest.raises(ConfigError) as err:
         load_scenario(path)
     assert str(err.value).startswith(f"{path}: {expected}")
+
+
+def test_the_schema_knows_the_excitations_the_core_generates():
+    # config and control import nothing of each other, so each names the kinds; a kind added
+    # to one only would load and then fail in the core (or be refused while the core has it).
+    from dedc_hil.config import scenario as schema
+    from dedc_hil.control import trajectory
+
+    assert schema.EXCITATIONS == trajectory.EXCITATIONS
