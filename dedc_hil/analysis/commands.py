@@ -42,6 +42,13 @@ def register(subparsers: Any) -> None:
         default=0,
         help="decode in N worker processes (default 0; pays on an idle multi-core machine)",
     )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="an emulator's truth log (repeat: one per bus, merged by link; replaces the "
+        "log's own /sim/truth)",
+    )
     p.set_defaults(func=cmd_inspect)
 
     p = subparsers.add_parser(
@@ -125,8 +132,12 @@ def _guarded(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
     """Run a reading function; a file that is not MCAP becomes one line, not a traceback."""
     from mcap.exceptions import McapError
 
+    from dedc_hil.recorder.truth_merge import TruthMergeError
+
     try:
         return fn(*args, **kwargs)
+    except TruthMergeError as exc:
+        raise ConfigError(str(exc)) from None
     except McapError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     except IsADirectoryError:
@@ -166,7 +177,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.jobs < 0:
         raise ConfigError(f"--jobs: must be >= 0, got {args.jobs}")
     paths = _resolve(args.log)
-    report = _guarded(inspect_log, args.log, paths, after_s=args.after, workers=args.jobs)
+    truth = [_resolve(t) for t in args.truth or ()]
+    report = _guarded(
+        inspect_log, args.log, paths, after_s=args.after, workers=args.jobs, truth_paths=truth
+    )
     _emit(json.dumps(report, indent=2) if args.json else format_table(report))
     return ExitCode.OK
 

@@ -29,6 +29,7 @@ from dedc_hil.recorder.reader import (
     Truth,
 )
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH, LogLevel
+from dedc_hil.recorder.truth_merge import TruthMerge
 
 REPORT_FORMAT = "dedc-hil.inspect/1"
 INSPECT_CYCLE_FIELDS = (
@@ -90,7 +91,11 @@ control          null when there are no cycles, else
                  (null if none); disagreement of a pair = |q_i - q_j|; links count from 1;
                  disagreement_after_max_rad: the largest over t >= after_s (null if none)
 truth            null without /sim/truth, else {count, t_first_s, t_last_s, n_links,
-                 q_final_rad: [..], i_max_A: [..], d_in_max_Nm: [..], d_out_max_rad: [..]}
+                 q_final_rad: [..], i_max_A: [..], d_in_max_Nm: [..], d_out_max_rad: [..],
+                 sources, unmatched}  sources: null for the log's own /sim/truth; with
+                 --truth logs (merged by link, recorder/truth_merge.py) [{path, links,
+                 links_from, samples, complete}] (links from 1; links_from "metadata" or
+                 "order"); unmatched = samples not in every truth log (null: not merged)
 """
 
 
@@ -333,7 +338,7 @@ class TruthStats:
         self.d_out.add(tr.d_out)
         self.count += len(tr)
 
-    def section(self) -> dict[str, Any] | None:
+    def section(self, merge: TruthMerge | None = None) -> dict[str, Any] | None:
         if not self.count:
             return None
         n = self.n_links
@@ -346,6 +351,8 @@ class TruthStats:
             "i_max_A": self.i.max_list(n),
             "d_in_max_Nm": self.d_in.max_list(n),
             "d_out_max_rad": self.d_out.max_list(n),
+            "sources": None if merge is None else [src.as_dict() for src in merge.sources],
+            "unmatched": None if merge is None else merge.unmatched,
         }
 
 
@@ -390,8 +397,13 @@ def inspect_log(
     after_s: float | None = None,
     batch: int = BATCH_ROWS,
     workers: int = 0,
+    truth_paths: list[PathSpec] | None = None,
 ) -> dict[str, Any]:
     """Read a log (file, rotated set, or truncated file) once and return the report dict.
+
+    With `truth_paths` (one truth log per bus's emulator) the truth section is theirs, merged
+    by link (`TruthMerge`; a `TruthMergeError` when their links overlap or miss one), in a
+    second pass; the log's own /sim/truth is then not read.
 
     `workers` > 0 decodes in that many processes; the report does not depend on it. It pays
     on an idle multi-core machine; on a busy 2-CPU box it measured slower than 0 (pickling,
@@ -402,7 +414,7 @@ def inspect_log(
     cycles: CycleStats | None = None
     truth = TruthStats()
     scenario: Scenario | None = None
-    topics = {CYCLE.topic, TRUTH.topic, EVENTS.topic}
+    topics = {CYCLE.topic, EVENTS.topic} | (set() if truth_paths else {TRUTH.topic})
     parts = scan.parts(topics, cycle_fields=INSPECT_CYCLE_FIELDS, truth_fields=INSPECT_TRUTH_FIELDS)
     for topic, part in parts:
         if topic == CYCLE.topic:
@@ -424,7 +436,13 @@ def inspect_log(
         cycles = CycleStats(
             after_s=after_s or 0.0, period_s=scenario.period_s if scenario else None
         )
-    return _report(scan, cycles, truth, events)
+    merge = None
+    if truth_paths:
+        n_links = scenario.n_links if scenario else cycles.n_links
+        merge = TruthMerge(truth_paths, n_links=n_links, batch=batch, fields_=INSPECT_TRUTH_FIELDS)
+        for part in merge:
+            truth.add(part)
+    return _report(scan, cycles, truth, events, merge)
 
 
 def _scenario_or_none(metadata: dict[str, str]) -> Scenario | None:
@@ -442,7 +460,11 @@ def _period_from(c: Cycles) -> float | None:
 
 
 def _report(
-    scan: LogScan, cycles: CycleStats, truth: TruthStats, events: list[LogEvent]
+    scan: LogScan,
+    cycles: CycleStats,
+    truth: TruthStats,
+    events: list[LogEvent],
+    merge: TruthMerge | None = None,
 ) -> dict[str, Any]:
     meta = scan.metadata
     mode = meta.get("mode")
@@ -494,5 +516,5 @@ def _report(
         },
         "events": _events_section(events, cycles.log_time_first_ns),
         "control": cycles.control_section(),
-        "truth": truth.section(),
+        "truth": truth.section(merge),
     }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from dedc_hil.analysis.links import MAX_LINKS_EACH, group_label, link_groups
+
 
 def _g(x: float | None, unit: str = "", digits: int = 4) -> str:
     if x is None:
@@ -83,7 +85,7 @@ def format_table(report: dict[str, Any]) -> str:
         add("seq gaps   none")
     m = report["missed_tpdo"]
     if m["cycles"]:
-        links = ", ".join(f"link {j + 1}: {n}" for j, n in enumerate(m["per_link"]))
+        links = ", ".join(f"link {j + 1}: {n}" for j, n in enumerate(m["per_link"]) if n)
         add(f"missed     TPDO held in {m['cycles']} cycles ({links})")
     else:
         add("missed     no TPDO missed")
@@ -107,18 +109,67 @@ def format_table(report: dict[str, Any]) -> str:
                 f"  {_g(p['saturated_s'], ' s')} ({100 * p['saturated_fraction']:.1f} %)"
             )
         add("  (tracking error q_ref - q in rad)")
-        if ctl["pairs"]:
-            add("  pair  disagree max  rms        final  (|q_i - q_j|, rad)")
-            for p in ctl["pairs"]:
-                i, j = p["links"]
-                add(
-                    f"  {i}-{j:<3} {_g(p['max_rad']):>12}  {_g(p['rms_rad']):>9}  "
-                    f"{_g(p['final_rad']):>9}"
-                )
+        out.extend(_pair_lines(ctl["pairs"], len(ctl["per_link"])))
+        out.extend(_group_lines(ctl))
     tr = report["truth"]
     if tr:
+        q = tr["q_final_rad"]
+        final = (
+            ", ".join(_g(x) for x in q)
+            if len(q) <= MAX_LINKS_EACH
+            else (f"{_g(min(q))}..{_g(max(q))}")
+        )
         add(
             f"truth      {tr['count']} samples, t {_g(tr['t_first_s'])}..{_g(tr['t_last_s'])} s,"
-            f" final q {', '.join(_g(x) for x in tr['q_final_rad'])} rad"
+            f" final q {final} rad"
         )
+        for src in tr["sources"] or ():
+            links = ", ".join(map(str, src["links"]))
+            add(
+                f"  {src['path']}: links {links} ({src['links_from']}), {src['samples']} samples"
+                + ("" if src["complete"] else ", truncated")
+            )
+        if tr["unmatched"]:
+            add(f"  {tr['unmatched']} samples not in every truth log (left out)")
     return "\n".join(out)
+
+
+def _pair_lines(pairs: list[dict[str, Any]], n_links: int) -> list[str]:
+    """Every pair up to six links; beyond, the largest by max (all of them are in --json)."""
+    if not pairs:
+        return []
+    shown = pairs
+    if n_links > MAX_LINKS_EACH:
+        shown = sorted(pairs, key=lambda p: -p["max_rad"])[:MAX_LINKS_EACH]
+    lines = ["  pair   disagree max        rms      final  (|q_i - q_j|, rad)"]
+    for p in shown:
+        i, j = p["links"]
+        lines.append(
+            f"  {f'{i}-{j}':<6} {_g(p['max_rad']):>12}  {_g(p['rms_rad']):>9}  "
+            f"{_g(p['final_rad']):>9}"
+        )
+    if len(shown) < len(pairs):
+        lines.append(f"  ... the {len(shown)} largest of {len(pairs)} pairs; all of them in --json")
+    return lines
+
+
+def _group_lines(ctl: dict[str, Any]) -> list[str]:
+    """Beyond six links, one line per group (analysis/links.py): its worst figures."""
+    groups = link_groups(len(ctl["per_link"]))
+    if groups is None:
+        return []
+    lines = ["  group       after max  |u| max  disagree max (within)  saturated"]
+    for links in groups:
+        rows = [ctl["per_link"][j] for j in links]
+        after = [
+            r["tracking_after_max_rad"] for r in rows if r["tracking_after_max_rad"] is not None
+        ]
+        members = {j + 1 for j in links}
+        within = [p["max_rad"] for p in ctl["pairs"] if set(p["links"]) <= members]
+        lines.append(
+            f"  {group_label(links):<11} {_g(max(after, default=None)):>9}"
+            f"  {_g(max(r['u_max_A'] for r in rows), ' A'):>7}"
+            f"  {_g(max(within, default=None)):>21}"
+            f"  {sum(r['saturated_cycles'] for r in rows)} cycles"
+        )
+    return lines

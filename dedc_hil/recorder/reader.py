@@ -10,7 +10,8 @@ once without holding them. The reader is in parts, each one job:
 - `wire`: the field layout of /cycle and /sim/truth and the plain JSON-objects path;
 - `json_columns`: payloads to numbers without building JSON objects (the fast path);
 - `columns`: the result types (`Cycles`, `Truth`, `LogEvent`, `CanFrame`, `LogData`);
-- `scan`: `LogScan`, batching and (with `workers=N`) decoding in N processes.
+- `scan`: `LogScan`, batching and (with `workers=N`) decoding in N processes;
+- `truth_merge`: `TruthMerge`, the /sim/truth of several logs (one per bus) merged by link.
 
 Speed (one hour at 1 kHz is 3.6 M cycles) is measured by `tools/bench/inspect_log.py`.
 """
@@ -25,6 +26,7 @@ from dedc_hil.recorder.mcap_walk import FileStatus, SchemaInfo
 from dedc_hil.recorder.paths import PathSpec, resolve_paths
 from dedc_hil.recorder.scan import ALL_TOPICS, DEFAULT_BATCH, LogScan
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH
+from dedc_hil.recorder.truth_merge import TruthMerge, TruthMergeError
 
 __all__ = [
     "ALL_TOPICS",
@@ -38,6 +40,8 @@ __all__ = [
     "PathSpec",
     "SchemaInfo",
     "Truth",
+    "TruthMerge",
+    "TruthMergeError",
     "iter_can",
     "iter_cycles",
     "iter_truth",
@@ -101,8 +105,11 @@ def iter_can(paths: PathSpec) -> Iterator[CanFrame]:
         yield from part
 
 
-def read_truth(paths: PathSpec) -> Truth:
-    return Truth.concatenate(list(iter_truth(paths)))
+def read_truth(paths: PathSpec, *more: PathSpec, n_links: int | None = None) -> Truth:
+    """/sim/truth of a log; with `more` logs (one per bus), all of them merged by link."""
+    if not more:
+        return Truth.concatenate(list(iter_truth(paths)))
+    return Truth.concatenate(list(TruthMerge([paths, *more], n_links=n_links)))
 
 
 def read_events(paths: PathSpec) -> list[LogEvent]:
