@@ -61,6 +61,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--max-points", type=int, default=20_000, help="rows kept per log (default 20000)"
     )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="with one log: an emulator's truth log (repeat: one per bus, merged by link)",
+    )
     p.set_defaults(func=cmd_plot)
 
     p = subparsers.add_parser(
@@ -197,12 +203,21 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"--title: give one per log ({len(args.logs)}), got {len(args.title)}")
     if args.max_points < 2:
         raise ConfigError(f"--max-points: must be >= 2, got {args.max_points}")
+    if args.truth and len(args.logs) != 1:
+        raise ConfigError(f"--truth: goes with one log, got {len(args.logs)}")
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out: folder {out.parent} does not exist")
     specs = [_resolve(log) for log in args.logs]
+    truth = [_resolve(t) for t in args.truth or ()]
     logs = _guarded(
-        plot_logs, ", ".join(args.logs), specs, out, titles=args.title, max_points=args.max_points
+        plot_logs,
+        ", ".join(args.logs),
+        specs,
+        out,
+        titles=args.title,
+        max_points=args.max_points,
+        truth_paths=truth,
     )
     for spec, log in zip(args.logs, logs, strict=True):
         note = _recovered_note(log.files)

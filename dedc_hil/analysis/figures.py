@@ -16,9 +16,41 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
 
+from dedc_hil.analysis.links import group_label, link_groups  # noqa: E402
 from dedc_hil.config import Scenario, from_mapping, parse_yaml  # noqa: E402
 
-LINK_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
+# Six, for six links each in a colour of its own (analysis/links.py); red is the reference.
+LINK_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink")
+
+
+def link_colour(j: int) -> str:
+    return LINK_COLOURS[j % len(LINK_COLOURS)]
+
+
+def draw_links(ax, t: np.ndarray, y: np.ndarray, *, lw: float = 1.0, legend: bool = True) -> None:
+    """Per-link columns `y` (n, links) against `t`: a line per link up to six links, beyond
+    that a band (min to max over the group) and the group's mean per group of links."""
+    groups = link_groups(y.shape[1])
+    if groups is None:
+        for j in range(y.shape[1]):
+            label = f"link {j + 1}" if legend else None
+            ax.plot(t, y[:, j], color=link_colour(j), lw=lw, label=label)
+        return
+    for g, links in enumerate(groups):
+        part = y[:, links.start : links.stop]
+        colour = link_colour(g)
+        ax.fill_between(t, part.min(axis=1), part.max(axis=1), color=colour, alpha=0.25, lw=0)
+        label = f"{group_label(links)} (mean, band min..max)" if legend else None
+        ax.plot(t, part.mean(axis=1), color=colour, lw=lw, label=label)
+
+
+def draw_truth(ax, t: np.ndarray, y: np.ndarray) -> None:
+    """The emulator's truth dashed over `draw_links`' lines: per link, or per group's mean."""
+    groups = link_groups(y.shape[1]) or [range(j, j + 1) for j in range(y.shape[1])]
+    for g, links in enumerate(groups):
+        label = "truth (dashed)" if g == 0 else None
+        mean = y[:, links.start : links.stop].mean(axis=1)
+        ax.plot(t, mean, "--", color="k", lw=0.6, label=label)
 
 
 def scenario_of(log) -> Scenario:
@@ -100,14 +132,7 @@ def link_positions(logs, titles) -> plt.Figure:
     for ax, log, title in zip(axes[0], logs, titles, strict=True):
         c = log.cycles
         ax.plot(c.t, c.q_ref[:, 0], color="tab:red", lw=2.0, label="desired trajectory")
-        for i in range(c.q.shape[1]):
-            ax.plot(
-                c.t,
-                c.q[:, i],
-                color=LINK_COLOURS[i % len(LINK_COLOURS)],
-                lw=1.0,
-                label=f"link {i + 1}",
-            )
+        draw_links(ax, c.t, c.q)
         ax.set(title=title, xlabel="t (s)")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("position (rad)")

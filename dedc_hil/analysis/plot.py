@@ -15,14 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from dedc_hil.analysis.figures import LINK_COLOURS, plt
+from dedc_hil.analysis.figures import draw_links, draw_truth, link_colour, plt
+from dedc_hil.analysis.links import group_label, link_groups
 from dedc_hil.recorder.reader import FileStatus, LogScan, PathSpec
 from dedc_hil.recorder.schemas import CYCLE, TRUTH
+from dedc_hil.recorder.truth_merge import TruthMerge
 
 PLOT_CYCLE_FIELDS = ("t", "q", "q_ref", "u", "d_hat")
 PLOT_TRUTH_FIELDS = ("t", "q", "i")
 DEFAULT_MAX_POINTS = 20_000
-MAX_PAIRS_DRAWN = 6  # more links than this: draw the largest pairwise disagreement only
+MAX_PAIRS_DRAWN = 6  # more pairs than this: the largest and the mean over pairs
 
 
 class Thinner:
@@ -77,16 +79,25 @@ class PlotLog:
         return self.metadata.get("scenario") or Path(self.path).stem
 
 
-def load_for_plot(path: PathSpec, max_points: int = DEFAULT_MAX_POINTS) -> PlotLog:
+def load_for_plot(
+    path: PathSpec,
+    max_points: int = DEFAULT_MAX_POINTS,
+    truth_paths: Sequence[PathSpec] | None = None,
+) -> PlotLog:
+    """A log thinned for drawing; with `truth_paths` (one emulator's truth log per bus) the
+    truth is theirs merged by link (`TruthMerge`) instead of the log's own /sim/truth."""
     scan = LogScan(path, batch=16384)
     cycles = Thinner(PLOT_CYCLE_FIELDS, max_points)
     truth = Thinner(PLOT_TRUTH_FIELDS, max_points)
+    topics = {CYCLE.topic} | (set() if truth_paths else {TRUTH.topic})
     for topic, part in scan.parts(
-        {CYCLE.topic, TRUTH.topic},
-        cycle_fields=PLOT_CYCLE_FIELDS,
-        truth_fields=PLOT_TRUTH_FIELDS,
+        topics, cycle_fields=PLOT_CYCLE_FIELDS, truth_fields=PLOT_TRUTH_FIELDS
     ):
         (cycles if topic == CYCLE.topic else truth).add(part)
+    if truth_paths:
+        n_links = cycles.columns()["q"].shape[1] if cycles.seen else None
+        for part in TruthMerge(truth_paths, n_links=n_links, fields_=PLOT_TRUTH_FIELDS):
+            truth.add(part)
     return PlotLog(
         path=str(path),
         metadata=dict(scan.metadata),
@@ -96,10 +107,6 @@ def load_for_plot(path: PathSpec, max_points: int = DEFAULT_MAX_POINTS) -> PlotL
         n_cycles=cycles.seen,
         n_truth=truth.seen,
     )
-
-
-def _colour(j: int) -> str:
-    return LINK_COLOURS[j % len(LINK_COLOURS)]
 
 
 def figure(logs: Sequence[PlotLog], titles: Sequence[str] | None = None) -> Any:
@@ -117,33 +124,19 @@ def figure(logs: Sequence[PlotLog], titles: Sequence[str] | None = None) -> Any:
         if not c and not tr:
             ax_q.text(0.5, 0.5, "no /cycle or /sim/truth", ha="center", transform=ax_q.transAxes)
             continue
-        n_links = c["q"].shape[1] if c else tr["q"].shape[1]
-        many = n_links > MAX_PAIRS_DRAWN
         if c:
             ax_q.plot(c["t"], c["q_ref"][:, 0], color="tab:red", lw=2.0, label="reference")
-        for j in range(n_links):
-            label = None if many else f"link {j + 1}"
-            if c:
-                ax_q.plot(c["t"], c["q"][:, j], color=_colour(j), lw=1.0, label=label)
-                ax_u.plot(c["t"], c["u"][:, j], color=_colour(j), lw=0.8, label=label)
-                ax_d.plot(c["t"], c["d_hat"][:, j], color=_colour(j), lw=0.8, label=label)
-            if tr:
-                truth_label = "truth (dashed)" if j == 0 else None
-                ax_q.plot(tr["t"], tr["q"][:, j], "--", color="k", lw=0.6, label=truth_label)
-                ax_u.plot(tr["t"], tr["i"][:, j], "--", color="k", lw=0.6, label=truth_label)
+            draw_links(ax_q, c["t"], c["q"])
+            draw_links(ax_u, c["t"], c["u"], lw=0.8, legend=False)
+            draw_links(ax_d, c["t"], c["d_hat"], lw=0.8, legend=False)
+        if tr and c:
+            draw_truth(ax_q, tr["t"], tr["q"])
+            draw_truth(ax_u, tr["t"], tr["i"])
+        elif tr:  # an emulator's truth log alone: its links drawn as the cycles would be
+            draw_links(ax_q, tr["t"], tr["q"])
+            draw_links(ax_u, tr["t"], tr["i"], lw=0.8, legend=False)
         q = c["q"] if c else tr["q"]
-        t = c["t"] if c else tr["t"]
-        if n_links > 1:
-            pairs = [(i, j) for i in range(n_links) for j in range(i + 1, n_links)]
-            d = np.abs(q[:, [i for i, _ in pairs]] - q[:, [j for _, j in pairs]])
-            if len(pairs) <= MAX_PAIRS_DRAWN:
-                for k, (i, j) in enumerate(pairs):
-                    ax_dis.plot(t, d[:, k], lw=0.8, label=f"|q{i + 1} - q{j + 1}|")
-            else:
-                ax_dis.plot(t, d.max(axis=1), lw=0.8, label="max over pairs")
-                ax_dis.plot(t, d.mean(axis=1), lw=0.8, label="mean over pairs")
-        else:
-            ax_dis.text(0.5, 0.5, "one link", ha="center", transform=ax_dis.transAxes)
+        _disagreement(ax_dis, c["t"] if c else tr["t"], q)
         ax_q.set_ylabel("position (rad)")
         ax_u.set_ylabel("commanded current u (A)")
         ax_d.set_ylabel("D_hat (A)")
@@ -157,14 +150,45 @@ def figure(logs: Sequence[PlotLog], titles: Sequence[str] | None = None) -> Any:
     return fig
 
 
+def _disagreement(ax: Any, t: np.ndarray, q: np.ndarray) -> None:
+    """|q_i - q_j|: every pair when there are few, else the largest and the mean over pairs;
+    with groups (analysis/links.py) also the largest within each group."""
+    n_links = q.shape[1]
+    if n_links < 2:
+        ax.text(0.5, 0.5, "one link", ha="center", transform=ax.transAxes)
+        return
+    pairs = [(i, j) for i in range(n_links) for j in range(i + 1, n_links)]
+    d = np.abs(q[:, [i for i, _ in pairs]] - q[:, [j for _, j in pairs]])
+    if len(pairs) <= MAX_PAIRS_DRAWN:
+        for k, (i, j) in enumerate(pairs):
+            ax.plot(t, d[:, k], lw=0.8, label=f"|q{i + 1} - q{j + 1}|")
+        return
+    ax.plot(t, d.max(axis=1), color="k", lw=0.8, label="max over all pairs")
+    ax.plot(t, d.mean(axis=1), color="grey", lw=0.8, label="mean over all pairs")
+    for g, links in enumerate(link_groups(n_links) or ()):
+        within = [k for k, (i, j) in enumerate(pairs) if i in links and j in links]
+        if within:
+            ax.plot(
+                t,
+                d[:, within].max(axis=1),
+                color=link_colour(g),
+                lw=0.7,
+                label=f"max within {group_label(links)}",
+            )
+
+
 def plot_logs(
     paths: Sequence[PathSpec],
     out: str | Path,
     *,
     titles: Sequence[str] | None = None,
     max_points: int = DEFAULT_MAX_POINTS,
+    truth_paths: Sequence[PathSpec] | None = None,
 ) -> list[PlotLog]:
-    logs = [load_for_plot(p, max_points) for p in paths]
+    """`truth_paths`: several truth logs merged by link, for a single log only."""
+    if truth_paths and len(paths) != 1:
+        raise ValueError("truth logs go with one log")
+    logs = [load_for_plot(p, max_points, truth_paths) for p in paths]
     fig = figure(logs, titles)
     fig.savefig(out, dpi=110)
     plt.close(fig)

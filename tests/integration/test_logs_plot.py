@@ -104,3 +104,74 @@ def test_an_emulator_truth_recording_plots_too(tmp_path: Path, capsys) -> None:
             mcap_log.write_truth(rec, k * 1_000_000)
     assert main(["plot", str(log), "-o", str(tmp_path / "t.png")]) == 0
     assert "0 cycles, 300 truth samples" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def many(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
+    """simulate logs of 6 links (fig9c's repeated) and 12 (the shipped sim_12links)."""
+    from tests.unit.many_links import scenario_file
+
+    folder = tmp_path_factory.mktemp("many")
+    logs = {}
+    for n in (6, 12):
+        out = folder / f"links{n}.mcap"
+        assert main(["simulate", str(scenario_file(folder, n)), "--out", str(out)]) == 0
+        logs[n] = out
+    return logs
+
+
+def legend_texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+@pytest.mark.parametrize("n_links", [6, 12])
+def test_six_links_each_in_its_colour_twelve_in_bands_per_group(many, n_links, tmp_path: Path):
+    from dedc_hil.analysis.figures import plt
+    from dedc_hil.analysis.plot import figure
+
+    fig = figure([load_for_plot(many[n_links])])
+    ax_q, ax_u, _, ax_dis = fig.axes
+    labels = legend_texts(ax_q)
+    if n_links == 6:
+        assert labels == ["reference"] + [f"link {j}" for j in range(1, 7)] + ["truth (dashed)"]
+        colours = [line.get_color() for line in ax_q.get_lines()[1:7]]
+        assert len(set(colours)) == 6  # no two links share a colour
+        assert legend_texts(ax_dis) == ["max over all pairs", "mean over all pairs"]
+    else:
+        groups = ["links 1-3", "links 4-6", "links 7-9", "links 10-12"]
+        assert labels == ["reference", *(f"{g} (mean, band min..max)" for g in groups)] + [
+            "truth (dashed)"
+        ]
+        assert len(ax_q.collections) == 4 and len(ax_u.collections) == 4  # one band per group
+        assert legend_texts(ax_dis)[2:] == [f"max within {g}" for g in groups]
+        # The band of links 1-3 spans exactly their min..max of q.
+        c = load_for_plot(many[n_links]).cycles
+        (path,) = ax_q.collections[0].get_paths()
+        ys = path.vertices[:, 1]
+        assert np.isclose(ys.min(), c["q"][:, :3].min()) and np.isclose(
+            ys.max(), c["q"][:, :3].max()
+        )
+    plt.close(fig)
+    out = tmp_path / "many.png"
+    assert main(["plot", str(many[n_links]), "-o", str(out)]) == 0
+    image = matplotlib.image.imread(out)
+    assert image.std() > 0.05
+
+
+def test_plot_merges_truth_logs_split_per_bus(many, tmp_path: Path, capsys) -> None:
+    from tests.unit.many_links import split_truth
+
+    a, b = tmp_path / "bus0.mcap", tmp_path / "bus1.mcap"
+    split_truth(many[12], [(a, list(range(1, 7)), True), (b, list(range(7, 13)), True)])
+    merged = load_for_plot(many[12], truth_paths=[b, a])
+    own = load_for_plot(many[12])
+    for name in ("t", "q", "i"):
+        assert np.array_equal(merged.truth[name], own.truth[name]), name
+    out = tmp_path / "t.png"
+    assert main(["plot", str(many[12]), "--truth", str(a), "--truth", str(b), "-o", str(out)]) == 0
+    assert "5000 cycles, 5000 truth samples" in capsys.readouterr().out
+    argv = ["plot", str(many[6]), str(many[12]), "--truth", str(a), "-o", str(out)]
+    assert main(argv) == 2
+    assert "--truth: goes with one log" in capsys.readouterr().err
+    assert main(["plot", str(many[12]), "--truth", str(a), "-o", str(out)]) == 2
+    assert "no truth log holds link(s) 7, 8, 9, 10, 11, 12 of 12" in capsys.readouterr().err
