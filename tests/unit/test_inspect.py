@@ -9,13 +9,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dedc_hil.analysis.inspect import REPORT_FORMAT, LogHistogram, inspect_log
+from dedc_hil.analysis.inspect import REPORT_FORMAT, LogHistogram, inspect_log, logged_scenario
 from dedc_hil.cli import main
-from dedc_hil.config import load_scenario
 from dedc_hil.recorder.reader import read_log
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.recorder.writer import McapLog
 from tests.unit.helpers import SCENARIOS
+from tests.unit.many_links import scenario_file
 
 PAPER = (
     "fig7a_estimation",
@@ -25,6 +25,7 @@ PAPER = (
     "fig9b_consensus",
     "fig9c_consensus_de",
 )
+MANY = ("fig9c_x2", "sim_12links")  # 6 links (fig9c's repeated, tests/unit/many_links.py), 12
 META = {"version": "test", "config": "", "scenario": "synthetic", "mode": "realtime"}
 
 
@@ -59,20 +60,24 @@ def assert_same_tree(a: Any, b: Any, where: str = "") -> None:
 def paper_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("paper")
     logs = {}
-    for name in PAPER:
+    for name in PAPER + MANY:
         out = folder / f"{name}.mcap"
-        assert main(["simulate", str(SCENARIOS / f"{name}.yaml"), "--out", str(out)]) == 0
+        source = SCENARIOS / f"{name}.yaml"
+        if not source.exists():
+            source = scenario_file(folder, 6)
+        assert main(["simulate", str(source), "--out", str(out)]) == 0
         logs[name] = out
     return logs
 
 
-@pytest.mark.parametrize("name", PAPER)
+@pytest.mark.parametrize("name", PAPER + MANY)
 def test_inspect_json_matches_figures_from_the_arrays(name, paper_logs, capsys) -> None:
     path = paper_logs[name]
     report = inspect_json(path, capsys=capsys)
     data = read_log(path)
     c, tr = data.cycles, data.truth
-    scenario = load_scenario(SCENARIOS / f"{name}.yaml")
+    scenario = logged_scenario(data.metadata)  # the YAML as run
+    assert scenario.name == name
     period = scenario.period_s
     n, links = len(c), c.n_links
 
@@ -138,6 +143,39 @@ def test_after_option_and_table(paper_logs, capsys) -> None:
     table = capsys.readouterr().out
     for text in ("fig9c_consensus_de", "5000 (seq 0..4999), 3 links", "1-2", "D_hat final"):
         assert text in table
+
+
+def test_table_lists_every_pair_up_to_six_links_and_groups_beyond(paper_logs, capsys) -> None:
+    assert main(["inspect", str(paper_logs["fig9c_x2"])]) == 0
+    table = capsys.readouterr().out
+    assert "5000 (seq 0..4999), 6 links" in table and "group" not in table
+    pair_rows = [
+        line.split()[0]
+        for line in table.splitlines()
+        if line.startswith("  ") and "-" in line.split()[0]
+    ]
+    assert pair_rows == [f"{i}-{j}" for i in range(1, 7) for j in range(i + 1, 7)]
+    assert "final q 1, 1, 1, 1, 1, 1 rad" in table
+
+    report = inspect_log(paper_logs["sim_12links"])
+    assert main(["inspect", str(paper_logs["sim_12links"])]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any("5000 (seq 0..4999), 12 links" in line for line in lines)
+    link_rows = [line.split()[0] for line in lines if line[2:4].strip().isdigit()]
+    assert link_rows == [str(j) for j in range(1, 13)]  # one row per link
+    # The pairs: the six largest by max, in order, then where the other 60 are.
+    largest = sorted(report["control"]["pairs"], key=lambda p: -p["max_rad"])[:6]
+    start = lines.index("  pair   disagree max        rms      final  (|q_i - q_j|, rad)")
+    shown = [line.split()[0] for line in lines[start + 1 : start + 7]]
+    assert shown == [f"{p['links'][0]}-{p['links'][1]}" for p in largest]
+    assert lines[start + 7] == "  ... the 6 largest of 66 pairs; all of them in --json"
+    # One line per group of three: its worst after-move tracking error and within-group pair.
+    groups = [line for line in lines if line.startswith("  links ")]
+    assert [g.split()[1] for g in groups] == ["1-3", "4-6", "7-9", "10-12"]
+    per_link = report["control"]["per_link"]
+    for g, line in enumerate(groups):
+        worst = max(p["tracking_after_max_rad"] for p in per_link[3 * g : 3 * g + 3])
+        assert line.split()[2] == f"{worst:.4g}"
 
 
 def write_realtime_log(path: Path, n: int, n_links: int, seed: int = 0) -> dict[str, Any]:
