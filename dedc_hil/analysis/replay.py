@@ -315,7 +315,11 @@ def _check_fault(
     # The fault's cycle: the frames stamped with the first log time after the last cycle's
     # (the stop's cycles that follow carry their own).
     t_ns = min(f.log_time_ns for f in tail.frames)
-    node_ids = replayer.limits.node_ids
+    node_ids = list(replayer.limits.node_ids)
+    if len(set(node_ids)) != len(node_ids):
+        # Several buses with the same node ids: a /can record does not say its bus.
+        check.note = "node ids repeat across buses: the fault's TPDO1s cannot be told apart"
+        return check
     column = {cia402.tpdo1_id(n): j for j, n in enumerate(node_ids)}
     raw: list[int | None] = [None] * len(node_ids)
     for f in tail.frames:

@@ -128,3 +128,54 @@ def test_bad_config_is_one_line_exit_2(tmp_path: Path, fig9a, capsys) -> None:
     assert "1 links, the log 3" in err and err.count("\n") == 0
     assert main(["replay", str(fig9a), "--config", str(tmp_path / "none.yaml")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+@pytest.mark.parametrize("n_links", [6, 12])
+def test_many_links_replay_and_a_difference_names_its_link(tmp_path: Path, n_links, capsys):
+    from dedc_hil.recorder.writer import McapLog
+    from tests.unit.many_links import scenario_file as many_links_file
+
+    log = simulate(tmp_path, many_links_file(tmp_path, n_links), "many.mcap")
+    assert main(["replay", str(log)]) == 0
+    assert (
+        f"all {5000 * n_links} commands (5000 cycles) are bit-identical" in capsys.readouterr().out
+    )
+    # The same log with one command changed on the last link: found at that cycle and link.
+    data = read_log(log)
+    c = data.cycles
+    row, link = 1234, n_links - 1
+    edited = tmp_path / "edited.mcap"
+    with McapLog(edited, data.metadata) as sink:
+        for k in range(len(c)):
+            rec = {name: getattr(c, name)[k] for name in ("seq", "t", "q", "dq", "q_ref")}
+            for name in ("dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u", "saturated"):
+                rec[name] = getattr(c, name)[k].copy()
+            if k == row:
+                rec["u"][link] = np.nextafter(rec["u"][link], np.inf)
+            sink.write_cycle(rec, int(c.log_time_ns[k]))
+    result = replay_log(edited)
+    assert not result.matched and result.differing_cycles == 1
+    assert (result.first.row, result.first.link) == (row, n_links)
+    assert main(["replay", str(edited)]) == 1
+    assert f"link {n_links}: logged u" in capsys.readouterr().out
+
+
+def test_a_fault_on_buses_sharing_node_ids_is_not_stepped_from_can(tmp_path: Path) -> None:
+    # Two buses, nodes 1-3 on each: /can does not say the bus, so the fault's cycle cannot be
+    # rebuilt from its TPDO1s; the check says why instead of mixing the links up.
+    from dedc_hil.analysis.replay import Replayer, _check_fault, _FramesAfter
+    from dedc_hil.compose import control_limits
+    from dedc_hil.config import load_scenario
+    from dedc_hil.fieldbus import cia402
+    from dedc_hil.recorder.reader import CanFrame
+    from tests.unit.many_links import scenario_file as many_links_file
+
+    scenario = load_scenario(many_links_file(tmp_path, 6))
+    limits = control_limits(scenario, [1, 2, 3, 1, 2, 3], "quick_stop", 0.5)
+    replayer = Replayer(scenario, 6, limits)
+    replayer.step(0, np.zeros(6), np.zeros(6))
+    tail = _FramesAfter()
+    tail.after(0, 0)
+    tail.add([CanFrame(1_000_000, 0.001, cia402.tpdo1_id(1), bytes(8), False, "rx", False)])
+    check = _check_fault(replayer, "following error", tail, {})
+    assert check.replayed is None and "node ids repeat across buses" in check.note
