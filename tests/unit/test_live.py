@@ -222,8 +222,13 @@ def test_parse_address() -> None:
         parse_address("70000")
 
 
-def test_a_simulate_run_streams_cycles_that_match_its_log(tmp_path: Path) -> None:
-    scenario_path = SCENARIOS / "fig9c_consensus_de.yaml"
+@pytest.mark.parametrize("n_links", [3, 6, 12])
+def test_a_simulate_run_streams_cycles_that_match_its_log(tmp_path: Path, n_links: int) -> None:
+    from tests.unit.many_links import scenario_file
+
+    scenario_path = (
+        SCENARIOS / "fig9c_consensus_de.yaml" if n_links == 3 else scenario_file(tmp_path, n_links)
+    )
     out = tmp_path / "live.mcap"
     with LiveView(port=0) as live:
         assert live.host == "127.0.0.1"  # loopback unless asked otherwise
@@ -257,6 +262,7 @@ def test_a_simulate_run_streams_cycles_that_match_its_log(tmp_path: Path) -> Non
     cycles = read_log(out).cycles
     last = json.loads(got[-1][2])
     assert np.array_equal(np.array(last["u"]), cycles.u[last["seq"]])
+    assert len(last["q"]) == len(last["saturated"]) == n_links == cycles.n_links
 
 
 def test_puts_never_wait_and_drops_are_counted(monkeypatch: pytest.MonkeyPatch) -> None:
