@@ -30,16 +30,21 @@ def test_every_benchmark_runs_briefly(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     sections = result["sections"]
-    assert sorted(sections) == ["1", "2", "3", "4", "5", "6", "7"]
-    for key in ("1", "2", "4", "5", "6", "7"):
+    assert sorted(sections) == ["1", "2", "3", "4", "5", "6", "7", "8"]
+    for key in ("1", "2", "4", "5", "6", "7", "8"):
         assert not sections[key]["skipped"], (key, sections[key]["skipped"])
         assert sections[key]["data"], key
     if not Path("/sys/class/net/vcan0").exists():
         assert "no vcan0" in sections["3"]["skipped"]
     # the printed table carries every benchmark and the machine it ran on
-    for key in ("| 1 |", "| 2 |", "| 4 |", "| 5 |", "| 6 |", "| 7 |"):
+    for key in ("| 1 |", "| 2 |", "| 4 |", "| 5 |", "| 6 |", "| 7 |", "| 8 |"):
         assert key in proc.stdout
     assert "nproc:" in proc.stdout and "kernel:" in proc.stdout
     # figures that are exact, not timing: the bus-load arithmetic of the default config
     assert sections["6"]["data"]["bits_per_cycle"] == 745
     assert sections["2"]["data"]["written"] > 0  # the recorder wrote what it was fed
+    # N links on B buses: every case with B <= N, its frames and per-bus loads (arithmetic)
+    scaling = sections["8"]["data"]
+    assert sorted(scaling) == ["12x1", "12x2", "12x4", "3x1", "3x2", "6x1", "6x2", "6x4"]
+    assert scaling["12x4"]["frames"] == 4 + 2 * 12
+    assert [round(x, 3) for x in scaling["12x4"]["loads"]] == [0.745] * 4
