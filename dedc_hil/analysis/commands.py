@@ -95,6 +95,12 @@ def register(subparsers: Any) -> None:
         default="both",
         help="which /can frames go to the candump log (default both)",
     )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="with --csv: sim_truth.csv from these truth logs (one per bus, merged by link)",
+    )
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser(
@@ -244,13 +250,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     from dedc_hil.analysis.export import export_candump, export_csv
 
     paths = _resolve(args.log)
+    if args.truth and not args.csv:
+        raise ConfigError("--truth: goes with --csv")
+    truth = [_resolve(t) for t in args.truth or ()]
     if args.csv:
         out = Path(args.csv)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--csv: {out} exists and is not a folder")
         if not out.parent.is_dir():
             raise ConfigError(f"--csv: folder {out.parent} does not exist")
-        result = _guarded(export_csv, args.log, paths, out)
+        result = _guarded(export_csv, args.log, paths, out, truth)
         for topic, path in result.outputs.items():
             print(f"export: {topic}: {result.rows[topic]} rows -> {path}")
     else:

@@ -39,6 +39,7 @@ from dedc_hil.recorder.reader import (
     Truth,
 )
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH
+from dedc_hil.recorder.truth_merge import TruthMerge
 
 CSV_NAMES = {
     CYCLE.topic: "cycle.csv",
@@ -170,12 +171,14 @@ class _SeriesCsv:
         self._rows = rows
         self._file: IO[str] = open(path, "w", newline="")
         self.count = 0
+        self.n_links: int | None = None
         self._started = False
 
     def add(self, part: Any) -> None:
         if len(part) == 0:
             return
         if not self._started:
+            self.n_links = part.n_links
             self._file.write(",".join(self._header(part.n_links)) + "\n")
             self._started = True
         lines = self._rows(part)
@@ -188,7 +191,11 @@ class _SeriesCsv:
         self._file.close()
 
 
-def export_csv(paths: PathSpec, out_dir: str | Path) -> ExportResult:
+def export_csv(
+    paths: PathSpec, out_dir: str | Path, truth_paths: list[PathSpec] | None = None
+) -> ExportResult:
+    """One CSV per topic; with `truth_paths` (one emulator's truth log per bus) sim_truth.csv
+    is theirs merged by link (`TruthMerge`) instead of the log's own /sim/truth."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scan = LogScan(paths, batch=BATCH_ROWS)
@@ -203,7 +210,8 @@ def export_csv(paths: PathSpec, out_dir: str | Path) -> ExportResult:
             ev_csv, can_csv = csv.writer(ev_file), csv.writer(can_file)
             ev_csv.writerow(EVENT_HEADER)
             can_csv.writerow(CAN_HEADER)
-            for topic, part in scan.parts(CSV_NAMES):
+            topics = set(CSV_NAMES) - ({TRUTH.topic} if truth_paths else set())
+            for topic, part in scan.parts(topics):
                 if topic == CYCLE.topic:
                     cycles.add(part)
                 elif topic == TRUTH.topic:
@@ -214,6 +222,8 @@ def export_csv(paths: PathSpec, out_dir: str | Path) -> ExportResult:
                 elif topic == CAN.topic:
                     can_csv.writerows(can_row(f) for f in part)
                     rows[topic] += len(part)
+            for part in TruthMerge(truth_paths, n_links=cycles.n_links) if truth_paths else ():
+                truth.add(part)
         finally:
             cycles.close()
             truth.close()

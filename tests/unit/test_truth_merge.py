@@ -104,3 +104,22 @@ def test_link_assignment_rules() -> None:
     with pytest.raises(TruthMergeError, match=r"link\(s\) 10, 11, 12 beyond the scenario's 9"):
         assign_links([None, None, None], [3, 3, 6], 9, names)
     assert assign_links([None, None], [2, 4], None, names[:2]) == [(0, 1), (2, 3, 4, 5)]
+
+
+def test_export_csv_writes_the_merged_truth(log12: Path, tmp_path: Path, capsys) -> None:
+    a, b = tmp_path / "bus0.mcap", tmp_path / "bus1.mcap"
+    split_truth(log12, [(a, list(range(7, 13)), True), (b, list(range(1, 7)), True)])
+    own, merged = tmp_path / "own", tmp_path / "merged"
+    assert main(["export", str(log12), "--csv", str(own)]) == 0
+    argv = ["export", str(log12), "--csv", str(merged), "--truth", str(a), "--truth", str(b)]
+    assert main(argv) == 0
+    assert "/sim/truth: 5000 rows" in capsys.readouterr().out
+    # Same header (q_1..q_12, ...) and values; seq filled in (the split logs carry it).
+    own_lines = (own / "sim_truth.csv").read_text().splitlines()
+    merged_lines = (merged / "sim_truth.csv").read_text().splitlines()
+    assert own_lines[0] == merged_lines[0] and len(own_lines) == len(merged_lines) == 5001
+    for k in (1, 2500, 5000):
+        mine, theirs = own_lines[k].split(","), merged_lines[k].split(",")
+        assert mine[0] == theirs[0] and mine[2:] == theirs[2:] and theirs[1] == str(k - 1)
+    assert main(["export", str(log12), "--candump", str(tmp_path / "x.log"), "--truth", str(a)])
+    assert "--truth: goes with --csv" in capsys.readouterr().err
