@@ -1,7 +1,9 @@
 """`dedc-hil plot`: positions against the reference, currents, D_hat and disagreement.
 
 One column per log, so fig9a/b/c side by side read like the paper's Fig. 9; the emulator's
-truth (/sim/truth) is overlaid dashed where the log has it. Logs are read in one streaming
+truth (/sim/truth) is overlaid dashed where the log has it (or, with `truth_paths`, the truth
+logs of every bus merged by link). Up to six links each has a colour of its own; beyond six,
+each group of links is a band with its mean (`analysis/links.py`). Logs are read in one streaming
 pass and thinned to at most `max_points` rows (every k-th row, k doubling as the log grows),
 so an hour-long log plots in bounded memory.
 """
