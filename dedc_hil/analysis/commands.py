@@ -42,6 +42,13 @@ def register(subparsers: Any) -> None:
         default=0,
         help="decode in N worker processes (default 0; pays on an idle multi-core machine)",
     )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="an emulator's truth log (repeat: one per bus, merged by link; replaces the "
+        "log's own /sim/truth)",
+    )
     p.set_defaults(func=cmd_inspect)
 
     p = subparsers.add_parser(
@@ -53,6 +60,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--title", action="append", help="column title (repeat once per log)")
     p.add_argument(
         "--max-points", type=int, default=20_000, help="rows kept per log (default 20000)"
+    )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="with one log: an emulator's truth log (repeat: one per bus, merged by link)",
     )
     p.set_defaults(func=cmd_plot)
 
@@ -81,6 +94,12 @@ def register(subparsers: Any) -> None:
         choices=("both", "rx", "tx"),
         default="both",
         help="which /can frames go to the candump log (default both)",
+    )
+    p.add_argument(
+        "--truth",
+        action="append",
+        metavar="TRUTH.mcap",
+        help="with --csv: sim_truth.csv from these truth logs (one per bus, merged by link)",
     )
     p.set_defaults(func=cmd_export)
 
@@ -125,8 +144,12 @@ def _guarded(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
     """Run a reading function; a file that is not MCAP becomes one line, not a traceback."""
     from mcap.exceptions import McapError
 
+    from dedc_hil.recorder.truth_merge import TruthMergeError
+
     try:
         return fn(*args, **kwargs)
+    except TruthMergeError as exc:
+        raise ConfigError(str(exc)) from None
     except McapError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     except IsADirectoryError:
@@ -166,7 +189,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.jobs < 0:
         raise ConfigError(f"--jobs: must be >= 0, got {args.jobs}")
     paths = _resolve(args.log)
-    report = _guarded(inspect_log, args.log, paths, after_s=args.after, workers=args.jobs)
+    truth = [_resolve(t) for t in args.truth or ()]
+    report = _guarded(
+        inspect_log, args.log, paths, after_s=args.after, workers=args.jobs, truth_paths=truth
+    )
     _emit(json.dumps(report, indent=2) if args.json else format_table(report))
     return ExitCode.OK
 
@@ -183,12 +209,21 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"--title: give one per log ({len(args.logs)}), got {len(args.title)}")
     if args.max_points < 2:
         raise ConfigError(f"--max-points: must be >= 2, got {args.max_points}")
+    if args.truth and len(args.logs) != 1:
+        raise ConfigError(f"--truth: goes with one log, got {len(args.logs)}")
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out: folder {out.parent} does not exist")
     specs = [_resolve(log) for log in args.logs]
+    truth = [_resolve(t) for t in args.truth or ()]
     logs = _guarded(
-        plot_logs, ", ".join(args.logs), specs, out, titles=args.title, max_points=args.max_points
+        plot_logs,
+        ", ".join(args.logs),
+        specs,
+        out,
+        titles=args.title,
+        max_points=args.max_points,
+        truth_paths=truth,
     )
     for spec, log in zip(args.logs, logs, strict=True):
         note = _recovered_note(log.files)
@@ -215,13 +250,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     from dedc_hil.analysis.export import export_candump, export_csv
 
     paths = _resolve(args.log)
+    if args.truth and not args.csv:
+        raise ConfigError("--truth: goes with --csv")
+    truth = [_resolve(t) for t in args.truth or ()]
     if args.csv:
         out = Path(args.csv)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--csv: {out} exists and is not a folder")
         if not out.parent.is_dir():
             raise ConfigError(f"--csv: folder {out.parent} does not exist")
-        result = _guarded(export_csv, args.log, paths, out)
+        result = _guarded(export_csv, args.log, paths, out, truth)
         for topic, path in result.outputs.items():
             print(f"export: {topic}: {result.rows[topic]} rows -> {path}")
     else:
