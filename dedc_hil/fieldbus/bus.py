@@ -3,10 +3,12 @@ counted, bus-off detected and the bus reopened with backoff, ENOBUFS on send cou
 
 `FieldBus` wraps one python-can bus the way `can.BusABC` wraps a backend: `recv()` and
 `send()` live here once and do the bookkeeping (filtering, counters, the /can hook, bus-off),
-the backend only moves frames. A send never raises: a full transmit queue (ENOBUFS on
-SocketCAN, "Transmit buffer full" from python-can) is counted and the frame is lost, because
-in a control cycle a late frame is worth nothing and a crash is worth less; any other send or
-receive error means the bus is gone and puts it in BUS_OFF.
+the backend only moves frames. On SocketCAN the frames move straight on python-can's socket
+(`rawcan.RawSocket`: non-blocking, one syscall per frame, a poll only when nothing is queued);
+any other interface goes through python-can's `send`/`recv`. A send never raises: a full
+transmit queue (ENOBUFS on SocketCAN, "Transmit buffer full" from python-can) is counted and
+the frame is lost, because in a control cycle a late frame is worth nothing and a crash is
+worth less; any other send or receive error means the bus is gone and puts it in BUS_OFF.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any
 
 import can
 
-from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus import cia402, rawcan
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +67,11 @@ class BusSettings:
     reopen_initial_s: float = 0.1  # first reopen attempt this long after a bus-off
     reopen_max_s: float = 2.0  # backoff doubles up to this
     options: tuple[tuple[str, Any], ...] = ()  # extra python-can keyword arguments
+    # SocketCAN: frames on python-can's socket directly (False: through SocketcanBus.send/recv,
+    # for comparison in the benchmarks).
+    direct_socket: bool = True
+    # Receive the SYNC frames too (the kernel's BCM task sends them; the loop is woken by them).
+    sync_rx: bool = False
 
 
 @dataclass
@@ -86,16 +93,21 @@ class BusCounters:
         return dict(self.__dict__)
 
 
-def drive_rx_ids(node_ids: Iterable[int], tpdo_ids: Iterable[int] = ()) -> frozenset[int]:
+def drive_rx_ids(
+    node_ids: Iterable[int], tpdo_ids: Iterable[int] = (), sync: bool = False
+) -> frozenset[int]:
     """Ids of every frame the drives send us: EMCY, TPDO1, SDO response, heartbeat, and the
-    profiles' other TPDOs."""
-    return frozenset(base + n for n in node_ids for base in DRIVE_RX_BASES) | set(tpdo_ids)
+    profiles' other TPDOs; with ``sync`` the SYNC as well."""
+    ids = frozenset(base + n for n in node_ids for base in DRIVE_RX_BASES) | set(tpdo_ids)
+    return ids | {cia402.SYNC_ID} if sync else ids
 
 
-def drive_filters(node_ids: Iterable[int], tpdo_ids: Iterable[int] = ()) -> list[dict[str, Any]]:
+def drive_filters(
+    node_ids: Iterable[int], tpdo_ids: Iterable[int] = (), sync: bool = False
+) -> list[dict[str, Any]]:
     return [
         {"can_id": can_id, "can_mask": 0x7FF, "extended": False}
-        for can_id in sorted(drive_rx_ids(node_ids, tpdo_ids))
+        for can_id in sorted(drive_rx_ids(node_ids, tpdo_ids, sync))
     ]
 
 
@@ -143,7 +155,8 @@ class FieldBus:
         self.bus_off_reason = ""
         self._opener = opener
         self._clock = clock
-        self._accept = drive_rx_ids(settings.node_ids, settings.tpdo_ids)
+        self._accept = drive_rx_ids(settings.node_ids, settings.tpdo_ids, settings.sync_rx)
+        self._sock: rawcan.RawSocket | None = None  # SocketCAN: frames on python-can's socket
         self._backoff = _Backoff(settings.reopen_initial_s, settings.reopen_max_s)
 
     # lifecycle
@@ -152,7 +165,7 @@ class FieldBus:
         s = self.settings
         kwargs: dict[str, Any] = dict(s.options)
         if s.interface not in SOFTWARE_FILTERED:
-            kwargs["can_filters"] = drive_filters(s.node_ids, s.tpdo_ids)
+            kwargs["can_filters"] = drive_filters(s.node_ids, s.tpdo_ids, s.sync_rx)
         if s.bitrate is not None:
             kwargs["bitrate"] = s.bitrate
         try:
@@ -161,10 +174,13 @@ class FieldBus:
             raise BusOpenError(
                 f"cannot open CAN interface {s.interface!r} channel {s.channel!r}: {exc}"
             ) from None
+        sock = rawcan.socket_of(self.raw) if s.direct_socket else None
+        self._sock = rawcan.RawSocket(sock) if sock is not None else None
         self.state = BusState.ACTIVE
 
     def close(self) -> None:
         raw, self.raw = self.raw, None
+        self._sock = None
         self.state = BusState.CLOSED
         if raw is not None:
             try:
@@ -183,6 +199,17 @@ class FieldBus:
     def active(self) -> bool:
         return self.state is BusState.ACTIVE
 
+    def fileno(self) -> int:
+        """The socket to poll for frames (a loop over several buses waits on all of them),
+        then `recv(0.0)` takes what is queued without blocking. -1 when closed or when the
+        interface has no file descriptor (python-can's virtual bus)."""
+        if self._sock is not None:
+            return self._sock.fileno()
+        try:
+            return self.raw.fileno() if self.raw is not None else -1
+        except (NotImplementedError, AttributeError, OSError):
+            return -1
+
     # frames
 
     def send(self, msg: can.Message) -> bool:
@@ -190,6 +217,8 @@ class FieldBus:
         if self.state is not BusState.ACTIVE or self.raw is None:
             self.counters.tx_failed += 1
             return False
+        if self._sock is not None:
+            return self._send_socket(msg)
         try:
             self.raw.send(msg)
         except can.CanError as exc:
@@ -211,36 +240,102 @@ class FieldBus:
             self.on_frame(msg, "tx")
         return True
 
+    def _send_socket(self, msg: can.Message) -> bool:
+        try:
+            self._sock.send(msg)
+        except OSError as exc:
+            if rawcan.is_tx_full(exc):
+                self.counters.tx_enobufs += 1
+                return False
+            self.counters.tx_failed += 1
+            self.mark_bus_off(f"send failed: {exc}")
+            return False
+        self.counters.tx_frames += 1
+        if self.on_frame is not None:
+            self.on_frame(msg, "tx")
+        return True
+
     def recv(self, timeout_s: float | None) -> can.Message | None:
-        """The next data frame from one of our drives, or None at the timeout.
+        """The next data frame from one of our drives, or None at the timeout (0: only what
+        is queued, never blocking).
 
         Error frames are counted (and passed to the /can hook) but not returned; a bus-off
         error frame or a receive error moves the bus to BUS_OFF and returns None.
         """
-        deadline = None if timeout_s is None else self._clock() + timeout_s
+        if self._sock is not None:
+            return self._recv_socket(timeout_s)
+        deadline = None if not timeout_s else self._clock() + timeout_s
         while self.state is BusState.ACTIVE and self.raw is not None:
             left = None if deadline is None else max(0.0, deadline - self._clock())
             try:
-                msg = self.raw.recv(left)
+                msg = self.raw.recv(0.0 if timeout_s == 0 else left)
             except (can.CanError, OSError, ValueError) as exc:
                 self.mark_bus_off(f"receive failed: {exc}")
                 return None
             if msg is None:
                 return None
-            if msg.is_error_frame:
-                self._error_frame(msg)
-            elif msg.is_extended_id or msg.arbitration_id not in self._accept:
-                self.counters.rx_ignored += 1
-            else:
-                self.counters.rx_frames += 1
-                if self.on_frame is not None:
-                    self.on_frame(msg, "rx")
+            if self._take(msg):
                 return msg
             # A poll (timeout 0) goes on past a skipped frame to what is queued behind it:
             # drain() must not leave a late TPDO behind an error frame for the next cycle.
-            if deadline is not None and timeout_s > 0 and self._clock() >= deadline:
+            if deadline is not None and self._clock() >= deadline:
                 return None
         return None
+
+    def recv_until(self, deadline_s: float) -> can.Message | None:
+        """As `recv`, up to an absolute deadline on the bus's clock. On SocketCAN the clock is
+        read only when nothing is queued (one read per wait, none per frame)."""
+        if self._sock is not None:
+            return self._recv_socket(None, deadline_s)
+        return self.recv(max(0.0, deadline_s - self._clock()))
+
+    def _recv_socket(
+        self, timeout_s: float | None, deadline_s: float | None = None
+    ) -> can.Message | None:
+        """As `recv`, on the raw socket: frames already queued cost one recvmsg each and no
+        clock read; the clock is read (and the socket polled) only when it must wait."""
+        deadline = deadline_s
+        while self.state is BusState.ACTIVE and self._sock is not None:
+            try:
+                msg = self._sock.recv()
+            except OSError as exc:
+                self.mark_bus_off(f"receive failed: {exc}")
+                return None
+            if msg is not None:
+                if self._take(msg):
+                    return msg
+                continue
+            if timeout_s == 0 and deadline is None:
+                return None
+            left = None
+            if timeout_s is not None or deadline is not None:
+                now = self._clock()
+                if deadline is None:
+                    deadline = now + timeout_s
+                left = deadline - now
+                if left <= 0:
+                    return None
+            try:
+                ready = self._sock.wait(left)
+            except OSError as exc:
+                self.mark_bus_off(f"receive failed: {exc}")
+                return None
+            if not ready:
+                return None
+        return None
+
+    def _take(self, msg: can.Message) -> bool:
+        """Count a received frame; True if it is a data frame of ours for the caller."""
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return False
+        if msg.is_extended_id or msg.arbitration_id not in self._accept:
+            self.counters.rx_ignored += 1
+            return False
+        self.counters.rx_frames += 1
+        if self.on_frame is not None:
+            self.on_frame(msg, "rx")
+        return True
 
     def drain(self) -> list[can.Message]:
         """Every frame already waiting, without blocking."""
@@ -284,6 +379,7 @@ class FieldBus:
             return False
         self.counters.reopen_attempts += 1
         raw, self.raw = self.raw, None
+        self._sock = None
         if raw is not None:
             try:
                 raw.shutdown()

@@ -150,16 +150,13 @@ class CyclicIO:
         while self.bus.active:
             if all(t.fresh or not w for t, w in zip(self.tracks, want, strict=True)):
                 break
-            left = deadline_s - self.clock()
-            if left <= 0:
-                # Past the deadline, but this process may itself have been descheduled while
-                # the frames arrived: take what is already queued before calling them missing.
-                for msg in self.bus.drain():
-                    self._dispatch(msg)
+            # Whatever is queued is taken first, also past the deadline (this process may itself
+            # have been descheduled while the frames arrived); the bus waits, and reads the
+            # clock, only when nothing is queued.
+            msg = self.bus.recv_until(deadline_s)
+            if msg is None:
                 break
-            msg = self.bus.recv(left)
-            if msg is not None:
-                self._dispatch(msg)
+            self._dispatch(msg)
         self._in_cycle = False
         for t in self.tracks:
             if t.fresh:
