@@ -175,7 +175,9 @@ class FieldBus:
                 f"cannot open CAN interface {s.interface!r} channel {s.channel!r}: {exc}"
             ) from None
         sock = rawcan.socket_of(self.raw) if s.direct_socket else None
-        self._sock = rawcan.RawSocket(sock) if sock is not None else None
+        # Kernel timestamps where someone reads them: the /can hook and the SYNC's time.
+        stamps = self.on_frame is not None or s.sync_rx
+        self._sock = rawcan.RawSocket(sock, stamps) if sock is not None else None
         self.state = BusState.ACTIVE
 
     def close(self) -> None:

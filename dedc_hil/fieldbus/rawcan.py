@@ -38,6 +38,7 @@ _TIMESPEC = struct.Struct("@ll")
 _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 _EFF_MASK = 0x1FFFFFFF
 _SFF_MASK = 0x7FF
+_CAN_MTU = 16  # sizeof(struct can_frame); CANFD_MTU is 72
 
 
 def socket_of(raw: can.BusABC) -> socket.socket | None:
@@ -54,9 +55,12 @@ def socket_of(raw: can.BusABC) -> socket.socket | None:
 class RawSocket:
     """Non-blocking frames on one bound CAN_RAW socket. Errors are OSError, as the socket's."""
 
-    def __init__(self, sock: socket.socket) -> None:
+    def __init__(self, sock: socket.socket, timestamps: bool = True) -> None:
         sock.setblocking(False)
         self.sock = sock
+        # recvmsg gives the kernel's receive time (SO_TIMESTAMPNS), and CPython resolves the
+        # frame's source address with an ioctl (SIOCGIFNAME) on every call; recv has neither.
+        self.timestamps = timestamps
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -64,10 +68,13 @@ class RawSocket:
     def recv(self) -> can.Message | None:
         """The next queued frame (error frames included), None if nothing is queued."""
         try:
-            cf, anc, _flags, _addr = self.sock.recvmsg(constants.CANFD_MTU, _ANC_SIZE)
+            if self.timestamps:
+                cf, anc, _flags, _addr = self.sock.recvmsg(constants.CANFD_MTU, _ANC_SIZE)
+            else:
+                cf, anc = self.sock.recv(constants.CANFD_MTU), None
         except BlockingIOError:
             return None
-        if len(cf) == constants.CAN_MTU:
+        if len(cf) == _CAN_MTU:
             can_id, dlc, data = _FRAME.unpack(cf)
             data = data[:dlc] if dlc <= 8 else data
             fd = False
