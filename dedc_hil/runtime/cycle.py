@@ -106,6 +106,8 @@ class CyclicIO:
     tracks: list[DriveTrack] = field(init=False)
     events: list[DriveEvent] = field(init=False, default_factory=list)
     syncs_sent: int = 0
+    syncs_seen: int = 0  # SYNC frames received (kernel-timed SYNC)
+    sync_time_ns: int | None = None  # kernel receive time of the last SYNC received
 
     def __post_init__(self) -> None:
         self.tracks = [DriveTrack(n) for n in self.node_ids]
@@ -135,14 +137,38 @@ class CyclicIO:
             self._dispatch(msg)
 
     def sync(self) -> bool:
-        for t in self.tracks:
-            t.fresh = False
-            t.got = 0
-        self._in_cycle = True
+        self._start_cycle()
         sent = self.bus.send(_SYNC)
         if sent:
             self.syncs_sent += 1
         return sent
+
+    def wait_sync(self, deadline_s: float) -> int | None:
+        """Kernel-timed SYNC (the bus receives the SYNC frames a BCM task sends): read until a
+        SYNC starts a cycle, frames before it belong to no cycle. Returns the SYNC's kernel
+        receive time (CLOCK_REALTIME, ns), None if none came by the deadline (monotonic s)."""
+        self._in_cycle = False
+        self.sync_time_ns = None
+        while self.bus.active and self.sync_time_ns is None:
+            msg = self.bus.recv_until(deadline_s)
+            if msg is None:
+                break
+            self._dispatch(msg)
+        return self.sync_time_ns
+
+    def catch_up(self) -> int | None:
+        """Behind by a period or more: take everything queued; the latest SYNC in it opens
+        the cycle, those before it are skipped. Returns that SYNC's time."""
+        for msg in self.bus.drain():
+            self._dispatch(msg)
+        return self.sync_time_ns
+
+    def _start_cycle(self, sync_time_ns: int | None = None) -> None:
+        for t in self.tracks:
+            t.fresh = False
+            t.got = 0
+        self._in_cycle = True
+        self.sync_time_ns = sync_time_ns
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
@@ -180,6 +206,10 @@ class CyclicIO:
 
     def _dispatch(self, msg: can.Message) -> None:
         can_id = msg.arbitration_id
+        if can_id == cia402.SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
+            self._start_cycle(round(msg.timestamp * 1e9))
+            self.syncs_seen += 1
+            return
         data = bytes(msg.data)
         tpdo = self._tpdo.get(can_id)
         if tpdo is not None:

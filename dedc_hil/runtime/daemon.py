@@ -55,6 +55,7 @@ from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import as_yaml
 from dedc_hil.runtime.heartbeat import MasterHeartbeat
+from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
 from dedc_hil.runtime.recovery import recover_bus
@@ -99,6 +100,8 @@ class Daemon:
         self.recording = Recording(self.cfg.record, plan.out_path, live)
         self.lifecycle = StateMachine(on_change=self._on_lifecycle)
         self.realtime = self.cfg.cycle.mode == "realtime"
+        self.kernel_sync = self.realtime and self.cfg.cycle.sync == "kernel"
+        self.sync_clock: KernelSyncClock | None = None  # while a kernel SYNC task may run
         self.period_s = plan.scenario.period_s
         self.period_ns = round(self.period_s * _NS_PER_S)
         # How long after its SYNC a cycle takes TPDO1s; by default also the drives' 0x1007.
@@ -127,6 +130,7 @@ class Daemon:
                 bitrate=b.bitrate,
                 reopen_initial_s=b.reopen_initial_s,
                 reopen_max_s=b.reopen_max_s,
+                sync_rx=self.kernel_sync,
             ),
             opener=bus_opener,
             on_frame=self.recording.on_frame if self.cfg.record.can else None,
@@ -259,7 +263,10 @@ class Daemon:
         self.lifecycle.to(Lifecycle.ACTIVE, "drives enabled")
         loop_started = time.monotonic()
         try:
-            self._loop()
+            try:
+                self._loop()
+            finally:  # before any safe stop: its SYNCs are the loop's again
+                self._stop_kernel_sync()
         except Fault as fault:
             self.report.cycling_s = time.monotonic() - loop_started
             self._fault_now(fault.reason, reaction=fault.reaction, lost=fault.lost)
@@ -288,7 +295,7 @@ class Daemon:
             f.max_saturated_s,
         )
         sat_run = supervision.no_saturation(len(self.node_ids))
-        clock = rt.CycleClock(self.period_ns) if self.realtime else None
+        clock = self._cycle_clock()
         n_cycles = self.plan.n_cycles
         status_every_s = self.cfg.cycle.status_interval_s
         next_status_s = time.monotonic() + status_every_s
@@ -309,7 +316,8 @@ class Daemon:
                 p = self.params
             if clock is not None:
                 tick = clock.wait_next()
-                self.recording.log_time_ns = time.time_ns()  # the SYNC's time, before all else
+                # the SYNC's time, before all else
+                self.recording.log_time_ns = tick.sync_wall_ns or time.time_ns()
                 seq = tick.seq
                 if tick.skipped:
                     self._overrun(tick, n_cycles)
@@ -333,9 +341,10 @@ class Daemon:
                 continue
             self._seq = seq
 
-            # read
-            self.io.drain()
-            self.io.sync()
+            # read (a kernel-timed SYNC has opened the cycle already)
+            if self.sync_clock is None:
+                self.io.drain()
+                self.io.sync()
             if self.realtime:
                 deadline_s = tick.deadline_ns / _NS_PER_S + self.tpdo_wait_s
             else:
@@ -382,6 +391,32 @@ class Daemon:
                 self._status()
             if not self.realtime:
                 seq += 1
+
+    def _cycle_clock(self) -> rt.CycleClock | KernelSyncClock | None:
+        """What times the realtime cycles: the Python timer, or the kernel's SYNC frames."""
+        if not self.realtime:
+            return None
+        if not self.kernel_sync:
+            return rt.CycleClock(self.period_ns)
+        c = self.cfg.cycle
+        self.sync_clock = KernelSyncClock(self.bus, self.io, self.period_ns, c.kernel_sync_periods)
+        try:
+            self.sync_clock.start()
+        except (can.CanError, OSError, NotImplementedError) as exc:
+            self.sync_clock = None
+            raise Fault(f"kernel SYNC task not started: {exc}", reaction="disable") from None
+        line = (
+            f"SYNC by the kernel (SocketCAN BCM) every {self.period_s * 1e3:g} ms, at most "
+            f"{c.kernel_sync_periods} unserviced"
+        )
+        log.info("%s", line)
+        self.recording.event(LogLevel.INFO, line)
+        return self.sync_clock
+
+    def _stop_kernel_sync(self) -> None:
+        clock, self.sync_clock = self.sync_clock, None
+        if clock is not None:
+            clock.stop()
 
     def _record(self, seq: int, sample: Sample, out: ctl.CycleOutput, tick) -> None:
         record = out.as_record(seq, self.period_s)

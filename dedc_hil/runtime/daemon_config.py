@@ -91,6 +91,11 @@ class CycleCfg:
     max_missed_tpdo: int = rule(3, ge=0)  # hold the last value this many cycles, then fault
     duration_s: float | None = rule(None, ge=0)  # None: the scenario's; 0: until SIGTERM
     status_interval_s: float = rule(1.0, gt=0)  # STATUS= to systemd and a log line
+    # realtime: what times the SYNC. "python": the control thread's clock_nanosleep (any bus).
+    # "kernel": a SocketCAN broadcast manager task, the loop woken by the SYNC frames; it sends
+    # at most kernel_sync_periods SYNCs the loop did not service, then stops (the loop re-arms).
+    sync: Literal["python", "kernel"] = "python"
+    kernel_sync_periods: int = rule(20, ge=2)
 
 
 @dataclass(frozen=True)
@@ -180,6 +185,10 @@ class DaemonConfig:
     def check(self):
         if self.master.heartbeat_ms and self.master.node_id in self.drives.node_ids:
             return ("master.node_id", f"{self.master.node_id} is one of drives.node_ids")
+        if self.cycle.sync == "kernel" and (
+            self.cycle.mode != "realtime" or self.bus.interface != "socketcan"
+        ):
+            return ("cycle.sync", "kernel needs cycle.mode realtime and bus.interface socketcan")
         return None
 
 

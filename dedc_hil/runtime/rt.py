@@ -95,6 +95,9 @@ class Tick:
     woke_ns: int
     late_ns: int
     skipped: int
+    # Kernel-timed SYNC: the SYNC frame's kernel receive time (CLOCK_REALTIME ns), the
+    # cycle's log time; None with the Python timer (the log time is read at the wake-up).
+    sync_wall_ns: int | None = None
 
 
 class CycleClock:
