@@ -195,6 +195,12 @@ class Daemon:
         if warning:
             log.warning("%s", warning)
             self.recording.early(LogLevel.WARNING, warning)
+        if self.kernel_sync and cfg.bus.interface != "socketcan":
+            self._fault_before_log(
+                f"cycle.sync kernel needs SocketCAN's broadcast manager; bus.interface is "
+                f"{cfg.bus.interface!r}"
+            )
+            return
         try:
             self.bus.open()
         except BusOpenError as exc:

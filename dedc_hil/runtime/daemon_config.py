@@ -94,6 +94,7 @@ class CycleCfg:
     # realtime: what times the SYNC. "python": the control thread's clock_nanosleep (any bus).
     # "kernel": a SocketCAN broadcast manager task, the loop woken by the SYNC frames; it sends
     # at most kernel_sync_periods SYNCs the loop did not service, then stops (the loop re-arms).
+    # Realtime only (lockstep sends each SYNC when the last cycle is done); SocketCAN only.
     sync: Literal["python", "kernel"] = "python"
     kernel_sync_periods: int = rule(20, ge=2)
 
@@ -185,10 +186,6 @@ class DaemonConfig:
     def check(self):
         if self.master.heartbeat_ms and self.master.node_id in self.drives.node_ids:
             return ("master.node_id", f"{self.master.node_id} is one of drives.node_ids")
-        if self.cycle.sync == "kernel" and (
-            self.cycle.mode != "realtime" or self.bus.interface != "socketcan"
-        ):
-            return ("cycle.sync", "kernel needs cycle.mode realtime and bus.interface socketcan")
         return None
 
 
