@@ -9,13 +9,15 @@ time, and the cycle's timing is taken from that: lateness = now - the SYNC's rec
 the cycle number from the SYNC times (a SYNC the loop never serviced is a skipped cycle,
 counted as an overrun as with the Python timer).
 
-Safety budget: the task is armed for ``count`` SYNCs (BCM count mode, ival1 = period, ival2 =
-0) and re-armed every count/2 serviced cycles (one syscall). A loop that stops servicing the
-bus therefore leaves at most ``count`` periods of SYNCs without commands (20 ms at 1 kHz by
-default); the drives' own watchdogs (dedc-sim: a fault after 10 SYNCs without an RPDO, 0.5 s
-SYNC timeout; the master heartbeat consumer, 150 ms by default) stop them in any case. The task
-is deleted (TX_DELETE) on every way out of the loop and with the bus (python-can stops a bus's
-periodic tasks at shutdown); a dead process closes its BCM socket, which ends the task too.
+Safety budget: the task is armed for ``count`` SYNCs (BCM count mode, ival1 = period,
+ival2 = 0) and re-armed every count/4 periods while the loop cycles (one syscall). A loop that
+stops servicing the bus therefore leaves at most ``count`` periods of SYNCs without commands
+(20 ms at 1 kHz by default, 200 ms at 100 Hz); the drives' own watchdogs (dedc-sim: a fault
+after 10 SYNCs without an RPDO, 0.5 s SYNC timeout; the master heartbeat consumer, 150 ms by
+default, which the kernel's heartbeat task keeps fed while the process lives) stop them in any
+case. The task is deleted (TX_DELETE) on every way out of the loop and with the bus
+(python-can stops a bus's periodic tasks at shutdown); a dead process closes its BCM socket,
+which ends the task too.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class KernelSyncClock:
         self._last_wall_ns: int | None = None  # the last serviced SYNC's receive time
         self._last_mono_ns = 0
         self._seq = -1
-        self._serviced = 0
+        self._armed_seq = 0  # the cycle number at the last (re-)arm
         self.restarts = 0  # the task found lapsed (a stall > count periods) and restarted
 
     def start(self) -> None:
@@ -70,7 +72,7 @@ class KernelSyncClock:
         self.stop()
         self._task = KernelSync(self.bus.raw, _SYNC, self.period_ns / 1e9, self.count)
         self._on = self.bus.raw
-        self._serviced = 0
+        self._armed_seq = self._seq
 
     def stop(self) -> None:
         task, self._task = self._task, None
@@ -128,9 +130,10 @@ class KernelSyncClock:
         self._seq += n
         self._last_wall_ns = sync_wall_ns
         self._last_mono_ns = sync_mono_ns
-        self._serviced += 1
-        if self._serviced >= self.count // 2:
-            self._serviced = 0
+        # Re-armed by SYNC periods gone, not cycles serviced: skipped cycles used up the count
+        # too. Every quarter of it, so a stall of up to 3/4 of the count does not lapse it.
+        if self._seq - self._armed_seq >= max(1, self.count // 4):
+            self._armed_seq = self._seq
             try:
                 self._task.rearm()
             except OSError as exc:

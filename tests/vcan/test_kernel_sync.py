@@ -75,7 +75,7 @@ def test_bcm_task_sends_its_count_unserviced_then_stops_and_is_deleted(clock):
         assert clock.restarts == 1
         assert all(b.seq - a.seq == 1 + b.skipped for a, b in zip(ticks, ticks[1:], strict=False))
         assert all(t.sync_wall_ns is not None for t in ticks)
-        # Re-armed every count/2 serviced SYNCs: 12 serviced, so still running past 10.
+        # Re-armed every count/4 periods: 12 serviced, so still running past 10.
         got = 0
         while got < 3:  # the SYNCs while it was serviced, then three more
             got += mon.recv(1.0).arbitration_id == cia402.SYNC_ID
@@ -98,14 +98,16 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
             d = Daemon(tmp_path, config, RT_SCENARIO, "--mode", "realtime", "--duration", "0")
             try:
                 syncs, timeout_s = 0, 60.0  # the first SYNC comes after bring-up
+                after_rpdo, last_rpdo, emcy = 0, None, {}
                 while syncs < 100:
                     msg = mon.recv(timeout_s)
                     assert msg is not None, d.stderr()
                     timeout_s = 5.0
                     syncs += msg.arbitration_id == cia402.SYNC_ID
+                    if 0x201 <= msg.arbitration_id <= 0x203:
+                        after_rpdo, last_rpdo = 0, msg.timestamp
                 d.proc.send_signal(signal.SIGSTOP)
                 # The daemon is stopped dead; the kernel's task goes on for what is armed.
-                after_rpdo, last_rpdo, emcy = 0, None, {}
                 while True:
                     msg = mon.recv(1.0)
                     if msg is None:
@@ -130,9 +132,9 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
             states=sorted(set(states.values())),
         )
         assert last_rpdo is not None
-        # The shipped kernel_sync_periods (20) bounds the SYNCs nobody answers (one more may
-        # have been armed by a re-arm just before the stop).
-        assert 10 <= after_rpdo <= 20 + 20 // 2, after_rpdo
+        # The shipped kernel_sync_periods (20) bounds the SYNCs nobody answers (a re-arm sets
+        # the count from the SYNC it was made at).
+        assert 10 <= after_rpdo <= 20, after_rpdo
         assert sorted(emcy) == [1, 2, 3], (emcy, sim.log_text()[-2000:])
         assert "OPERATION ENABLED" not in states.values(), states
     finally:
@@ -164,9 +166,11 @@ def test_daemon_with_kernel_sync_runs_and_accounts_for_every_sync(tmp_path):
         # Every SYNC the kernel sent while the loop ran is a cycle or a counted overrun.
         counted = skipped + (n_cycles - 1 - int(c.seq[-1]))
         assert counted <= overruns <= counted + int(c.seq[0]), (overruns, counted, int(c.seq[0]))
-        # The log time is the SYNC's kernel receive time: one period apart per cycle number.
-        t_ms = (c.log_time_ns - c.log_time_ns[0]) / 1e6
-        residual_ms = t_ms - (c.seq - c.seq[0]) * 10.0
-        assert np.percentile(np.abs(residual_ms), 50) < 10.0
+        # The log time is the SYNC's kernel receive time: a period per cycle number. Not a
+        # fixed grid: the BCM sets each expiry from the time its timer ran (bcm.c
+        # bcm_tx_set_expiry), so its timer latency adds to every period.
+        period_ms = np.diff(c.log_time_ns) / 1e6 / np.diff(c.seq)
+        report("kernel SYNC period", median_ms=round(float(np.median(period_ms)), 3))
+        assert 9.5 < np.median(period_ms) < 10.5
     finally:
         sim.stop()
