@@ -6,7 +6,7 @@ outside strace). Needs vcan0 and strace; run in the vcan guest:
     ../shared/vcan-vm/run ".venv/bin/python tools/bench/syscalls.py --mode lockstep"
     ../shared/vcan-vm/run ".venv/bin/python tools/bench/syscalls.py --root /work/main"
 
-Per cycle = the difference of two runs (``--seconds`` and twice that) divided by the
+Per cycle = the difference of two runs (``--seconds`` and three times that) divided by the
 difference of their cycle counts, so start-up, bring-up and the stop cancel out. In the guest
 `clock_gettime` is a real syscall (user-mode Linux has no vDSO), so the clock reads are in the
 count; on a host with a vDSO they would not be. ``--root`` runs another checkout's dedc_hil
@@ -41,10 +41,15 @@ def run_daemon(mode: str, seconds: float, channel: str, out: Path, kernel_sync: 
     if kernel_sync:
         over["cycle.sync"] = "kernel"
     cfg = with_overrides(load_config(None), **over)
-    scenario = Path(os.environ.get("DEDC_ROOT", ROOT)) / "config/scenarios/hil_fig9c.yaml"
+    scenario = Path(os.environ.get("DEDC_ROOT", ROOT)) / "config/scenarios" / _scenario(mode)
     plan = prepare(cfg, scenario_path=scenario, out=out, duration_s=seconds)
     report = Daemon(plan, notifier=Notifier(None), install_signals=False).run()
     print(json.dumps({"cycles": report.cycles, "exit": int(report.exit_code)}), flush=True)
+
+
+def _scenario(mode: str) -> str:
+    # Realtime at 1 kHz under strace in the one-CPU guest would be mostly overruns; 100 Hz runs.
+    return "hil_fig9c.yaml" if mode == "lockstep" else "hil_rt_100hz.yaml"
 
 
 def _strace_counts(path: Path) -> dict[str, int]:
@@ -64,10 +69,10 @@ def measure(mode: str, seconds: float, channel: str, root: Path, kernel_sync: bo
     runs = []
     with tempfile.TemporaryDirectory(prefix="dedc-syscalls-") as tmp_name:
         tmp = Path(tmp_name)
-        for k, dur in enumerate((seconds, 2 * seconds)):
+        for k, dur in enumerate((seconds, 3 * seconds)):
             sim = subprocess.Popen(
                 [sys.executable, "-m", "sim_device", "--mode", sim_mode]
-                + ["--scenario", str(root / "config/scenarios/hil_fig9c.yaml")]
+                + ["--scenario", str(root / "config/scenarios" / _scenario(mode))]
                 + ["--interface", "socketcan", "--channel", channel],
                 cwd=root,
                 env=env,
@@ -84,11 +89,15 @@ def measure(mode: str, seconds: float, channel: str, root: Path, kernel_sync: bo
                 if done.returncode != 0:
                     raise RuntimeError(done.stderr[-2000:])
                 result = json.loads(done.stdout.strip().splitlines()[-1])
+                if result["exit"] != 0:
+                    raise RuntimeError(f"daemon run failed: {done.stderr[-1500:]}")
                 runs.append((result["cycles"], _strace_counts(trace)))
             finally:
                 sim.terminate()
                 sim.wait(10)
     (c1, s1), (c2, s2) = runs
+    if c2 <= c1:
+        raise RuntimeError(f"the longer run had no more cycles ({c1}, {c2})")
     per = {
         name: round((s2.get(name, 0) - s1.get(name, 0)) / (c2 - c1), 2)
         for name in sorted(set(s1) | set(s2))

@@ -15,6 +15,10 @@ Three masters, each for ``--seconds``, each against a separate drive process:
   PDO map, the callbacks run on canopen's notifier thread), the same `controller.step`,
   RPDO1s by setting the mapped variables and `node.rpdo[1].transmit()`, the same recorder.
 
+Then the SYNC's period jitter at 1 kHz from kernel timestamps, sent by the kernel's BCM and by
+a Python timer, beside cyclictest (`sync_jitter`), and syscalls per cycle by strace
+(`tools/bench/syscalls.py`).
+
     .venv/bin/python tools/bench/vcan.py [--seconds S] [--channel vcan0]
     .venv/bin/python tools/bench/vcan.py responder --seconds S    (the bare drives, internal)
 """
@@ -312,6 +316,86 @@ def syscall_costs_us(channel: str, n: int = 2000) -> dict:
     return {"monotonic": monotonic_us, "recv_empty": recv_us, "send": send_us}
 
 
+def _period_jitter_us(stamps_s: list[float], period_s: float) -> dict:
+    """|SYNC-to-SYNC interval - period| from kernel receive timestamps, in µs."""
+    import numpy as np
+
+    dev = np.abs(np.diff(np.asarray(stamps_s)) - period_s) * 1e6
+    return {
+        "frames": len(stamps_s),
+        "p50": float(np.percentile(dev, 50)),
+        "p99": float(np.percentile(dev, 99)),
+        "max": float(dev.max()),
+        "mean_period_us": float(np.mean(np.diff(stamps_s)) * 1e6),
+    }
+
+
+def sync_jitter(channel: str, seconds: float, period_s: float = 0.001) -> dict:
+    """The SYNC's period jitter from the frames' kernel timestamps (SO_TIMESTAMPNS on a second
+    socket): sent by a BCM task (`rawcan.KernelSync`, cycle.sync kernel) and by a Python loop on
+    clock_nanosleep (cycle.sync python, as the daemon's CycleClock), then cyclictest at the
+    same period for as many wake-ups, one after the other in the same guest."""
+    import can
+
+    from dedc_hil.fieldbus import cia402
+    from dedc_hil.fieldbus.rawcan import KernelSync
+    from dedc_hil.runtime import rt
+
+    sync = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
+    n = int(seconds / period_s)
+    flt = _ids_filter(cia402.SYNC_ID)
+    result = {"period_us": period_s * 1e6}
+    with (
+        can.Bus(interface="socketcan", channel=channel, can_filters=flt) as mon,
+        can.Bus(interface="socketcan", channel=channel, can_filters=_ids_filter(0x7FE)) as tx,
+    ):
+        task = KernelSync(tx, sync, period_s, count=n)
+        stamps = []
+        while len(stamps) < n:
+            msg = mon.recv(1.0)
+            if msg is None:
+                break
+            stamps.append(msg.timestamp)
+        task.stop()
+        result["kernel"] = _period_jitter_us(stamps, period_s)
+        stamps = []
+        period_ns = round(period_s * 1e9)
+        start_ns = rt.monotonic_ns() + period_ns
+        for k in range(n):
+            rt.sleep_until_ns(start_ns + k * period_ns)
+            tx.send(sync)
+            while (msg := mon.recv(0.0)) is not None:
+                stamps.append(msg.timestamp)
+        while (msg := mon.recv(0.1)) is not None:
+            stamps.append(msg.timestamp)
+        result["python"] = _period_jitter_us(stamps, period_s)
+    from demo import cyclictest
+
+    result["cyclictest"] = cyclictest(round(period_s * 1e6), n)
+    return result
+
+
+def syscalls_per_cycle(channel: str) -> dict:
+    """tools/bench/syscalls.py (strace -f -c) for lockstep, realtime, realtime + kernel SYNC."""
+    import shutil
+
+    import syscalls
+
+    if shutil.which("strace") is None:
+        return {"error": "strace not installed (apt-get install strace)"}
+    out = {}
+    for name, mode, seconds, kernel in (
+        ("lockstep", "lockstep", 0.5, False),
+        ("realtime", "realtime", 2.0, False),
+        ("realtime_kernel_sync", "realtime", 2.0, True),
+    ):
+        try:
+            out[name] = syscalls.measure(mode, seconds, channel, ROOT, kernel)
+        except Exception as exc:  # one failing count must not hide the others
+            out[name] = {"error": f"{type(exc).__name__}: {exc}"[:600]}
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("role", nargs="?", default="bench", choices=("bench", "responder"))
@@ -329,6 +413,8 @@ def main(argv=None) -> int:
             ("bare", lambda: run_bare(args.channel, args.seconds)),
             ("daemon", lambda: run_daemon(args.channel, args.seconds, tmp)),
             ("canopen", lambda: run_canopen(args.channel, args.seconds, tmp)),
+            ("sync_jitter", lambda: sync_jitter(args.channel, args.seconds)),
+            ("syscalls", lambda: syscalls_per_cycle(args.channel)),
         ):
             try:
                 result[name] = fn()
