@@ -51,6 +51,8 @@ cycle:
   duration_s: 0              # a service: until SIGTERM (the schema's default, null, is the
                              # scenario's duration_s); --duration S overrides
   status_interval_s: 1.0     # STATUS= to systemd and an info line this often
+  sync: python               # realtime: python (clock_nanosleep) | kernel (SocketCAN BCM task,
+  kernel_sync_periods: 20    # the loop woken by the SYNCs; at most this many unserviced)
 
 faults:                      # quick_stop | disable | ramp (ramp: like a normal stop)
   on_drive_fault: quick_stop # a statusword reports FAULT or a drive leaves OPERATION ENABLED

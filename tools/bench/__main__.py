@@ -186,9 +186,36 @@ def bench_vcan(seconds: float, runner: str | None) -> Section:
         f"{cps(dmn):,.0f} cycles/s",
         f"(b) canopen SYNC producer + PDO callbacks: {cps(cop):,.0f} cycles/s",
         ratio_text(cps(dmn), cps(cop)),
-        "faster than (b)",
-        verdict(cps(dmn) > cps(cop)),
+        ">= 1.3x (b)",
+        verdict(cps(dmn) >= 1.3 * cps(cop)),
     )
+    jit = r.get("sync_jitter", {})
+    if "kernel" in jit:
+        k, py, ct = jit["kernel"], jit["python"], jit.get("cyclictest") or {}
+        s.add(
+            f"SYNC period jitter at {jit['period_us']:.0f} µs, kernel timestamps: BCM task "
+            "(cycle.sync kernel) | Python timer (python)",
+            f"BCM p50 {k['p50']:.0f} / p99 {k['p99']:.0f} µs (mean period "
+            f"{k['mean_period_us']:.0f} µs) | Python p50 {py['p50']:.0f} / p99 {py['p99']:.0f} µs",
+            f"cyclictest p50 {ct.get('p50', float('nan')):.0f} / p99 "
+            f"{ct.get('p99', float('nan')):.0f} µs",
+            ratio_text(k["p99"], ct.get("p99", float("nan"))),
+            "BCM p99 <= 1.5x cyclictest's",
+            verdict(k["p99"] <= 1.5 * ct.get("p99", float("inf"))),
+        )
+    for name, d in r.get("syscalls", {}).items():
+        if "per_cycle" in d:
+            calls = ", ".join(f"{k} {v:g}" for k, v in d["per_cycle"].items())
+            s.add(
+                f"syscalls per cycle, {name} (strace -f -c, all threads)",
+                f"{d['total_per_cycle']:g} ({calls})",
+                "",
+                "",
+                "",
+                "",
+            )
+        elif "error" in d:
+            s.notes.append(f"syscall count {name} failed: {d['error']}")
     sc = r.get("syscall_us", {})
     if "monotonic" in sc:
         s.add(

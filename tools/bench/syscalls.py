@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import yaml
+
 HERE = Path(__file__).resolve()
 ROOT = HERE.parents[2]
 MARK = "BENCH_SYSCALLS_JSON "
@@ -38,6 +40,8 @@ def run_daemon(mode: str, seconds: float, channel: str, out: Path, kernel_sync: 
     from dedc_hil.runtime.sdnotify import Notifier
 
     over = {"bus.interface": "socketcan", "bus.channel": channel, "cycle.mode": mode}
+    if mode == "realtime":  # strace makes late TPDOs common: hold them rather than fault
+        over.update({"cycle.max_missed_tpdo": 1000, "cycle.tpdo_deadline_fraction": 0.9})
     if kernel_sync:
         over["cycle.sync"] = "kernel"
     cfg = with_overrides(load_config(None), **over)
@@ -69,9 +73,16 @@ def measure(mode: str, seconds: float, channel: str, root: Path, kernel_sync: bo
     runs = []
     with tempfile.TemporaryDirectory(prefix="dedc-syscalls-") as tmp_name:
         tmp = Path(tmp_name)
+        # strace slows the daemon by several times: the emulator's watchdogs (a fault after
+        # 10 SYNCs without an RPDO, 0.5 s without a SYNC) would stop the run; this counts
+        # syscalls, not safety, so they are off here.
+        sim_cfg = yaml.safe_load((root / "config/sim.yaml").read_text())
+        sim_cfg["watchdog"].update({"max_syncs_without_rpdo": 0, "sync_timeout_s": 0.0})
+        (tmp / "sim.yaml").write_text(yaml.safe_dump(sim_cfg))
         for k, dur in enumerate((seconds, 3 * seconds)):
             sim = subprocess.Popen(
                 [sys.executable, "-m", "sim_device", "--mode", sim_mode]
+                + ["--config", str(tmp / "sim.yaml")]
                 + ["--scenario", str(root / "config/scenarios" / _scenario(mode))]
                 + ["--interface", "socketcan", "--channel", channel],
                 cwd=root,
