@@ -40,6 +40,8 @@ def run_daemon(mode: str, seconds: float, channel: str, out: Path, kernel_sync: 
     from dedc_hil.runtime.sdnotify import Notifier
 
     over = {"bus.interface": "socketcan", "bus.channel": channel, "cycle.mode": mode}
+    # A traced guest freezes for longer than the drives' 150 ms heartbeat consumer at times.
+    over["master.consumer_time_ms"] = 5000
     if mode == "realtime":  # strace makes late TPDOs common: hold them rather than fault
         over.update({"cycle.max_missed_tpdo": 1000, "cycle.tpdo_deadline_fraction": 0.9})
     if kernel_sync:
