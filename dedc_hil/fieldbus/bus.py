@@ -219,34 +219,14 @@ class FieldBus:
         if self.state is not BusState.ACTIVE or self.raw is None:
             self.counters.tx_failed += 1
             return False
-        if self._sock is not None:
-            return self._send_socket(msg)
         try:
-            self.raw.send(msg)
-        except can.CanError as exc:
-            if _is_tx_full(exc):
-                self.counters.tx_enobufs += 1
-                return False
-            self.counters.tx_failed += 1
-            self.mark_bus_off(f"send failed: {exc}")
-            return False
-        except OSError as exc:  # a backend that lets the socket error through
-            if exc.errno == errno.ENOBUFS:
-                self.counters.tx_enobufs += 1
-                return False
-            self.counters.tx_failed += 1
-            self.mark_bus_off(f"send failed: {exc}")
-            return False
-        self.counters.tx_frames += 1
-        if self.on_frame is not None:
-            self.on_frame(msg, "tx")
-        return True
-
-    def _send_socket(self, msg: can.Message) -> bool:
-        try:
-            self._sock.send(msg)
-        except OSError as exc:
-            if rawcan.is_tx_full(exc):
+            if self._sock is not None:
+                self._sock.send(msg)
+            else:
+                self.raw.send(msg)
+        except (can.CanError, OSError) as exc:  # OSError: the raw socket, or a backend's
+            full = _is_tx_full(exc) if isinstance(exc, can.CanError) else rawcan.is_tx_full(exc)
+            if full:
                 self.counters.tx_enobufs += 1
                 return False
             self.counters.tx_failed += 1
