@@ -78,13 +78,16 @@ def test_bcm_task_sends_its_count_unserviced_then_stops_and_is_deleted(clock):
         # Re-armed every count/4 periods: 12 serviced, so still running past 10.
         got = 0
         while got < 3:  # the SYNCs while it was serviced, then three more
-            got += mon.recv(1.0).arbitration_id == cia402.SYNC_ID
+            msg = mon.recv(1.0)
+            assert msg is not None, "the re-armed task stopped"
+            got += msg.arbitration_id == cia402.SYNC_ID
         clock.stop()
         _syncs_until_silent(mon, quiet_s=0.01)  # what was on its way
         assert _syncs_until_silent(mon, quiet_s=0.3) == 0
         # Closing the bus deletes a running task too (python-can stops its periodic tasks).
         clock.start()
-        assert mon.recv(1.0).arbitration_id == cia402.SYNC_ID
+        msg = mon.recv(1.0)
+        assert msg is not None and msg.arbitration_id == cia402.SYNC_ID
         clock.bus.close()
         _syncs_until_silent(mon, quiet_s=0.01)
         assert _syncs_until_silent(mon, quiet_s=0.3) == 0
