@@ -145,7 +145,10 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
 
 
 def test_daemon_with_kernel_sync_runs_and_accounts_for_every_sync(tmp_path):
-    sim = Sim(tmp_path, RT_SCENARIO, mode="realtime")
+    # The kernel goes on sending while the guest starves the loop (stalls of 100 ms are common
+    # under load): with the shipped RPDO watchdog (10 SYNCs) such a stall faults the drives,
+    # which is the test above. Here the accounting is tested: 0.5 s of SYNCs without an RPDO.
+    sim = Sim(tmp_path, RT_SCENARIO, mode="realtime", watchdog={"max_syncs_without_rpdo": 50})
     try:
         config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS, record={"can": False})
         d = Daemon(tmp_path, config, RT_SCENARIO, "--mode", "realtime", "--duration", "3")
