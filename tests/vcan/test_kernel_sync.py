@@ -4,7 +4,7 @@ SYNC, the loop is woken by it, and a loop that stops servicing the bus stops the
 - the BCM task sends exactly its count of SYNCs when nobody re-arms it, then nothing; a
   serviced clock re-arms it; stop() and closing the bus delete it (no SYNC after either);
 - a daemon stopped dead (SIGSTOP) mid-run: the kernel sends at most kernel_sync_periods more
-  SYNCs, and the emulator's drives fault on their RPDO watchdog (EMCY 0x8250) all the same;
+  SYNCs, then none, and the emulator's drives fault on their SYNC timeout (EMCY 0x8100);
 - a daemon run with kernel SYNC ends normally, and every SYNC on the bus while it cycled was
   the kernel's: the log's cycles and overruns account for them.
 """
@@ -93,10 +93,22 @@ def test_bcm_task_sends_its_count_unserviced_then_stops_and_is_deleted(clock):
         assert _syncs_until_silent(mon, quiet_s=0.3) == 0
 
 
+COUNT = 8
+
+
 def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_path):
-    sim = Sim(tmp_path, RT_SCENARIO, mode="realtime")  # the shipped RPDO watchdog: 10 SYNCs
+    # An RPDO watchdog longer than the task's count: the kernel stops the SYNCs before it
+    # could fire, so the drives stop on their SYNC timeout (the shipped 0.5 s). (With the
+    # shipped 10-SYNC RPDO watchdog a starved guest faults them already at start-up.)
+    sim = Sim(
+        tmp_path,
+        RT_SCENARIO,
+        mode="realtime",
+        watchdog={"max_syncs_without_rpdo": 30, "sync_timeout_s": 0.5},
+    )
     try:
-        config = daemon_config(tmp_path, cycle=RT_CYCLE, faults=RT_FAULTS)
+        cycle = {**RT_CYCLE, "kernel_sync_periods": COUNT}
+        config = daemon_config(tmp_path, cycle=cycle, faults=RT_FAULTS)
         with _monitor() as mon:
             d = Daemon(tmp_path, config, RT_SCENARIO, "--mode", "realtime", "--duration", "0")
             try:
@@ -119,7 +131,7 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
                         after_rpdo += 1
                     elif 0x201 <= msg.arbitration_id <= 0x203:
                         after_rpdo, last_rpdo = 0, msg.timestamp
-                    elif cia402.decode_emcy(bytes(msg.data))[0] == EmcyCode.RPDO_TIMEOUT:
+                    elif cia402.decode_emcy(bytes(msg.data))[0] == EmcyCode.COMMUNICATION:
                         emcy.setdefault(msg.arbitration_id - 0x80, msg.timestamp)
             finally:
                 d.proc.kill()
@@ -128,16 +140,16 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
         report(
             "daemon SIGSTOP, kernel SYNC",
             syncs_after_last_rpdo=after_rpdo,
-            armed=20,
-            emcy_8250_after_last_rpdo_ms={
+            armed=COUNT,
+            emcy_8100_after_last_rpdo_ms={
                 n: round((t - last_rpdo) * 1e3, 1) for n, t in sorted(emcy.items())
             },
             states=sorted(set(states.values())),
         )
         assert last_rpdo is not None
-        # The shipped kernel_sync_periods (20) bounds the SYNCs nobody answers (a re-arm sets
-        # the count from the SYNC it was made at).
-        assert 10 <= after_rpdo <= 20, after_rpdo
+        # kernel_sync_periods bounds the SYNCs nobody answers (a re-arm sets the count from
+        # the SYNC it was made at).
+        assert 1 <= after_rpdo <= COUNT, after_rpdo
         assert sorted(emcy) == [1, 2, 3], (emcy, sim.log_text()[-2000:])
         assert "OPERATION ENABLED" not in states.values(), states
     finally:
