@@ -17,15 +17,15 @@ hidden state: same inputs, same bits.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
 from dedc_hil.control import de as de_mod
-from dedc_hil.control import units
-from dedc_hil.control.consensus import consensus_accel
+from dedc_hil.control import folded
 from dedc_hil.control.start import start_positions
-from dedc_hil.control.trajectory import TrajectoryParams, excitation_current, reference_from
+from dedc_hil.control.trajectory import TrajectoryParams
 
 
 @dataclass(frozen=True)
@@ -61,17 +61,32 @@ class ControllerParams:
     @property
     def per_mille_max(self) -> np.ndarray | None:
         """Largest target torque that stays within the current limit (and int16)."""
-        if self.rated_current_A is None:
-            return None
-        n = np.floor(self.current_limit_A * 1000.0 / self.rated_current_A)
-        return np.minimum(n, units.I16_MAX).astype(np.int64)
+        n = self.limits.per_mille_max
+        return None if n is None else n.astype(np.int64)
+
+    @cached_property
+    def limits(self) -> folded.Limits:
+        """The limit and per-mille path, computed once (`folded.limit`)."""
+        return folded.limits_of(self)
 
 
 class ControllerState(NamedTuple):
+    """A value, like every state of the core (a NamedTuple: cheap to make once per cycle)."""
+
     k: int
     prev_y_rad: np.ndarray | None
-    de: de_mod.DEState | None
+    z: np.ndarray  # (1, nz) the DE's states (`folded`): model_q, model_dq, c_x
     start_q_rad: np.ndarray | None = None  # (N,) where the reference started (control.start)
+    fold: folded.Folded | None = None  # the model folded for this start ...
+    folded_from: ControllerParams | None = None  # ... from these parameters
+
+    @property
+    def de(self) -> de_mod.DEState | None:
+        """The DE's states as the paper names them (views of z)."""
+        if self.fold is None or not self.fold.lay.has_de:
+            return None
+        n, z = self.fold.lay.n, self.z[0]
+        return de_mod.DEState(z[:n], z[n : 2 * n], z[2 * n :].reshape(n, -1))
 
 
 class CycleOutput(NamedTuple):
@@ -108,13 +123,14 @@ class CycleOutput(NamedTuple):
 
 
 def initial_state(p: ControllerParams, y0_rad: np.ndarray | None = None) -> ControllerState:
-    de_state = None if p.de is None else de_mod.initial_de_state(p.de, y0_rad)
     q0 = p.trajectory.q0_rad
     if y0_rad is None:
         start = np.full(p.n_links, q0)
     else:
         start = start_positions(q0, y0_rad, p.position_quantum_rad, p.start_from_measured)
-    return ControllerState(k=0, prev_y_rad=None, de=de_state, start_q_rad=start)
+    f = folded.fold([p], start[None, :])
+    z = folded.initial_z(f.lay, None if y0_rad is None else np.asarray(y0_rad, np.float64), 1)
+    return ControllerState(0, None, z, start, f, p)
 
 
 def step(
@@ -123,55 +139,34 @@ def step(
     y_rad: np.ndarray,
     dq_rad_s: np.ndarray | None = None,
 ) -> tuple[ControllerState, CycleOutput]:
-    """One control cycle at t = k * period from the measurement of that instant."""
+    """One control cycle at t = k * period from the measurement of that instant: `folded`'s
+    step for one member (B = 1, the path a sweep's members take)."""
     y = np.asarray(y_rad, dtype=np.float64)
-    n = p.n_links
     if p.velocity_from_position:
-        dq = np.zeros(n) if s.prev_y_rad is None else (y - s.prev_y_rad) / p.period_s
+        dq = np.zeros(p.n_links) if s.prev_y_rad is None else (y - s.prev_y_rad) / p.period_s
     else:
         if dq_rad_s is None:
             raise ValueError("this controller needs a measured velocity")
         dq = np.asarray(dq_rad_s, dtype=np.float64)
-
-    t_s = s.k * p.period_s
-    q_ref, dq_ref = reference_from(p.trajectory, t_s, s.start_q_rad)
-
-    if p.open_loop_A is not None:
-        u_pd = np.zeros(n)
-        u_outer = p.open_loop_A + excitation_current(p.trajectory, t_s)
-    else:
-        u_pd = p.pd_kp * (q_ref - y) + p.pd_kd * (dq_ref - dq)
-        u_outer = u_pd
-    if p.laplacian is not None:
-        accel = consensus_accel(p.laplacian, p.consensus_kp, p.consensus_kv, y, dq)
-        u_cons = p.accel_to_current * accel
-        u_outer = u_outer + u_cons
-    else:
-        u_cons = np.zeros(n)
-
-    if p.de is not None:
-        err, d_hat = de_mod.estimate(p.de, s.de, y)
-        u_cmd = u_outer + d_hat if p.compensate else u_outer
-    else:
-        d_hat = np.zeros(n)
-        u_cmd = u_outer
-
-    u, saturated, target_torque = limit_command(p, u_cmd)
-    de_state = None if p.de is None else de_mod.advance(p.de, s.de, err, u - d_hat)
+    # parameters reloaded between cycles: fold them for the same start
+    f = s.fold if s.folded_from is p else folded.fold([p], s.start_q_rad[None, :])
+    z, o, u, saturated, target = folded.step(f, s.k, s.z, y[None, :], dq[None, :])
+    n = p.n_links
+    o = o[0, :, 0]
     out = CycleOutput(
-        q=y,
-        dq=dq,
-        q_ref=q_ref,
-        dq_ref=dq_ref,
-        u_pd=u_pd,
-        u_cons=u_cons,
-        u_outer=np.asarray(u_outer, dtype=np.float64),
-        d_hat=d_hat,
-        u=u,
-        saturated=saturated,
-        target_torque=target_torque,
+        y,
+        dq,
+        o[:n],
+        o[n : 2 * n],
+        o[2 * n : 3 * n],
+        o[3 * n : 4 * n],
+        o[4 * n : 5 * n],
+        o[5 * n : 6 * n],
+        u[0],
+        saturated[0],
+        None if target is None else target[0],
     )
-    return s._replace(k=s.k + 1, prev_y_rad=y, de=de_state), out
+    return ControllerState(s.k + 1, y, z, s.start_q_rad, f, p), out
 
 
 def limit_command(
@@ -179,15 +174,8 @@ def limit_command(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """A commanded current through the limit and, when the drive is modelled, the per-mille
     path: (the current the drive applies, which links were clipped, the target torques).
-    `step` and the daemon's stop ramp both command through here."""
-    saturated = np.abs(u_cmd_A) > p.current_limit_A
-    u = np.minimum(np.maximum(u_cmd_A, -p.current_limit_A), p.current_limit_A)
-    target_torque = None
-    if p.rated_current_A is not None:
-        n_max = p.per_mille_max
-        target_torque = np.clip(units.current_to_per_mille(u, p.rated_current_A), -n_max, n_max)
-        u = units.per_mille_to_current(target_torque, p.rated_current_A)
-    return u, saturated, target_torque
+    `step` and the daemon's stop ramp both command through here (`folded.limit`)."""
+    return folded.limit(p.limits, np.asarray(u_cmd_A, dtype=np.float64))
 
 
 CATCH_UP_MAX_CYCLES = 50  # skipped cycles the core is stepped through (see catch_up)
