@@ -75,18 +75,22 @@ class ControllerState(NamedTuple):
 
     k: int
     prev_y_rad: np.ndarray | None
-    z: np.ndarray  # (1, nz) the DE's states (`folded`): model_q, model_dq, c_x
+    z: object  # the DE's states in `folded`'s form (None without a DE)
     start_q_rad: np.ndarray | None = None  # (N,) where the reference started (control.start)
-    fold: folded.Folded | None = None  # the model folded for this start ...
+    fold: folded.Folded | None = None  # the law folded for this start ...
     folded_from: ControllerParams | None = None  # ... from these parameters
+    prev_y_floats: list | None = None  # prev_y_rad as floats (the float path's difference)
 
     @property
     def de(self) -> de_mod.DEState | None:
-        """The DE's states as the paper names them (views of z)."""
-        if self.fold is None or not self.fold.lay.has_de:
+        """The DE's states as the paper names them: model_q, model_dq (N,), c_x (N, nc)."""
+        if self.z is None:
             return None
-        n, z = self.fold.lay.n, self.z[0]
-        return de_mod.DEState(z[:n], z[n : 2 * n], z[2 * n :].reshape(n, -1))
+        if self.fold.batch is not None:
+            q, dq, c_x = self.z
+            return de_mod.DEState(q[0], dq[0], np.stack([c[0] for c in c_x], axis=1))
+        q, dq, c_x = zip(*self.z, strict=True)
+        return de_mod.DEState(np.array(q), np.array(dq), np.array(c_x).reshape(len(q), -1))
 
 
 class CycleOutput(NamedTuple):
@@ -128,9 +132,8 @@ def initial_state(p: ControllerParams, y0_rad: np.ndarray | None = None) -> Cont
         start = np.full(p.n_links, q0)
     else:
         start = start_positions(q0, y0_rad, p.position_quantum_rad, p.start_from_measured)
-    f = folded.fold([p], start[None, :])
-    z = folded.initial_z(f.lay, None if y0_rad is None else np.asarray(y0_rad, np.float64), 1)
-    return ControllerState(0, None, z, start, f, p)
+    f = folded.fold(p, start)
+    return ControllerState(0, None, folded.initial_z(f, y0_rad), start, f, p)
 
 
 def step(
@@ -139,33 +142,45 @@ def step(
     y_rad: np.ndarray,
     dq_rad_s: np.ndarray | None = None,
 ) -> tuple[ControllerState, CycleOutput]:
-    """One control cycle at t = k * period from the measurement of that instant: `folded`'s
-    step for one member (B = 1, the path a sweep's members take)."""
+    """One control cycle at t = k * period from the measurement of that instant
+    (`folded`: on floats, link after link; as a batch of one for many links)."""
     y = np.asarray(y_rad, dtype=np.float64)
-    if p.velocity_from_position:
-        dq = np.zeros(p.n_links) if s.prev_y_rad is None else (y - s.prev_y_rad) / p.period_s
-    else:
-        if dq_rad_s is None:
-            raise ValueError("this controller needs a measured velocity")
-        dq = np.asarray(dq_rad_s, dtype=np.float64)
     # parameters reloaded between cycles: fold them for the same start
-    f = s.fold if s.folded_from is p else folded.fold([p], s.start_q_rad[None, :])
-    z, o, u, saturated, target = folded.step(f, s.k, s.z, y[None, :], dq[None, :])
-    n = p.n_links
-    o = o[0, :, 0]
+    f = s.fold if s.folded_from is p else folded.fold(p, s.start_q_rad)
+    if f.batch is not None:
+        return _step_as_batch(p, s, f, y, dq_rad_s)
+    y_floats = y.tolist()
+    if p.velocity_from_position:
+        dq_floats = s.prev_y_floats  # the law takes the difference
+    elif dq_rad_s is None:
+        raise ValueError("this controller needs a measured velocity")
+    else:
+        dq_floats = np.asarray(dq_rad_s, dtype=np.float64).tolist()
+    z, flat, saturated = folded.step_floats(f, s.k, s.z, y_floats, dq_floats)
+    b = np.array(flat)
+    n = len(y_floats)
     out = CycleOutput(
         y,
-        dq,
-        o[:n],
-        o[n : 2 * n],
-        o[2 * n : 3 * n],
-        o[3 * n : 4 * n],
-        o[4 * n : 5 * n],
-        o[5 * n : 6 * n],
-        u[0],
-        saturated[0],
-        None if target is None else target[0],
+        b[:n],
+        b[n : 2 * n],
+        b[2 * n : 3 * n],
+        b[3 * n : 4 * n],
+        b[4 * n : 5 * n],
+        b[5 * n : 6 * n],
+        b[6 * n : 7 * n],
+        b[7 * n : 8 * n],
+        np.array(saturated),
+        b[8 * n :].astype(np.int64) if f.shape.quantised else None,
     )
+    return ControllerState(s.k + 1, y, z, s.start_q_rad, f, p, y_floats), out
+
+
+def _step_as_batch(p, s, f, y, dq_rad_s) -> tuple[ControllerState, CycleOutput]:
+    prev = None if s.prev_y_rad is None else s.prev_y_rad[None, :]
+    dq = folded.velocity(f.shape, prev, y[None, :], None if dq_rad_s is None else dq_rad_s)
+    dq = dq.reshape(1, -1)
+    z, o = folded.step_batch(f.batch, s.k, s.z, y[None, :], dq)
+    out = CycleOutput(y, dq[0], *(None if v is None else v[0] for v in o))
     return ControllerState(s.k + 1, y, z, s.start_q_rad, f, p), out
 
 
@@ -175,7 +190,7 @@ def limit_command(
     """A commanded current through the limit and, when the drive is modelled, the per-mille
     path: (the current the drive applies, which links were clipped, the target torques).
     `step` and the daemon's stop ramp both command through here (`folded.limit`)."""
-    return folded.limit(p.limits, np.asarray(u_cmd_A, dtype=np.float64))
+    return folded.limit(p, u_cmd_A)
 
 
 CATCH_UP_MAX_CYCLES = 50  # skipped cycles the core is stepped through (see catch_up)

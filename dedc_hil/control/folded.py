@@ -1,31 +1,24 @@
-"""The controller folded into two matrix products per cycle, for B members at once.
+"""The control law as one sequence of scalar operations per link, for one run or B at once.
 
-Everything in the controller is linear except the current limit and the drive's per-mille
-quantisation (`controller` states the law). So per member, with the DE's states
-``z = [model_q (N), model_dq (N), c_x (N x nc, row by link)]`` and the cycle's input
+`controller` states the law. Here it is written once (`_link`), as plain arithmetic on the
+values of one link: the gains are prepared once per (parameters, start) by `fold`, and the
+arithmetic runs either on Python floats, link after link (one run: the daemon, `simulate`,
+`replay`), or on numpy arrays of shape (B, N), all links of B members at once (a sweep's pass,
+`fold_batch`; also one run of many links, where B = 1).
 
-    x = [z | y (N) | dq (N) | r0 r1 r2 | e | 1 | u (N)]
+Why both give the same bits: IEEE-754 doubles round every +, -, *, / and compare the same way in
+a Python float and in a numpy elementwise ufunc (no contraction into FMAs, no reordering), and
+the one function does the same operations in the same order for either. The sums over links
+(consensus) and over C(s)'s states are taken term by term in index order, never by a BLAS
+product or a numpy reduction (their summation order and FMA use depend on the shape and the
+kernel). So a member's numbers do not depend on the batch it runs in, and a sweep's row K is
+`simulate` of member K by construction (tests/unit/test_folded.py, the sweep engine tests).
 
-(``r`` the trajectory's basis at t, `basis`; ``e`` a current excitation; ``u`` the applied
-current, filled in after the limit), one product gives every output before the limit,
-
-    OUTPUTS @ x = [q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u_cmd]   (7N rows),
-
-then the limit and the quantisation (elementwise), then one product gives the DE's next
-state ``z+ = ADVANCE @ x`` (the u columns of OUTPUTS are zero, those of ADVANCE the hold of
-the applied current through G*). The matrices are made once per (parameters, start), by
-`fold`.
-
-Members have different matrices (J, K and the gains vary), so the products are numpy's
-stacked matmul ``(B, r, c) @ (B, c, 1)``: every member's product is the same BLAS call on its
-own matrix whatever B is (measured on this OpenBLAS for B = 1 .. 3333 at any offset, and
-checked by tests/unit/test_folded.py), and every other operation is elementwise: a member's
-bits do not depend on the batch it runs in. A single run is B = 1 on the same path, so
-`simulate` of a sweep's member K and the sweep's row K agree bit for bit by construction.
-No reduction over the member axis is ever taken (its summation order would depend on B).
-
-Folding moves the numbers by rounding against the unfolded law (the products are summed in
-another order, gains multiplied together in advance): see BENCHMARKS.md, "The core's step".
+Against the law's earlier numpy form only those sums moved, by rounding (the earlier form took
+L @ s, c_x @ c_c and c_x @ A_c with BLAS): see BENCHMARKS.md, "The core's step". The
+reference, PD, limit, per-mille path and the ZOH of G* are the same operations as before; the
+DE's sub-model and the plant still step through the same expression (`link.zoh_step`), so a
+matched model with no disturbance still leaves the estimation error exactly 0.0.
 """
 
 from __future__ import annotations
@@ -42,258 +35,457 @@ from dedc_hil.control.trajectory import reference as _reference
 if TYPE_CHECKING:
     from dedc_hil.control.controller import ControllerParams
 
-N_BASIS = 3  # r0 r1 r2 of `basis`
-OUTPUTS = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u_cmd")
+# One run of more links than this steps as a batch of one (numpy arrays over the links): the
+# consensus sum is N^2 scalar operations, which Python floats do faster only for small N.
+FLOAT_LINKS_MAX = 8
 
 
-def basis(traj: TrajectoryParams, t_s: float) -> tuple[float, float, float, float]:
-    """The trajectory at ``t_s`` as (r0, r1, r2, e): q_ref and dq_ref of a link are
-    ``coefficients(start) @ r`` (`reference_coefficients`), e the current excitation (A).
-
-    min_jerk: (1 - shape, shape, slope / span), so before the move q_ref is exactly the
-    start and in the hold exactly q1_rad; every other kind: (q(t), 1, dq(t)) and the link's
-    offset start - q0_rad on the 1 (0 for a link started at q0_rad: `reference` itself)."""
-    e = excitation_current(traj, t_s)
+def basis(traj: TrajectoryParams, t_s: float) -> tuple[float, float, float, float, float]:
+    """The trajectory at ``t_s`` as (r0, r1, r2, rd, span): each link's reference is
+    ``q_ref = c0 r0 + c1 r1 + c2 r2`` and ``dq_ref = d rd / span`` with its coefficients
+    (`reference_coefficients`), the operations of `trajectory.reference_from`, bit for bit:
+    a min_jerk is (start, start-to-q1, q1) on (1, shape, 0) during the move, (1, 0, 0) before
+    and (0, 0, 1) in the hold; every other kind is ``q(t) + (start - q0)`` on (q(t), 1, 0)."""
     if traj.kind == "min_jerk":
         if t_s <= traj.t0_s:
-            return 1.0, 0.0, 0.0, e
+            return 1.0, 0.0, 0.0, 0.0, 1.0
         if t_s >= traj.t1_s:
-            return 0.0, 1.0, 0.0, e
+            return 0.0, 0.0, 1.0, 0.0, 1.0
         span = traj.t1_s - traj.t0_s
         shape, slope = _min_jerk_shape((t_s - traj.t0_s) / span)
-        return 1.0 - shape, shape, slope / span, e
+        return 1.0, shape, 0.0, slope, span
     q, dq = _reference(traj, t_s)
-    return q, 1.0, dq, e
+    return q, 1.0, 0.0, dq, 1.0
 
 
-def reference_coefficients(
-    traj: TrajectoryParams, start_q_rad: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) rows that turn `basis` into each link's q_ref and dq_ref (`trajectory.
-    reference_from`: a min_jerk moves from the start to q1_rad, other kinds are shifted)."""
-    n = len(start_q_rad)
-    cq, cdq = np.zeros((n, N_BASIS)), np.zeros((n, N_BASIS))
+def reference_coefficients(traj: TrajectoryParams, start_q_rad: np.ndarray) -> np.ndarray:
+    """(N, 4) per link: c0, c1, c2 of q_ref and d of dq_ref on `basis`."""
+    start = np.asarray(start_q_rad, dtype=np.float64)
+    c = np.zeros((len(start), 4))
     if traj.kind == "min_jerk":
-        cq[:, 0] = start_q_rad
-        cq[:, 1] = traj.q1_rad
-        cdq[:, 2] = traj.q1_rad - start_q_rad
+        dist = traj.q1_rad - start
+        c[:, 0], c[:, 1], c[:, 2], c[:, 3] = start, dist, traj.q1_rad, dist
     else:
-        cq[:, 0] = 1.0
-        cq[:, 1] = start_q_rad - traj.q0_rad
-        cdq[:, 2] = 1.0
-    return cq, cdq
+        c[:, 0], c[:, 1], c[:, 3] = 1.0, start - traj.q0_rad, 1.0
+    return c
 
 
 @dataclass(frozen=True)
-class Layout:
-    """Where each part sits in x and z for N links and a C(s) of order nc."""
+class Shape:
+    """What the law has (the same for every link and every member of a batch)."""
 
     n: int
-    nc: int
-    has_de: bool
-
-    @property
-    def nz(self) -> int:
-        return self.n * (2 + self.nc) if self.has_de else 0
-
-    @property
-    def y(self) -> int:
-        return self.nz
-
-    @property
-    def dq(self) -> int:
-        return self.nz + self.n
-
-    @property
-    def r(self) -> int:
-        return self.nz + 2 * self.n
-
-    @property
-    def e(self) -> int:
-        return self.r + N_BASIS
-
-    @property
-    def one(self) -> int:
-        return self.e + 1
-
-    @property
-    def u(self) -> int:
-        return self.one + 1
-
-    @property
-    def nx(self) -> int:
-        return self.u + self.n
+    pd: bool
+    consensus: bool
+    de: bool
+    compensate: bool
+    quantised: bool
+    velocity_from_position: bool
+    nc: int  # order of C(s); 0 without a DE
+    trajectory: TrajectoryParams
+    period_s: float
+    consensus_kp: float
+    consensus_kv: float
+    c_c: tuple[float, ...]  # C(s) is one per run (a batch shares it)
+    c_d: float
+    c_a: tuple[tuple[float, ...], ...]  # c_a[i][m]: state i from state m
+    c_b: tuple[float, ...]
 
 
-def layout(p: ControllerParams) -> Layout:
-    nc = 0 if p.de is None else p.de.c_a_t.shape[0]
-    return Layout(p.n_links, nc, p.de is not None)
+# Per-link gains, in this order, in `Folded.links` (floats) and `Batch.gains` ((B, N) arrays).
+GAINS = (
+    "c0", "c1", "c2", "d", "kp", "kd", "open_A", "lim", "rated", "n_max", "a2c",
+    "model_K", "model_J", "phi_qv", "phi_vv", "gam_q", "gam_v",
+)  # fmt: skip
 
 
-def member_matrices(p: ControllerParams, start_q_rad: np.ndarray) -> tuple[np.ndarray, ...]:
-    """OUTPUTS (7N, nx) and ADVANCE (nz, nx) of one member."""
-    lay = layout(p)
-    n, nc = lay.n, lay.nc
-    links = np.arange(n)
-    out = np.zeros((len(OUTPUTS), n, lay.nx))  # [output, link, column]
-    q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u_cmd = range(len(OUTPUTS))
-    r = slice(lay.r, lay.r + N_BASIS)
-    cq, cdq = reference_coefficients(p.trajectory, np.asarray(start_q_rad, dtype=np.float64))
-    out[q_ref, :, r] = cq
-    out[dq_ref, :, r] = cdq
+def shape_of(p: ControllerParams) -> Shape:
+    de = p.de
+    return Shape(
+        n=p.n_links,
+        pd=p.open_loop_A is None,
+        consensus=p.laplacian is not None,
+        de=de is not None,
+        compensate=de is not None and p.compensate,
+        quantised=p.rated_current_A is not None,
+        velocity_from_position=p.velocity_from_position,
+        nc=0 if de is None else de.c_a_t.shape[0],
+        trajectory=p.trajectory,
+        period_s=p.period_s,
+        consensus_kp=float(p.consensus_kp),
+        consensus_kv=float(p.consensus_kv),
+        c_c=() if de is None else tuple(float(v) for v in de.c_c),
+        c_d=0.0 if de is None else float(de.c_d),
+        c_a=() if de is None else tuple(tuple(float(v) for v in row) for row in de.c_a_t.T),
+        c_b=() if de is None else tuple(float(v) for v in de.c_b),
+    )
+
+
+def gain_table(p: ControllerParams, start_q_rad: np.ndarray) -> np.ndarray:
+    """(len(GAINS), N): every per-link gain of one run (0 where the part is absent)."""
+    n = p.n_links
+    g = np.zeros((len(GAINS), n))
+    row = {name: i for i, name in enumerate(GAINS)}
+    g[[row["c0"], row["c1"], row["c2"], row["d"]]] = reference_coefficients(
+        p.trajectory, start_q_rad
+    ).T
     if p.open_loop_A is None:
-        out[u_pd, :, r] = p.pd_kp[:, None] * cq + p.pd_kd[:, None] * cdq
-        out[u_pd, links, lay.y + links] = -p.pd_kp
-        out[u_pd, links, lay.dq + links] = -p.pd_kd
-        out[u_outer] = out[u_pd]
+        g[row["kp"]], g[row["kd"]] = p.pd_kp, p.pd_kd
     else:
-        out[u_outer, :, lay.one] = p.open_loop_A
-        out[u_outer, :, lay.e] = 1.0
-    if p.laplacian is not None:
-        lap = np.asarray(p.laplacian.todense() if hasattr(p.laplacian, "todense") else p.laplacian)
-        a2c = p.accel_to_current[:, None]
-        out[u_cons, :, lay.y : lay.y + n] = a2c * (lap * -p.consensus_kp)
-        out[u_cons, :, lay.dq : lay.dq + n] = a2c * (lap * -p.consensus_kv)
-        out[u_outer] += out[u_cons]
-    adv = np.zeros((lay.nz, lay.nx))
+        g[row["open_A"]] = p.open_loop_A
+    g[row["lim"]] = p.current_limit_A
+    if p.rated_current_A is not None:
+        g[row["rated"]] = p.rated_current_A
+        g[row["n_max"]] = p.limits.per_mille_max
+    if p.accel_to_current is not None:
+        g[row["a2c"]] = p.accel_to_current
     if p.de is not None:
-        de = p.de
-        cx0 = 2 * n  # c_x of link j starts at cx0 + j * nc
-        for j in range(n):
-            cx = slice(cx0 + j * nc, cx0 + (j + 1) * nc)
-            out[d_hat, j, cx] = de.c_c
-        out[d_hat, links, links] = de.c_d
-        out[d_hat, links, lay.y + links] = -de.c_d
-        z = de.model_zoh
-        gain = de.model_K / de.model_J  # acceleration per A of G*
-        g_q, g_v = z.gam_q * gain, z.gam_v * gain
-        # model_q+ = model_q + phi_qv model_dq + gam_q K*/J* (u - d_hat); model_dq+ alike
-        adv[links, links] = 1.0
-        adv[links, n + links] = z.phi_qv
-        adv[links] -= g_q[:, None] * out[d_hat]
-        adv[links, lay.u + links] += g_q
-        adv[n + links, n + links] = z.phi_vv
-        adv[n + links] -= g_v[:, None] * out[d_hat]
-        adv[n + links, lay.u + links] += g_v
-        # c_x+ = c_x A_c + (model_q - y) b_c, per link
-        for j in range(n):
-            rows = slice(cx0 + j * nc, cx0 + (j + 1) * nc)
-            adv[rows, rows] = de.c_a_t.T
-            adv[rows, j] = de.c_b
-            adv[rows, lay.y + j] = -de.c_b
-    out[u_cmd] = out[u_outer]
-    if p.de is not None and p.compensate:
-        out[u_cmd] += out[d_hat]
-    return out.reshape(len(OUTPUTS) * n, lay.nx), adv
+        z = p.de.model_zoh
+        g[row["model_K"]], g[row["model_J"]] = p.de.model_K, p.de.model_J
+        g[row["phi_qv"]], g[row["phi_vv"]] = z.phi_qv, z.phi_vv
+        g[row["gam_q"]], g[row["gam_v"]] = z.gam_q, z.gam_v
+    return g
+
+
+def laplacian_of(p: ControllerParams) -> np.ndarray:
+    lap = p.laplacian
+    if lap is None:
+        return np.zeros((p.n_links, p.n_links))
+    return np.asarray(lap.todense() if hasattr(lap, "todense") else lap, dtype=np.float64)
+
+
+# --- the arithmetic, once -------------------------------------------------------------------
+#
+# `_law` writes the law of one link as Python statements on names; `_compile` turns them into
+# a function, either for floats (every link unrolled, the gains as literals) or for (B, N)
+# arrays (all links at once, the gains as arrays). Both run the same operations in the same
+# order; a sum over terms is one left-to-right expression (a*b + c*d + e*f is
+# ((a*b) + (c*d)) + (e*f), in floats as in arrays).
+
+
+def _law(sh: Shape, v, g, lap, clip, rint, zero: str) -> list[str]:
+    """Statements of one link's cycle. ``v(name)``: the link's variable, ``g(name)``: its
+    gain, ``lap(i)``: its Laplacian entry for link i (the consensus input ``s`` of link i is
+    ``v(f"s{i}")``), ``clip``/``rint``: expression makers."""
+    out = [
+        f"{v('q_ref')} = {g('c0')} * r0 + {g('c1')} * r1 + {g('c2')} * r2",
+        f"{v('dq_ref')} = {g('d')} * rd / span",
+    ]
+    if sh.pd:
+        out += [
+            f"{v('u_pd')} = {g('kp')} * ({v('q_ref')} - {v('y')})"
+            f" + {g('kd')} * ({v('dq_ref')} - {v('dq')})",
+            f"{v('u_outer')} = {v('u_pd')}",
+        ]
+    else:
+        out += [f"{v('u_pd')} = {zero}", f"{v('u_outer')} = {g('open_A')} + e"]
+    if sh.consensus:
+        total = " + ".join(f"{lap(i)} * {v(f's{i}')}" for i in range(sh.n))
+        out += [
+            f"{v('u_cons')} = {g('a2c')} * ({total})",
+            f"{v('u_outer')} = {v('u_outer')} + {v('u_cons')}",
+        ]
+    else:
+        out.append(f"{v('u_cons')} = {zero}")
+    if sh.de:
+        c_x = " + ".join(f"{v(f'cx{m}')} * {_lit(c)}" for m, c in enumerate(sh.c_c))
+        out += [
+            f"{v('err')} = {v('model_q')} - {v('y')}",
+            f"{v('d_hat')} = {c_x} + {_lit(sh.c_d)} * {v('err')}",
+            f"{v('u_cmd')} = {v('u_outer')} + {v('d_hat')}"
+            if sh.compensate
+            else f"{v('u_cmd')} = {v('u_outer')}",
+        ]
+    else:
+        out += [f"{v('d_hat')} = {zero}", f"{v('u_cmd')} = {v('u_outer')}"]
+    out += [
+        f"{v('sat')} = abs({v('u_cmd')}) > {g('lim')}",
+        f"{v('u')} = {clip(v('u_cmd'), g('-lim'), g('lim'))}",
+    ]
+    if sh.quantised:
+        out += [
+            f"{v('tt')} = {v('u')} * 1000.0 / {g('rated')}",
+            f"{v('tt')} = {rint(v('tt'))}",
+            f"{v('tt')} = {clip(v('tt'), g('-n_max'), g('n_max'))}",
+            # units.per_mille_to_current: the current the drive applies
+            f"{v('u')} = {v('tt')} * {g('rated')} / 1000.0",
+        ]
+    else:
+        out.append(f"{v('tt')} = None")
+    if sh.de:
+        out += [
+            f"{v('acc')} = {g('model_K')} * ({v('u')} - {v('d_hat')}) / {g('model_J')}",
+            # link.zoh_step's expression, as the plant's
+            f"{v('model_q_n')} = {v('model_q')} + {g('phi_qv')} * {v('model_dq')}"
+            f" + {g('gam_q')} * {v('acc')}",
+            f"{v('model_dq_n')} = {g('phi_vv')} * {v('model_dq')} + {g('gam_v')} * {v('acc')}",
+        ]
+        for i, (row, b) in enumerate(zip(sh.c_a, sh.c_b, strict=True)):
+            terms = " + ".join(f"{v(f'cx{m}')} * {_lit(a)}" for m, a in enumerate(row))
+            out.append(f"{v(f'cx{i}_n')} = {terms} + {_lit(b)} * {v('err')}")
+    return out
+
+
+def _lit(x: float) -> str:
+    """A float as source text that reads back bit for bit."""
+    x = float(x)
+    return repr(x) if np.isfinite(x) else f"float('{x!r}')"
+
+
+def _clip_float(x: str, lo: str, hi: str) -> str:
+    return f"({hi} if {x} > {hi} else ({lo} if {x} < {lo} else {x}))"
+
+
+def _clip_array(x: str, lo: str, hi: str) -> str:
+    return f"minimum(maximum({x}, {lo}), {hi})"
+
+
+def _rint_float(x: str) -> str:
+    # round() is half to even like np.rint; beyond 2^52 every double is whole (inf and nan
+    # pass through, as np.rint passes them)
+    return f"(float(round({x})) if -4.5e15 < {x} < 4.5e15 else {x})"
+
+
+def _de_names(sh: Shape, v) -> str:
+    cx = ", ".join(v(f"cx{m}") for m in range(sh.nc))
+    return f"({v('model_q')}, {v('model_dq')}, ({cx},))"
+
+
+def _de_next(sh: Shape, v) -> str:
+    cx = ", ".join(v(f"cx{m}_n") for m in range(sh.nc))
+    return f"({v('model_q_n')}, {v('model_dq_n')}, ({cx},))"
+
+
+def _compile(source: str, name: str, namespace: dict):
+    exec(compile(source, f"<folded {name}>", "exec"), namespace)  # noqa: S102
+    return namespace[name]
+
+
+def _float_function(sh: Shape, table: np.ndarray, lap: np.ndarray):
+    """The cycle of one run, every link unrolled: ``f(y, dq, z, r0, r1, r2, rd, span, e)``
+    (``dq`` the previous positions where the velocity is taken by difference)
+    -> (z+, the floats dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u (and the target
+    torques when quantised) of every link, field after field; saturated per link)."""
+    rows = {name: i for i, name in enumerate(GAINS)}
+    n = sh.n
+    ys, dqs = ", ".join(f"y{j}" for j in range(n)), ", ".join(f"dq{j}" for j in range(n))
+    body = [f"({ys},) = y"]
+    if sh.velocity_from_position:  # by difference of positions, 0 in the first cycle
+        body += [
+            "if dq is None:",
+            f"    {' = '.join(f'dq{j}' for j in range(n))} = 0.0",
+            "else:",
+            f"    ({', '.join(f'p{j}' for j in range(n))},) = dq",
+            *(f"    dq{j} = (y{j} - p{j}) / {_lit(sh.period_s)}" for j in range(n)),
+        ]
+    else:
+        body.append(f"({dqs},) = dq")
+    if sh.de:
+        body.append(f"({', '.join(_de_names(sh, lambda s, j=j: f'{s}_{j}') for j in range(n))},) = z")
+    if sh.consensus:
+        kp, kv = _lit(-sh.consensus_kp), _lit(sh.consensus_kv)
+        body += [f"s{i} = {kp} * y{i} - {kv} * dq{i}" for i in range(n)]
+    for j in range(n):
+
+        def v(name, j=j):
+            # s{i} and y, dq are the run's; every other name is link j's
+            return name if name.startswith("s") and name[1:].isdigit() else f"{name}_{j}"
+
+        def g(name, j=j):
+            sign = name.startswith("-")
+            value = table[rows[name.lstrip("-")], j]
+            return _lit(-value if sign else value)
+
+        def var(name, j=j):
+            return f"{name}{j}" if name in ("y", "dq") else v(name)
+
+        body += _law(sh, var, g, lambda i, j=j: _lit(lap[j, i]), _clip_float, _rint_float, "0.0")
+    per_link = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u")
+    if sh.quantised:
+        per_link += ("tt",)
+    flat = ", ".join(
+        [f"dq{j}" for j in range(n)] + [f"{name}_{j}" for name in per_link for j in range(n)]
+    )
+    z_next = (
+        "(" + ", ".join(_de_next(sh, lambda s, j=j: f"{s}_{j}") for j in range(n)) + ",)"
+        if sh.de
+        else "None"
+    )
+    sat = ", ".join(f"sat_{j}" for j in range(n))
+    body.append(f"return {z_next}, ({flat},), ({sat},)")
+    source = "def law(y, dq, z, r0, r1, r2, rd, span, e):\n" + "".join(
+        f"    {line}\n" for line in body
+    )
+    return _compile(source, "law", {})
+
+
+def _array_function(sh: Shape):
+    """The cycle of B members at once: ``f(y, dq, z, r0, r1, r2, rd, span, e, gains, lap,
+    zero)`` on (B, N) arrays -> (z+, the nine outputs of `_law`)."""
+    n = sh.n
+    body = [f"({', '.join(f'g_{name}' for name in GAINS)},) = gains"]
+    body.append("g__lim = -g_lim")
+    if sh.quantised:
+        body.append("g__n_max = -g_n_max")
+    if sh.consensus:
+        body.append(f"({', '.join(f'lap{i}' for i in range(n))},) = lap")
+        body.append(f"s = {_lit(-sh.consensus_kp)} * y - {_lit(sh.consensus_kv)} * dq")
+        body += [f"s{i} = s[:, {i}:{i + 1}]" for i in range(n)]
+    if sh.de:
+        body.append(f"{_de_names(sh, lambda s: s)} = z")
+
+    def g(name):
+        return "g__" + name[1:] if name.startswith("-") else "g_" + name
+
+    body += _law(sh, lambda s: s, g, lambda i: f"lap{i}", _clip_array, lambda x: f"rint({x})",
+                 "zero")
+    z_next = _de_next(sh, lambda s: s) if sh.de else "None"
+    body.append(
+        f"return {z_next}, (q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt)"
+    )
+    source = "def law(y, dq, z, r0, r1, r2, rd, span, e, gains, lap, zero):\n" + "".join(
+        f"    {line}\n" for line in body
+    )
+    return _compile(source, "law", {"rint": np.rint, "minimum": np.minimum,
+                                    "maximum": np.maximum})
+
+
+# --- one run on floats ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Folded:
+    """One run's law folded for its start: its shape and its compiled float function, or a
+    batch of one (many links)."""
+
+    shape: Shape
+    law: object  # `_float_function`'s
+    batch: Batch | None  # set when the run steps as a batch of one
+
+
+def fold(p: ControllerParams, start_q_rad: np.ndarray) -> Folded:
+    sh = shape_of(p)
+    if p.n_links > FLOAT_LINKS_MAX:
+        return Folded(sh, None, fold_batch([p], np.asarray(start_q_rad)[None, :]))
+    return Folded(sh, _float_function(sh, gain_table(p, start_q_rad), laplacian_of(p)), None)
+
+
+def initial_z(f: Folded, y0_rad: np.ndarray | None):
+    """The DE starts where the links are (so a link not at 0 is no output step)."""
+    if f.batch is not None:
+        return initial_batch_z(f.batch, None if y0_rad is None else np.asarray(y0_rad)[None, :])
+    if not f.shape.de:
+        return None
+    y0 = [0.0] * f.shape.n if y0_rad is None else [float(v) for v in y0_rad]
+    return tuple((q, 0.0, (0.0,) * f.shape.nc) for q in y0)
+
+
+def _basis_at(sh: Shape, k: int) -> tuple[float, ...]:
+    """`basis` and the current excitation (A, open loop only) at cycle k."""
+    t_s = k * sh.period_s
+    return (*basis(sh.trajectory, t_s), 0.0 if sh.pd else excitation_current(sh.trajectory, t_s))
+
+
+def step_floats(f: Folded, k: int, z, y: list, dq: list | None):
+    """One cycle of one run on floats: `_float_function`'s result. ``dq``: the measured
+    velocity, or the previous position where it is taken by difference (None: the first)."""
+    sh = f.shape
+    t_s = k * sh.period_s
+    r0, r1, r2, rd, span = basis(sh.trajectory, t_s)
+    e = 0.0 if sh.pd else excitation_current(sh.trajectory, t_s)
+    return f.law(y, dq, z, r0, r1, r2, rd, span, e)
+
+
+# --- B members on arrays --------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Batch:
+    """B members' laws side by side: gains (B, N) each, Laplacians (B, N, N)."""
+
+    shape: Shape
+    gains: tuple[np.ndarray, ...]  # GAINS order, (B, N) each
+    lap_cols: tuple[np.ndarray, ...]  # column i of every Laplacian row, (B, N) each
+    b: int
+    law: object  # `_array_function`'s
+
+
+def fold_batch(ps, starts: np.ndarray) -> Batch:
+    """Members ``ps`` (ControllerParams alike but for their per-link values) started at
+    ``starts`` (B, N)."""
+    sh = shape_of(ps[0])
+    for p in ps[1:]:
+        if shape_of(p) != sh:
+            raise ValueError("members of one batch differ in more than their per-link values")
+    tables = np.stack([gain_table(p, s) for p, s in zip(ps, starts, strict=True)], axis=1)
+    laps = np.stack([laplacian_of(p) for p in ps])
+    return Batch(
+        shape=sh,
+        gains=tuple(np.ascontiguousarray(t) for t in tables),
+        lap_cols=tuple(np.ascontiguousarray(laps[:, :, i]) for i in range(sh.n)),
+        b=len(ps),
+        law=_array_function(sh),
+    )
+
+
+def initial_batch_z(bt: Batch, y0_rad: np.ndarray | None):
+    if not bt.shape.de:
+        return None
+    shape = (bt.b, bt.shape.n)
+    q = np.zeros(shape) if y0_rad is None else np.array(y0_rad, dtype=np.float64)
+    return q, np.zeros(shape), tuple(np.zeros(shape) for _ in range(bt.shape.nc))
+
+
+def step_batch(bt: Batch, k: int, z, y: np.ndarray, dq: np.ndarray):
+    """One cycle of B members, y and dq (B, N): (z+, the outputs q_ref, dq_ref, u_pd, u_cons,
+    u_outer, d_hat, u, saturated, target torques (int64 or None) as (B, N) arrays)."""
+    z_next, out = bt.law(y, dq, z, *_basis_at(bt.shape, k), bt.gains, bt.lap_cols,
+                         np.zeros(y.shape))
+    if out[8] is not None:
+        out = (*out[:8], out[8].astype(np.int64))
+    return z_next, out
+
+
+def velocity(sh: Shape, prev_y: np.ndarray | None, y: np.ndarray, dq_measured):
+    """The velocity the law uses, (B, N): by difference of positions (0 in the first
+    cycle), or the measured one."""
+    if sh.velocity_from_position:
+        return np.zeros(y.shape) if prev_y is None else (y - prev_y) / sh.period_s
+    if dq_measured is None:
+        raise ValueError("this controller needs a measured velocity")
+    return np.asarray(dq_measured, dtype=np.float64)
+
+
+def limit(p: ControllerParams, u_cmd_A: np.ndarray):
+    """`_law`'s limit and per-mille path alone, on (N,) arrays: (applied, clipped, target)."""
+    lm = p.limits
+    u = np.asarray(u_cmd_A, dtype=np.float64)
+    saturated = np.abs(u) > lm.limit_A
+    u = np.minimum(np.maximum(u, -lm.limit_A), lm.limit_A)
+    if lm.rated_current_A is None:
+        return u, saturated, None
+    target = np.rint(u * 1000.0 / lm.rated_current_A)
+    target = np.minimum(np.maximum(target, -lm.n_max), lm.n_max)
+    return target * lm.rated_current_A / 1000.0, saturated, target.astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
 class Limits:
-    """The limit on U' and the drive's per-mille path, per link, (B, N) or (N,)."""
-
     limit_A: np.ndarray
-    minus_limit_A: np.ndarray
-    rated_current_A: np.ndarray | None  # None: not quantised
-    per_mille_per_A: np.ndarray | None  # 1000 / rated
-    per_mille_max: np.ndarray | None  # float, largest |target torque| within the limit
+    rated_current_A: np.ndarray | None
+    n_max: np.ndarray | None  # float: largest |target torque| within the limit (and int16)
+
+    @property
+    def per_mille_max(self) -> np.ndarray | None:
+        return self.n_max
 
 
 def limits_of(p: ControllerParams) -> Limits:
     lim = np.asarray(p.current_limit_A, dtype=np.float64)
     if p.rated_current_A is None:
-        return Limits(lim, -lim, None, None, None)
+        return Limits(lim, None, None)
     rated = np.asarray(p.rated_current_A, dtype=np.float64)
     n_max = np.minimum(np.floor(lim * 1000.0 / rated), units.I16_MAX)
-    return Limits(lim, -lim, rated, 1000.0 / rated, n_max)
+    return Limits(lim, rated, n_max)
 
 
-def limit(
-    lm: Limits, u_cmd_A: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(applied current, clipped, target torques or None): the limit, then the per-mille
-    path when modelled. With the drive modelled the current is not clipped before the
-    quantisation: per_mille_max = floor(limit * 1000 / rated) is below the rounding of any
-    current beyond the limit, so clipping the per-mille value alone gives the same result."""
-    saturated = np.abs(u_cmd_A) > lm.limit_A
-    if lm.rated_current_A is None:
-        return np.minimum(np.maximum(u_cmd_A, lm.minus_limit_A), lm.limit_A), saturated, None
-    n = np.rint(u_cmd_A * lm.per_mille_per_A)
-    np.minimum(n, lm.per_mille_max, out=n)
-    np.maximum(n, -lm.per_mille_max, out=n)
-    # the current the drive applies for n: units.per_mille_to_current, bit for bit
-    return n * lm.rated_current_A / 1000.0, saturated, n.astype(np.int64)
-
-
-@dataclass(frozen=True, eq=False)
-class Folded:
-    """B members' matrices, stacked, and what the step needs besides them."""
-
-    lay: Layout
-    outputs: np.ndarray  # (B, 7N, nx)
-    advance: np.ndarray  # (B, nz, nx)
-    limits: Limits  # arrays (B, N)
-    trajectory: TrajectoryParams
-    period_s: float
-    velocity_from_position: bool
-
-
-def fold(ps, starts: np.ndarray) -> Folded:
-    """The folded model of members ``ps`` (ControllerParams, equal in everything but their
-    per-link arrays) started at ``starts`` (B, N)."""
-    first = ps[0]
-    lay = layout(first)
-    for p in ps[1:]:
-        if layout(p) != lay or (p.trajectory, p.period_s, p.velocity_from_position) != (
-            first.trajectory,
-            first.period_s,
-            first.velocity_from_position,
-        ):
-            raise ValueError("members of one fold differ in more than their per-link values")
-    mats = [member_matrices(p, s) for p, s in zip(ps, starts, strict=True)]
-    lms = [limits_of(p) for p in ps]
-
-    def stack(name):
-        values = [getattr(lm, name) for lm in lms]
-        return None if values[0] is None else np.stack(values)
-
-    return Folded(
-        lay=lay,
-        outputs=np.stack([m[0] for m in mats]),
-        advance=np.stack([m[1] for m in mats]),
-        limits=Limits(*(stack(f) for f in Limits.__dataclass_fields__)),
-        trajectory=first.trajectory,
-        period_s=first.period_s,
-        velocity_from_position=first.velocity_from_position,
-    )
-
-
-def initial_z(lay: Layout, y0_rad: np.ndarray | None, b: int) -> np.ndarray:
-    """The DE's sub-model starts where the links are (so a link not at 0 is no step)."""
-    z = np.zeros((b, lay.nz))
-    if lay.has_de and y0_rad is not None:
-        z[:, : lay.n] = y0_rad
-    return z
-
-
-def step(
-    f: Folded,
-    k: int,
-    z: np.ndarray,
-    y: np.ndarray,
-    dq: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Cycle k of B members from their measurements y and velocities dq, (B, N) each:
-    (z+, the (B, 7N, 1) block of OUTPUTS, u, saturated, target torques or None)."""
-    lay = f.lay
-    b = y.shape[0]
-    r0, r1, r2, e = basis(f.trajectory, k * f.period_s)
-    tail = np.empty((b, N_BASIS + 2 + lay.n))
-    tail[:] = (r0, r1, r2, e, 1.0, *(0.0,) * lay.n)
-    x = np.concatenate((z, y, dq, tail), axis=1)
-    xc = x[:, :, None]
-    o = np.matmul(f.outputs, xc)
-    n = lay.n
-    u, saturated, target = limit(f.limits, o[:, 6 * n :, 0])
-    x[:, lay.u :] = u
-    z_next = np.matmul(f.advance, xc)[:, :, 0]
-    return z_next, o, u, saturated, target

@@ -239,8 +239,8 @@ def test_catch_up_steps_through_skipped_cycles_with_the_measurement_held(missed)
     np.testing.assert_array_equal(caught.de.model_q, expect.de.model_q)
     np.testing.assert_array_equal(caught.de.c_x, expect.de.c_x)
     if missed > ctl.CATCH_UP_MAX_CYCLES:  # only the reference's phase moves
-        assert caught.de is state.de
-    assert ctl.catch_up(params, state, state.k + missed, None).de is state.de
+        assert caught.z is state.z
+    assert ctl.catch_up(params, state, state.k + missed, None).z is state.z
 
 
 def test_laplacian_rows_sum_to_zero_for_every_graph():

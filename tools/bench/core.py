@@ -5,7 +5,7 @@ simulation rate.
 The floor (issue 14, goal 1): the same cycle in plain Python floats, every gain folded in
 advance (PD, consensus through the Laplacian, the DE's C(s) and G*), one link after the other
 with the intermediate results reused: what hand-written CPython would do. It is checked to give
-the core's numbers (to 1e-9) before anything is timed, so it is the same arithmetic.
+the core's numbers bit for bit before anything is timed: it is the same arithmetic.
 Targets: the core's step at most 2.0x the floor (issue 14); a 5 s scenario at 1 kHz
 simulates in under 1 s (issue 2). Prints figures; asserts nothing.
 
@@ -32,85 +32,73 @@ TARGET_RATIO = 2.0
 
 
 def float_floor(p: ctl.ControllerParams, start_q_rad: np.ndarray, y0_rad: np.ndarray):
-    """(state, step) of the cycle in plain floats for PD + consensus (+ DE) (+ the drive's
-    per-mille path): ``step(state, k, y, dq) -> (state, outputs)`` with lists of floats."""
-    if p.pd_kp is None or p.laplacian is None:
-        raise SystemExit("the float floor is written for PD + consensus (fig9c and kin)")
+    """(state, step) of the cycle in plain floats, hand-written for PD + consensus + a DE with
+    a C(s) of order 2 (+ the drive's per-mille path): ``step(state, k, y, dq) -> (state,
+    outputs)`` on lists of floats, gains folded into one tuple per link in advance."""
+    if p.pd_kp is None or p.laplacian is None or p.de is None or p.de.c_a_t.shape[0] != 2:
+        raise SystemExit("the float floor is written for PD + consensus + DE (fig9c and kin)")
     n = p.n_links
-    cq, cdq = folded.reference_coefficients(p.trajectory, start_q_rad)
-    lap = np.asarray(p.laplacian)
-    # consensus folded: u_cons_j = sum_i cy[j][i] y_i + cv[j][i] dq_i
-    cy = (p.accel_to_current[:, None] * lap * -p.consensus_kp).tolist()
-    cv = (p.accel_to_current[:, None] * lap * -p.consensus_kv).tolist()
-    nc = 0 if p.de is None else p.de.c_a_t.shape[0]
-    if p.de is not None and nc != 2:
-        raise SystemExit("the float floor is written for a C(s) of order 2 (eq. 29)")
-    link = []  # per link, one flat tuple of folded gains (unpacked into locals per link)
+    coef = folded.reference_coefficients(p.trajectory, start_q_rad)
+    lap = np.asarray(p.laplacian).tolist()
+    de, zoh = p.de, p.de.model_zoh
+    (a00, a01), (a10, a11) = de.c_a_t.T.tolist()
+    (b0, b1), (cc0, cc1), cd = de.c_b.tolist(), de.c_c.tolist(), float(de.c_d)
+    quantised = p.rated_current_A is not None
+    link = []
     for j in range(n):
-        g = [cq[j, 0], cq[j, 1], cdq[j, 2], p.pd_kp[j], p.pd_kd[j], p.current_limit_A[j]]
-        if p.rated_current_A is not None:
-            rated = p.rated_current_A[j]
-            g += [1000.0 / rated, rated, p.limits.per_mille_max[j]]
-        else:
-            g += [0.0, 0.0, 0.0]
-        if p.de is not None:
-            de, zoh = p.de, p.de.model_zoh
-            gain = de.model_K[j] / de.model_J[j]
-            a = de.c_a_t.T
-            g += [*de.c_c, de.c_d, a[0, 0], a[0, 1], a[1, 0], a[1, 1], *de.c_b,
-                  zoh.phi_qv[j], zoh.phi_vv[j], zoh.gam_q[j] * gain, zoh.gam_v[j] * gain]
-        else:
-            g += [0.0] * 13
-        link.append((tuple(float(v) for v in g), cy[j], cv[j]))
-    traj, period, inv_period = p.trajectory, p.period_s, 1.0 / p.period_s
-    has_de, quantised = p.de is not None, p.rated_current_A is not None
+        rated = p.rated_current_A[j] if quantised else 0.0
+        n_max = p.limits.n_max[j] if quantised else 0.0
+        g = (*coef[j], p.pd_kp[j], p.pd_kd[j], p.current_limit_A[j], rated, n_max,
+             p.accel_to_current[j], de.model_K[j], de.model_J[j], zoh.phi_qv[j], zoh.phi_vv[j],
+             zoh.gam_q[j], zoh.gam_v[j])
+        link.append((tuple(float(v) for v in g), lap[j]))
+    traj, period = p.trajectory, p.period_s
+    kp_c, kv_c = float(p.consensus_kp), float(p.consensus_kv)
     by_difference = p.velocity_from_position
-    compensate = has_de and p.compensate
     rng = range(n)
-    no_de = (0.0, 0.0, (0.0, 0.0))
 
     def step(state, k, y, dq_measured):
         prev, de_states = state
         if by_difference:
-            dq = [0.0] * n if prev is None else [(y[j] - prev[j]) * inv_period for j in rng]
+            dq = [0.0] * n if prev is None else [(y[j] - prev[j]) / period for j in rng]
         else:
             dq = dq_measured
-        r0, r1, r2, _ = folded.basis(traj, k * period)
+        r0, r1, r2, rd, span = folded.basis(traj, k * period)
+        s = [-kp_c * y[i] - kv_c * dq[i] for i in rng]
         outs, new_de = [], []
         for j in rng:
-            g, cyj, cvj = link[j]
-            (cq0, cq1, cdq2, kp, kd, lim, s, rated, nmax, cc0, cc1, cd, a00, a01, a10, a11,
-             b0, b1, phi_qv, phi_vv, g_q, g_v) = g
+            g, lj = link[j]
+            (c0, c1, c2, d, kp, kd, lim, rated, n_max, a2c, mk, mj, phi_qv, phi_vv, gam_q,
+             gam_v) = g
             yj, dqj = y[j], dq[j]
-            q_ref = cq0 * r0 + cq1 * r1
-            dq_ref = cdq2 * r2
+            q_ref = c0 * r0 + c1 * r1 + c2 * r2
+            dq_ref = d * rd / span
             u_pd = kp * (q_ref - yj) + kd * (dq_ref - dqj)
-            u_cons = 0.0
-            for i in rng:
-                u_cons += cyj[i] * y[i] + cvj[i] * dq[i]
+            accel = lj[0] * s[0]
+            for i in range(1, n):
+                accel = accel + lj[i] * s[i]
+            u_cons = a2c * accel
             u_outer = u_pd + u_cons
-            mq, mdq, (cx0, cx1) = de_states[j] if has_de else no_de
+            mq, mdq, cx0, cx1 = de_states[j]
             err = mq - yj
-            d_hat = cc0 * cx0 + cc1 * cx1 + cd * err
-            u_cmd = u_outer + d_hat if compensate else u_outer
+            d_hat = cx0 * cc0 + cx1 * cc1 + cd * err
+            u_cmd = u_outer + d_hat
             sat = abs(u_cmd) > lim
+            u = lim if u_cmd > lim else (-lim if u_cmd < -lim else u_cmd)
             if quantised:
-                tt = float(round(u_cmd * s))  # round: half to even, like np.rint
-                tt = nmax if tt > nmax else (-nmax if tt < -nmax else tt)
+                tt = float(round(u * 1000.0 / rated))  # round: half to even, like np.rint
+                tt = n_max if tt > n_max else (-n_max if tt < -n_max else tt)
                 u = tt * rated / 1000.0
             else:
                 tt = None
-                u = lim if u_cmd > lim else (-lim if u_cmd < -lim else u_cmd)
-            if has_de:
-                v = u - d_hat
-                new_de.append((mq + phi_qv * mdq + g_q * v, phi_vv * mdq + g_v * v,
-                               (a00 * cx0 + a01 * cx1 + b0 * err, a10 * cx0 + a11 * cx1 + b1 * err)))
+            v = u - d_hat
+            acc = mk * v / mj
+            new_de.append((mq + phi_qv * mdq + gam_q * acc, phi_vv * mdq + gam_v * acc,
+                           cx0 * a00 + cx1 * a01 + b0 * err, cx0 * a10 + cx1 * a11 + b1 * err))
             outs.append((yj, dqj, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt))
         return (y, new_de), outs
 
-    de0 = [(float(y0_rad[j]), 0.0, (0.0, 0.0)) for j in rng] if has_de else None
-    return (None, de0), step
-
+    return (None, [(float(y0_rad[j]), 0.0, 0.0, 0.0) for j in rng]), step
 
 
 def measurements(scenario, steps: int) -> list:
@@ -140,7 +128,7 @@ def timed_steps(scenario, meas: list) -> tuple[np.ndarray, np.ndarray]:
         want = np.array([out.q_ref, out.dq_ref, out.u_pd, out.u_cons, out.u_outer, out.d_hat,
                          out.u])
         worst = max(worst, float(np.max(np.abs(got - want))))
-    if worst > 1e-9:
+    if worst != 0.0:
         raise SystemExit(f"the float floor is not the core's arithmetic: differs by {worst:g}")
     clock = time.perf_counter_ns
     t_core, t_float = np.empty(len(meas)), np.empty(len(meas))
