@@ -281,7 +281,9 @@ def _float_function(sh: Shape, table: np.ndarray, lap: np.ndarray):
     else:
         body.append(f"({dqs},) = dq")
     if sh.de:
-        body.append(f"({', '.join(_de_names(sh, lambda s, j=j: f'{s}_{j}') for j in range(n))},) = z")
+        body.append(
+            f"({', '.join(_de_names(sh, lambda s, j=j: f'{s}_{j}') for j in range(n))},) = z"
+        )
     if sh.consensus:
         kp, kv = _lit(-sh.consensus_kp), _lit(sh.consensus_kv)
         body += [f"s{i} = {kp} * y{i} - {kv} * dq{i}" for i in range(n)]
@@ -337,17 +339,15 @@ def _array_function(sh: Shape):
     def g(name):
         return "g__" + name[1:] if name.startswith("-") else "g_" + name
 
-    body += _law(sh, lambda s: s, g, lambda i: f"lap{i}", _clip_array, lambda x: f"rint({x})",
-                 "zero")
-    z_next = _de_next(sh, lambda s: s) if sh.de else "None"
-    body.append(
-        f"return {z_next}, (q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt)"
+    body += _law(
+        sh, lambda s: s, g, lambda i: f"lap{i}", _clip_array, lambda x: f"rint({x})", "zero"
     )
+    z_next = _de_next(sh, lambda s: s) if sh.de else "None"
+    body.append(f"return {z_next}, (q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt)")
     source = "def law(y, dq, z, r0, r1, r2, rd, span, e, gains, lap, zero):\n" + "".join(
         f"    {line}\n" for line in body
     )
-    return _compile(source, "law", {"rint": np.rint, "minimum": np.minimum,
-                                    "maximum": np.maximum})
+    return _compile(source, "law", {"rint": np.rint, "minimum": np.minimum, "maximum": np.maximum})
 
 
 # --- one run on floats ----------------------------------------------------------------------
@@ -439,8 +439,9 @@ def initial_batch_z(bt: Batch, y0_rad: np.ndarray | None):
 def step_batch(bt: Batch, k: int, z, y: np.ndarray, dq: np.ndarray):
     """One cycle of B members, y and dq (B, N): (z+, the outputs q_ref, dq_ref, u_pd, u_cons,
     u_outer, d_hat, u, saturated, target torques (int64 or None) as (B, N) arrays)."""
-    z_next, out = bt.law(y, dq, z, *_basis_at(bt.shape, k), bt.gains, bt.lap_cols,
-                         np.zeros(y.shape))
+    z_next, out = bt.law(
+        y, dq, z, *_basis_at(bt.shape, k), bt.gains, bt.lap_cols, np.zeros(y.shape)
+    )
     if out[8] is not None:
         out = (*out[:8], out[8].astype(np.int64))
     return z_next, out
@@ -487,5 +488,3 @@ def limits_of(p: ControllerParams) -> Limits:
     rated = np.asarray(p.rated_current_A, dtype=np.float64)
     n_max = np.minimum(np.floor(lim * 1000.0 / rated), units.I16_MAX)
     return Limits(lim, rated, n_max)
-
-

@@ -48,9 +48,21 @@ def float_floor(p: ctl.ControllerParams, start_q_rad: np.ndarray, y0_rad: np.nda
     for j in range(n):
         rated = p.rated_current_A[j] if quantised else 0.0
         n_max = p.limits.n_max[j] if quantised else 0.0
-        g = (*coef[j], p.pd_kp[j], p.pd_kd[j], p.current_limit_A[j], rated, n_max,
-             p.accel_to_current[j], de.model_K[j], de.model_J[j], zoh.phi_qv[j], zoh.phi_vv[j],
-             zoh.gam_q[j], zoh.gam_v[j])
+        g = (
+            *coef[j],
+            p.pd_kp[j],
+            p.pd_kd[j],
+            p.current_limit_A[j],
+            rated,
+            n_max,
+            p.accel_to_current[j],
+            de.model_K[j],
+            de.model_J[j],
+            zoh.phi_qv[j],
+            zoh.phi_vv[j],
+            zoh.gam_q[j],
+            zoh.gam_v[j],
+        )
         link.append((tuple(float(v) for v in g), lap[j]))
     traj, period = p.trajectory, p.period_s
     kp_c, kv_c = float(p.consensus_kp), float(p.consensus_kv)
@@ -68,8 +80,24 @@ def float_floor(p: ctl.ControllerParams, start_q_rad: np.ndarray, y0_rad: np.nda
         outs, new_de = [], []
         for j in rng:
             g, lj = link[j]
-            (c0, c1, c2, d, kp, kd, lim, rated, n_max, a2c, mk, mj, phi_qv, phi_vv, gam_q,
-             gam_v) = g
+            (
+                c0,
+                c1,
+                c2,
+                d,
+                kp,
+                kd,
+                lim,
+                rated,
+                n_max,
+                a2c,
+                mk,
+                mj,
+                phi_qv,
+                phi_vv,
+                gam_q,
+                gam_v,
+            ) = g
             yj, dqj = y[j], dq[j]
             q_ref = c0 * r0 + c1 * r1 + c2 * r2
             dq_ref = d * rd / span
@@ -93,8 +121,14 @@ def float_floor(p: ctl.ControllerParams, start_q_rad: np.ndarray, y0_rad: np.nda
                 tt = None
             v = u - d_hat
             acc = mk * v / mj
-            new_de.append((mq + phi_qv * mdq + gam_q * acc, phi_vv * mdq + gam_v * acc,
-                           cx0 * a00 + cx1 * a01 + b0 * err, cx0 * a10 + cx1 * a11 + b1 * err))
+            new_de.append(
+                (
+                    mq + phi_qv * mdq + gam_q * acc,
+                    phi_vv * mdq + gam_v * acc,
+                    cx0 * a00 + cx1 * a01 + b0 * err,
+                    cx0 * a10 + cx1 * a11 + b1 * err,
+                )
+            )
             outs.append((yj, dqj, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt))
         return (y, new_de), outs
 
@@ -125,8 +159,9 @@ def timed_steps(scenario, meas: list) -> tuple[np.ndarray, np.ndarray]:
         state, out = ctl.step(p, state, y, dq)
         fstate, fouts = fstep(fstate, k, yl, dql)
         got = np.array([[o[i] for o in fouts] for i in (2, 3, 4, 5, 6, 7, 8)])
-        want = np.array([out.q_ref, out.dq_ref, out.u_pd, out.u_cons, out.u_outer, out.d_hat,
-                         out.u])
+        want = np.array(
+            [out.q_ref, out.dq_ref, out.u_pd, out.u_cons, out.u_outer, out.d_hat, out.u]
+        )
         worst = max(worst, float(np.max(np.abs(got - want))))
     if worst != 0.0:
         raise SystemExit(f"the float floor is not the core's arithmetic: differs by {worst:g}")
@@ -152,8 +187,11 @@ def timed_steps(scenario, meas: list) -> tuple[np.ndarray, np.ndarray]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = ROOT / "config/scenarios/fig9c_consensus_de.yaml"
-    parser.add_argument("--scenario", action="append",
-                        help=f"scenario file, repeatable (default {default.name} and hil_fig9c)")
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        help=f"scenario file, repeatable (default {default.name} and hil_fig9c)",
+    )
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
@@ -166,10 +204,14 @@ def main(argv=None) -> int:
         ratio = med_c / med_f
         print(f"controller step, {scenario.n_links} links, {args.steps} steps ({scenario.name}):")
         print(f"  core   median {med_c:.2f} us   p99 {np.percentile(t_core, 99):.2f} us")
-        print(f"  floats median {med_f:.2f} us   p99 {np.percentile(t_float, 99):.2f} us"
-              "   (plain-float loop, gains folded in advance)")
-        print(f"  core / floats {ratio:.2f}x   (target <= {TARGET_RATIO:.1f}x: "
-              f"{'met' if ratio <= TARGET_RATIO else 'MISSED'})")
+        print(
+            f"  floats median {med_f:.2f} us   p99 {np.percentile(t_float, 99):.2f} us"
+            "   (plain-float loop, gains folded in advance)"
+        )
+        print(
+            f"  core / floats {ratio:.2f}x   (target <= {TARGET_RATIO:.1f}x: "
+            f"{'met' if ratio <= TARGET_RATIO else 'MISSED'})"
+        )
         runs = []
         for _ in range(args.repeat):
             t0 = time.perf_counter()

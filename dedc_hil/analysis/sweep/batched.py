@@ -1,22 +1,17 @@
-"""Many members in one numpy pass per cycle, without a batch axis in the core.
+"""Many members in one numpy pass per cycle: the core's batch axis (`control.folded`).
 
-A chunk of B members of N links each runs as one bank of B*N links: the plant and the
-controller are per-link arrays already, so their parameters are concatenated, and the
-consensus graph becomes block-diagonal, as a CSR matrix (links of different members never
-couple). What cannot differ between links is a value per scenario (the period, duration,
-trajectory, drive units, consensus kp/kv, the DE's C(s) and compensate): members are grouped
-by it (`group_key`).
+A chunk of B members of N links each runs as one plant bank of B*N links (its parameters
+concatenated, `merged_plant`) and one folded law of B members, (B, N) arrays
+(`folded.fold_batch`). What cannot differ between members is a value per scenario (the
+period, duration, trajectory, drive units, consensus kp/kv, the DE's C(s) and compensate):
+members are grouped by it (`group_key`).
 
-Bit-identity with `simulate` of each member, and why it holds: every step is elementwise per
-link except three products. The consensus product runs over a member's own row of the CSR
-matrix, in column order, as the member's dense 3x3 product does (a dense block-diagonal
-matrix would not: its matrix-vector kernel sums in another order, measured); the DE's
-``c_x @ c_a_t`` and ``c_x @ c_c`` are row-wise products whose kernel gave the same bits for
-(3, 2) and (3B, 2) (measured, and checked on random members by the tests). Disturbance
-terms of the members are merged per (position in the member's list, timing) with zeros
-outside the member's links: x + 0.0 is x, so each link sees its own terms in its own order.
-The loop mirrors `simulate.run` step for step; issue 14 gives the core a batch axis and
-folds the two into one.
+Bit-identity with `simulate` of each member holds by construction: the plant is elementwise
+per link, the law runs the same scalar operations on a member's (B, N) row as a single run
+runs on its floats (`folded`), and the measurement goes through the same unit conversions
+(elementwise). Disturbance terms of the members are merged per (position in the member's
+list, timing) with zeros outside the member's links: x + 0.0 is x, so each link sees its own
+terms in its own order.
 """
 
 from __future__ import annotations
@@ -26,16 +21,12 @@ import json
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import sparse
 
-from dedc_hil import simulate
 from dedc_hil.analysis.sweep.members import CYCLE_COLUMNS, Columns
 from dedc_hil.compose import controller_params
 from dedc_hil.config import Disturbance, Plant, Scenario, per_link, to_plain
-from dedc_hil.control import de as de_mod
-from dedc_hil.control import stepper
+from dedc_hil.control import folded, start, units
 from dedc_hil.control.controller import ControllerParams
-from dedc_hil.control.link import LinkZoh
 from dedc_hil.plant.links import LinkBank
 
 # Parts of a scenario that may differ between the members of one pass (per-link arrays).
@@ -53,53 +44,6 @@ def group_key(scenario: Scenario) -> str:
     if c.get("consensus"):
         c["consensus"] = {**c["consensus"], "graph": None}
     return json.dumps(doc, sort_keys=True)
-
-
-def _combine_de(ds: Sequence[de_mod.DEParams]) -> de_mod.DEParams:
-    first = ds[0]
-    for d in ds[1:]:
-        for name in ("c_a_t", "c_b", "c_c"):
-            if not np.array_equal(getattr(d, name), getattr(first, name)):
-                raise ValueError(f"members of one pass differ in the DE's {name}")
-        if d.c_d != first.c_d:
-            raise ValueError("members of one pass differ in the DE's c_d")
-    zoh = LinkZoh(
-        *(
-            np.concatenate([getattr(d.model_zoh, f) for d in ds])
-            for f in ("phi_qv", "phi_vv", "gam_q", "gam_v")
-        )
-    )
-    return dataclasses.replace(
-        first,
-        model_K=np.concatenate([d.model_K for d in ds]),
-        model_J=np.concatenate([d.model_J for d in ds]),
-        model_zoh=zoh,
-    )
-
-
-def combine_params(ps: Sequence[ControllerParams]) -> ControllerParams:
-    """One ControllerParams for the members' links side by side."""
-    out = {}
-    for f in dataclasses.fields(ControllerParams):
-        values = [getattr(p, f.name) for p in ps]
-        first = values[0]
-        if f.name == "n_links":
-            out[f.name] = sum(values)
-        elif first is None:
-            if any(v is not None for v in values):
-                raise ValueError(f"members of one pass differ in {f.name}")
-            out[f.name] = None
-        elif f.name == "laplacian":
-            out[f.name] = sparse.block_diag(values, format="csr")
-        elif f.name == "de":
-            out[f.name] = _combine_de(values)
-        elif isinstance(first, np.ndarray):
-            out[f.name] = np.concatenate(values)
-        else:
-            if any(v != first for v in values):
-                raise ValueError(f"members of one pass differ in {f.name}")
-            out[f.name] = first
-    return ControllerParams(**out)
 
 
 def merged_plant(scenarios: Sequence[Scenario]) -> Scenario:
@@ -132,35 +76,61 @@ def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
     """Every member's /cycle columns and last true position, from one pass over the cycles.
 
     The scenarios must share a `group_key`."""
-    params = combine_params([controller_params(s) for s in scenarios])
+    params = [controller_params(s) for s in scenarios]
     plant = merged_plant(scenarios)
     bank = LinkBank(plant)
     first = scenarios[0]
-    cpr = None if first.drive is None else first.drive.encoder_counts_per_rev
-    n_cycles = first.n_cycles
-    width = params.n_links
-    store = {name: np.empty((n_cycles, width)) for name in CYCLE_COLUMNS}
-    store["saturated"] = np.empty((n_cycles, width), dtype=bool)
-    along = stepper.Along()
-    truth = None
+    cpr = bank.counts_per_rev
+    n_cycles, n, b = first.n_cycles, first.n_links, len(scenarios)
+    store = {name: np.empty((n_cycles, b, n)) for name in CYCLE_COLUMNS}
+    store["saturated"] = np.empty((n_cycles, b, n), dtype=bool)
+    counts = prev = z = batch = truth = None
     for k in range(n_cycles):
         m = bank.measure()
+        # the measurement as `control.stepper` turns it into radians, on every link at once
+        dq = m.dq_rad_s
         if cpr is None:
-            along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
+            y = m.y_rad
         else:
-            along, out = stepper.step_counts(params, along, k, m.counts, cpr)
-        truth = bank.apply(simulate.applied_current(plant, out))
-        for name in CYCLE_COLUMNS:
-            store[name][k] = getattr(out, name)
+            counts = units.unwrap(counts, m.counts)
+            y = units.counts_to_rad(counts.total, cpr)
+            dq = None if m.velocity_counts is None else units.counts_to_rad(m.velocity_counts, cpr)
+        y = y.reshape(b, n)
+        if batch is None:
+            batch = folded.fold_batch(params, _starts(params, y))
+            z = folded.initial_batch_z(batch, y)
+        dq = folded.velocity(batch.shape, prev, y, None if dq is None else dq.reshape(b, n))
+        z, out = folded.step_batch(batch, k, z, y, dq)
+        prev = y
+        # u is what the drive applies (the per-mille path's current, when modelled)
+        truth = bank.apply(out[6].reshape(-1))
+        store["q"][k] = y
+        for name, value in zip(_STORED, (out[0], out[5], out[6], out[7]), strict=True):
+            store[name][k] = value
     t = np.arange(n_cycles) * first.period_s
-    results = []
-    offset = 0
-    for s in scenarios:
-        cut = slice(offset, offset + s.n_links)
-        cols = Columns(t, *(np.ascontiguousarray(store[name][:, cut]) for name in CYCLE_COLUMNS))
-        results.append((cols, truth.q[cut].copy()))
-        offset += s.n_links
-    return results
+    q_final = truth.q.reshape(b, n)
+    return [
+        (
+            Columns(t, *(np.ascontiguousarray(store[name][:, i]) for name in CYCLE_COLUMNS)),
+            q_final[i].copy(),
+        )
+        for i in range(b)
+    ]
+
+
+_STORED = ("q_ref", "d_hat", "u", "saturated")  # the CYCLE_COLUMNS besides q, from step_batch
+
+
+def _starts(params: Sequence[ControllerParams], y0: np.ndarray) -> np.ndarray:
+    """Where each member's reference starts (`controller.initial_state`)."""
+    return np.stack(
+        [
+            start.start_positions(
+                p.trajectory.q0_rad, y, p.position_quantum_rad, p.start_from_measured
+            )
+            for p, y in zip(params, y0, strict=True)
+        ]
+    )
 
 
 def groups(scenarios: dict[int, Scenario], size: int) -> list[list[int]]:
@@ -174,4 +144,4 @@ def groups(scenarios: dict[int, Scenario], size: int) -> list[list[int]]:
     return out
 
 
-__all__ = ["run_pass", "groups", "group_key", "combine_params", "merged_plant"]
+__all__ = ["run_pass", "groups", "group_key", "merged_plant"]

@@ -1,0 +1,138 @@
+"""The folded core: one run on floats and B members on arrays give the same bits.
+
+Every shipped scenario (PD or open loop, with or without consensus and DE, measured or
+differenced velocity, the per-mille path, excitations) is stepped along its own simulated
+measurements once as a single run (`controller.step`: floats, links unrolled), and as member
+1 of a batch of three whose other members have other gains, J and K (`folded.step_batch`):
+every output of every cycle must be equal, bit for bit; the reference must be
+`trajectory.reference_from`'s. And a run of more links than
+`folded.FLOAT_LINKS_MAX` (a batch of one) must equal the same run on floats.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dedc_hil import simulate
+from dedc_hil.compose import controller_params
+from dedc_hil.config import load_scenario
+from dedc_hil.control import controller as ctl
+from dedc_hil.control import folded
+from dedc_hil.control.trajectory import reference_from
+from dedc_hil.resources import shipped
+
+SCENARIOS = sorted(p.name for p in shipped("scenarios").iterdir() if p.suffix == ".yaml")
+CYCLES = 400
+FIELDS = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u", "saturated")
+
+
+def _measurements(scenario):
+    """The (y, dq) the core saw in the scenario's first cycles (dq None where differenced)."""
+    scenario = dataclasses.replace(scenario, duration_s=CYCLES * scenario.period_s)
+    trace = simulate.run(scenario, keep_trace=True)
+    return trace.cycle["q"], trace.cycle["dq"]
+
+
+def _other(p: ctl.ControllerParams, scale: float) -> ctl.ControllerParams:
+    """Another member: every per-link gain scaled (the DE's G* too)."""
+    changes: dict = {"current_limit_A": p.current_limit_A * scale}
+    if p.pd_kp is not None:
+        changes.update(pd_kp=p.pd_kp * scale, pd_kd=p.pd_kd / scale)
+    if p.accel_to_current is not None:
+        changes["accel_to_current"] = p.accel_to_current * scale
+    if p.de is not None:
+        changes["de"] = dataclasses.replace(p.de, model_K=p.de.model_K * scale)
+    return dataclasses.replace(p, **changes)
+
+
+def _single(p, ys, dqs, differenced):
+    state = ctl.initial_state(p, ys[0])
+    outs = []
+    for y, dq in zip(ys, dqs, strict=True):
+        state, out = ctl.step(p, state, y, None if differenced else dq)
+        outs.append(out)
+    return outs, state
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_a_member_of_a_batch_is_the_single_run_bit_for_bit(name):
+    scenario = load_scenario(shipped(f"scenarios/{name}"))
+    p = controller_params(scenario)
+    ys, dqs = _measurements(scenario)
+    differenced = p.velocity_from_position
+    outs, state = _single(p, ys, dqs, differenced)
+    for k, out in enumerate(outs):  # the reference: trajectory.reference_from's bits
+        q_ref, dq_ref = reference_from(p.trajectory, k * p.period_s, state.start_q_rad)
+        assert np.array_equal(out.q_ref, q_ref) and np.array_equal(out.dq_ref, dq_ref), k
+
+    members = [_other(p, 1.3), p, _other(p, 0.7)]
+    shift = np.array([0.01, 0.0, -0.02])[:, None]  # the others measure elsewhere
+    y_all = ys[:, None, :] + shift  # (cycles, B, N)
+    dq_all = np.repeat(dqs[:, None, :], 3, axis=1)
+    starts = np.stack(
+        [ctl.initial_state(m, y).start_q_rad for m, y in zip(members, y_all[0], strict=True)]
+    )
+    batch = folded.fold_batch(members, starts)
+    z = folded.initial_batch_z(batch, y_all[0])
+    prev = None
+    for k in range(len(ys)):
+        dq = folded.velocity(batch.shape, prev, y_all[k], None if differenced else dq_all[k])
+        z, got = folded.step_batch(batch, k, z, y_all[k], dq)
+        prev = y_all[k]
+        want = outs[k]
+        assert np.array_equal(dq[1], want.dq), (name, k, "dq")
+        for field, value in zip(FIELDS, got[:8], strict=True):
+            assert np.array_equal(value[1], getattr(want, field)), (name, k, field)
+        if want.target_torque is not None:
+            assert np.array_equal(got[8][1], want.target_torque), (name, k, "target")
+    if p.de is not None:
+        de = state.de
+        assert np.array_equal(z[0][1], de.model_q) and np.array_equal(z[1][1], de.model_dq)
+        assert np.array_equal(np.stack([c[1] for c in z[2]], axis=1), de.c_x)
+
+
+def test_many_links_step_as_a_batch_of_one_with_the_floats_bits():
+    # 12 links of fig9c (ring consensus): beyond FLOAT_LINKS_MAX the run is a batch of one.
+    scenario = load_scenario(shipped("scenarios/fig9c_consensus_de.yaml"))
+    p3 = controller_params(scenario)
+    n = 12
+    assert n > folded.FLOAT_LINKS_MAX
+    lap = np.diag(np.full(n, 2.0)) - np.roll(np.eye(n), 1, axis=1) - np.roll(np.eye(n), -1, axis=1)
+    tile = lambda a: np.resize(a, n)  # noqa: E731
+    de = dataclasses.replace(
+        p3.de,
+        model_K=tile(p3.de.model_K),
+        model_J=tile(p3.de.model_J),
+        model_zoh=type(p3.de.model_zoh)(
+            *(tile(getattr(p3.de.model_zoh, f)) for f in ("phi_qv", "phi_vv", "gam_q", "gam_v"))
+        ),
+    )
+    p = dataclasses.replace(
+        p3,
+        n_links=n,
+        current_limit_A=tile(p3.current_limit_A),
+        pd_kp=tile(p3.pd_kp),
+        pd_kd=tile(p3.pd_kd),
+        laplacian=lap,
+        accel_to_current=tile(p3.accel_to_current),
+        de=de,
+    )
+    rng = np.random.default_rng(5)
+    ys = np.cumsum(rng.normal(0.0, 1e-3, (300, n)), axis=0)
+    dqs = rng.normal(0.0, 0.5, (300, n))
+    big, _ = _single(p, ys, dqs, False)
+    assert ctl.initial_state(p).fold.batch is not None
+    # the same law on floats: force the float path by folding it as a small run would
+    state = ctl.initial_state(p, ys[0])
+    law = folded._float_function(
+        folded.shape_of(p), folded.gain_table(p, state.start_q_rad), folded.laplacian_of(p)
+    )
+    floats = dataclasses.replace(state.fold, law=law, batch=None)
+    state = state._replace(fold=floats, z=folded.initial_z(floats, ys[0]))
+    for k, (y, dq) in enumerate(zip(ys, dqs, strict=True)):
+        state, out = ctl.step(p, state, y, dq)
+        for field in FIELDS:
+            assert np.array_equal(getattr(out, field), getattr(big[k], field)), (k, field)
