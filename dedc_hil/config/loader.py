@@ -13,6 +13,7 @@ documentation of the file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import types
@@ -172,6 +173,12 @@ def _without_none(tp: Any) -> Any:
     return options[0] if len(options) == 1 else typing.Union[options]  # noqa: UP007
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    # resolved once per class: a sweep builds thousands of scenarios (issue 17)
+    return typing.get_type_hints(cls)
+
+
 def from_mapping(
     cls: type,
     data: Any,
@@ -186,7 +193,7 @@ def from_mapping(
     label = where or "(top level)"
     if not isinstance(data, dict):
         raise ConfigError(f"{label}: expected a mapping, got {describe(data)}")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:

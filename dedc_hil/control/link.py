@@ -7,6 +7,7 @@ controllers such as C(s) of eq. (29) by Tustin.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,10 +45,12 @@ class LinkZoh:
     gam_v: float | np.ndarray
 
 
+@functools.lru_cache(maxsize=4096)
 def link_zoh(J: float, B: float, period_s: float) -> LinkZoh:
     """Exact ZOH coefficients of one link by the matrix exponential of the augmented system.
 
     expm handles B = 0 (a double integrator) without the 0/0 of the textbook closed form.
+    Cached (a value of floats): a sweep's members share G* and many plant links.
     """
     aug = np.zeros((3, 3))
     aug[0, 1] = 1.0

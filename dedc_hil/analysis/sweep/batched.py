@@ -35,15 +35,22 @@ _PER_LINK_CONTROLLER = ("desired_model", "current_limit_A", "pd", "open_loop")
 
 def group_key(scenario: Scenario) -> str:
     """Members with the same key can share a pass: the scenario less its per-link parts."""
-    doc = to_plain(dataclasses.asdict(scenario))
-    for key in ("name", "description", "plant", "disturbances"):
-        doc.pop(key, None)
+    skip = ("name", "description", "plant", "disturbances")  # asdict of these is most of it
+    doc = {
+        f.name: to_plain(_plain(getattr(scenario, f.name)))
+        for f in dataclasses.fields(scenario)
+        if f.name not in skip
+    }
     c = doc.get("controller") or {}
     for key in _PER_LINK_CONTROLLER:
         c[key] = c.get(key) is not None  # which parts exist, not their values
     if c.get("consensus"):
         c["consensus"] = {**c["consensus"], "graph": None}
     return json.dumps(doc, sort_keys=True)
+
+
+def _plain(value):
+    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
 
 
 def merged_plant(scenarios: Sequence[Scenario]) -> Scenario:
@@ -82,8 +89,11 @@ def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
     first = scenarios[0]
     cpr = bank.counts_per_rev
     n_cycles, n, b = first.n_cycles, first.n_links, len(scenarios)
-    store = {name: np.empty((n_cycles, b, n)) for name in CYCLE_COLUMNS}
-    store["saturated"] = np.empty((n_cycles, b, n), dtype=bool)
+    # Member-major, so each member's columns are C-contiguous views at the end; written
+    # through a time-major block (writing B strided rows per cycle is what costs at large B).
+    store = {name: np.empty((b, n_cycles, n)) for name in CYCLE_COLUMNS}
+    store["saturated"] = np.empty((b, n_cycles, n), dtype=bool)
+    block = {name: np.empty((_BLOCK_CYCLES, b, n), dtype=a.dtype) for name, a in store.items()}
     counts = prev = z = batch = truth = None
     for k in range(n_cycles):
         m = bank.measure()
@@ -104,20 +114,26 @@ def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
         prev = y
         # u is what the drive applies (the per-mille path's current, when modelled)
         truth = bank.apply(out[6].reshape(-1))
-        store["q"][k] = y
+        row = k % _BLOCK_CYCLES
+        block["q"][row] = y
         for name, value in zip(_STORED, (out[0], out[5], out[6], out[7]), strict=True):
-            store[name][k] = value
+            block[name][row] = value
+        if row == _BLOCK_CYCLES - 1 or k == n_cycles - 1:
+            k0 = k - row
+            for name, a in block.items():
+                store[name][:, k0 : k + 1] = a[: row + 1].transpose(1, 0, 2)
     t = np.arange(n_cycles) * first.period_s
     q_final = truth.q.reshape(b, n)
     return [
         (
-            Columns(t, *(np.ascontiguousarray(store[name][:, i]) for name in CYCLE_COLUMNS)),
+            Columns(t, *(store[name][i] for name in CYCLE_COLUMNS)),
             q_final[i].copy(),
         )
         for i in range(b)
     ]
 
 
+_BLOCK_CYCLES = 256
 _STORED = ("q_ref", "d_hat", "u", "saturated")  # the CYCLE_COLUMNS besides q, from step_batch
 
 
