@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import numpy as np
 
@@ -28,6 +29,8 @@ from dedc_hil.config import Disturbance, Plant, Scenario, per_link, to_plain
 from dedc_hil.control import folded, start, units
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.plant.links import LinkBank
+
+T = TypeVar("T")
 
 # Parts of a scenario that may differ between the members of one pass (per-link arrays).
 _PER_LINK_CONTROLLER = ("desired_model", "current_limit_A", "pd", "open_loop")
@@ -74,15 +77,20 @@ def merged_plant(scenarios: Sequence[Scenario]) -> Scenario:
         for k, v in sorted(merged.items(), key=lambda kv: kv[0][0])
     )
     return dataclasses.replace(
-        scenarios[0], plant=Plant(links=links), disturbances=terms, controller=None,
+        scenarios[0],
+        plant=Plant(links=links),
+        disturbances=terms,
+        controller=None,
         trajectory=None,
     )
 
 
-def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
-    """Every member's /cycle columns and last true position, from one pass over the cycles.
-
-    The scenarios must share a `group_key`."""
+def run_pass(
+    scenarios: Sequence[Scenario], consume: Callable[[int, Columns, np.ndarray], T]
+) -> list[T]:
+    """``consume(i, columns, last true position)`` of every member i, from one pass over the
+    cycles. The columns are views into buffers the next pass reuses (`_buffers`): consume
+    them there. The scenarios must share a `group_key`."""
     params = [controller_params(s) for s in scenarios]
     plant = merged_plant(scenarios)
     bank = LinkBank(plant)
@@ -91,9 +99,7 @@ def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
     n_cycles, n, b = first.n_cycles, first.n_links, len(scenarios)
     # Member-major, so each member's columns are C-contiguous views at the end; written
     # through a time-major block (writing B strided rows per cycle is what costs at large B).
-    store = {name: np.empty((b, n_cycles, n)) for name in CYCLE_COLUMNS}
-    store["saturated"] = np.empty((b, n_cycles, n), dtype=bool)
-    block = {name: np.empty((_BLOCK_CYCLES, b, n), dtype=a.dtype) for name, a in store.items()}
+    store, block = _buffers(b, n_cycles, n)
     counts = prev = z = batch = truth = None
     for k in range(n_cycles):
         m = bank.measure()
@@ -125,12 +131,26 @@ def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
     t = np.arange(n_cycles) * first.period_s
     q_final = truth.q.reshape(b, n)
     return [
-        (
-            Columns(t, *(store[name][i] for name in CYCLE_COLUMNS)),
-            q_final[i].copy(),
-        )
+        consume(i, Columns(t, *(store[name][i] for name in CYCLE_COLUMNS)), q_final[i].copy())
         for i in range(b)
     ]
+
+
+_BUFFERS: dict[tuple[int, int, int], tuple[dict, dict]] = {}
+
+
+def _buffers(b: int, n_cycles: int, n: int) -> tuple[dict, dict]:
+    """The pass's column store (member-major) and its time-major block, kept for the next
+    pass of the same shape in this process: touching fresh memory cost more than the pass's
+    arithmetic here (first-touch page faults in this VM: 2.4 s for 300 MB, BENCHMARKS.md)."""
+    key = (b, n_cycles, n)
+    if key not in _BUFFERS:
+        _BUFFERS.clear()
+        store = {name: np.empty((b, n_cycles, n)) for name in CYCLE_COLUMNS}
+        store["saturated"] = np.empty((b, n_cycles, n), dtype=bool)
+        block = {k: np.empty((_BLOCK_CYCLES, b, n), dtype=a.dtype) for k, a in store.items()}
+        _BUFFERS[key] = (store, block)
+    return _BUFFERS[key]
 
 
 _BLOCK_CYCLES = 256

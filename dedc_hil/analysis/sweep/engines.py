@@ -42,9 +42,10 @@ def _run_chunk(spec: Spec, ids: Sequence[int], batch: int) -> Rows:
     scenarios = {k: member_scenario(spec, k) for k in ids}
     rows = []
     for group in batched.groups(scenarios, batch):
-        passed = batched.run_pass([scenarios[k] for k in group])
-        for k, (cols, q_final) in zip(group, passed, strict=True):
-            rows.append(members.row(spec, k, scenarios[k], cols, q_final))
+        def row(i: int, cols: members.Columns, q_final, group=group) -> dict[str, Any]:
+            return members.row(spec, group[i], scenarios[group[i]], cols, q_final)
+
+        rows += batched.run_pass([scenarios[k] for k in group], row)
     return rows
 
 
