@@ -6,7 +6,8 @@
 Each scenario of config/scenarios/ is run by `dedc-hil simulate` (the checkout this script
 lives in), its log read back with the public reader, and the decoded columns of /cycle and
 /sim/truth written to OUT_DIR/NAME.npz. With --compare every array of BASE_DIR/NAME.npz must
-be there with the same dtype, shape and bytes; exit 1 naming each difference. A snapshot taken
+be there with the same dtype, shape and bytes; exit 1 naming each difference and by how much
+(elements, largest difference, in ulps and relative). A snapshot taken
 before a refactor and one after it prove the refactor changed no number (issue 11 was checked
 this way after every merge). Decoded arrays, not file bytes: the check is on the numbers.
 """
@@ -67,8 +68,34 @@ def compare(out: Path, base: Path) -> list[str]:
                 b[key].shape,
                 b[key].tobytes(),
             ):
-                differences.append(f"{before.stem}: {key} differs")
+                differences.append(f"{before.stem}: {key} differs{_how(a[key], b[key])}")
     return differences
+
+
+def _how(a: np.ndarray, b: np.ndarray) -> str:
+    """By how much: elements that differ, the largest difference, in ulps and relative."""
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return f" ({a.dtype} {a.shape} -> {b.dtype} {b.shape})"
+    if a.dtype.kind != "f":
+        return f": {int(np.count_nonzero(a != b))} of {a.size} elements"
+    differ = ~((a == b) | (np.isnan(a) & np.isnan(b)))
+    if not np.any(differ):
+        return ": only the sign of zeros"
+    x, y = a[differ], b[differ]
+    ulps = np.abs(_ordered(x) - _ordered(y))
+    diff = np.abs(x - y)
+    relative = float(np.max(diff / np.maximum(np.abs(x), np.abs(y))))
+    return (
+        f": {int(np.count_nonzero(differ))} of {a.size} elements, max |diff| "
+        f"{float(np.max(diff)):.3g} (max relative {relative:.3g}, max {int(np.max(ulps))} ulps,"
+        f" median {int(np.median(ulps))})"
+    )
+
+
+def _ordered(x: np.ndarray) -> np.ndarray:
+    """float64 as integers in the order of the floats (adjacent floats differ by 1)."""
+    i = x.astype(np.float64).view(np.int64)
+    return np.where(i < 0, np.int64(-(2**63)) - i, i).astype(np.float64)
 
 
 def main() -> int:

@@ -157,22 +157,29 @@ def step(
     else:
         dq_floats = np.asarray(dq_rad_s, dtype=np.float64).tolist()
     z, flat, saturated = folded.step_floats(f, s.k, s.z, y_floats, dq_floats)
-    b = np.array(flat)
+    b = np.array(flat)  # one block, the fields views of it (fresh every cycle)
     n = len(y_floats)
-    out = CycleOutput(
-        y,
-        b[:n],
-        b[n : 2 * n],
-        b[2 * n : 3 * n],
-        b[3 * n : 4 * n],
-        b[4 * n : 5 * n],
-        b[5 * n : 6 * n],
-        b[6 * n : 7 * n],
-        b[7 * n : 8 * n],
-        np.array(saturated),
-        b[8 * n :].astype(np.int64) if f.shape.quantised else None,
+    # tuple.__new__: the NamedTuples' own __new__ is a Python function, a third of the cost
+    out = _new(
+        CycleOutput,
+        (
+            y,
+            b[:n],
+            b[n : 2 * n],
+            b[2 * n : 3 * n],
+            b[3 * n : 4 * n],
+            b[4 * n : 5 * n],
+            b[5 * n : 6 * n],
+            b[6 * n : 7 * n],
+            b[7 * n : 8 * n],
+            np.array(saturated),
+            b[8 * n :].astype(np.int64) if f.shape.quantised else None,
+        ),
     )
-    return ControllerState(s.k + 1, y, z, s.start_q_rad, f, p, y_floats), out
+    return _new(ControllerState, (s.k + 1, y, z, s.start_q_rad, f, p, y_floats)), out
+
+
+_new = tuple.__new__
 
 
 def _step_as_batch(p, s, f, y, dq_rad_s) -> tuple[ControllerState, CycleOutput]:

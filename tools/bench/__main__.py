@@ -9,7 +9,7 @@
 1 cycle cost on the host by stage (tools/bench/cycle.py)   5 realtime jitter vs cyclictest
 2 recorder (tools/bench/recorder.py)                       6 bus load (dedc_hil.fieldbus.busload)
 3 lockstep on vcan0, 3 masters (tools/bench/vcan.py)       7 scaling with N links (cycle.py)
-4 in-process lockstep demo (tools/bench/demo.py)
+4 in-process lockstep demo (tools/bench/demo.py)          8 core step vs its float floor (core.py)
 
 Benchmark 3 needs a real SocketCAN vcan0: it runs here when the host has one, else through
 ``--vcan-runner CMD`` / $DEDC_VCAN_RUNNER (e.g. ../shared/vcan-vm/run, which runs CMD in a
@@ -40,7 +40,7 @@ from stats import Section, markdown, ratio_text, verdict  # noqa: E402
 
 from dedc_hil.fieldbus import busload  # noqa: E402
 
-ALL = ("1", "2", "3", "4", "5", "6", "7")
+ALL = ("1", "2", "3", "4", "5", "6", "7", "8")
 
 
 # -- machine ------------------------------------------------------------------------------------
@@ -213,6 +213,7 @@ def bench_vcan(seconds: float, runner: str | None) -> Section:
 
 
 def run(selected: tuple[str, ...], smoke: bool, runner: str | None) -> list[Section]:
+    import core
     import cycle
     import demo
     import recorder
@@ -225,6 +226,7 @@ def run(selected: tuple[str, ...], smoke: bool, runner: str | None) -> list[Sect
         "5": lambda: demo.bench_realtime_jitter(0.3 if smoke else 60.0),
         "6": lambda: bench_busload(),
         "7": lambda: cycle.bench_scaling(n_cycles=300 if smoke else 5000),
+        "8": lambda: core.bench_core(300 if smoke else 20_000),
     }
     if smoke and runner and not Path("/sys/class/net/vcan0").exists():
         plan["3"] = lambda: Section("3", "Lockstep throughput on vcan0", skipped="smoke: no vcan0")

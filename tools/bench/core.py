@@ -184,6 +184,33 @@ def timed_steps(scenario, meas: list) -> tuple[np.ndarray, np.ndarray]:
     return t_core / 1000.0, t_float / 1000.0
 
 
+def bench_core(steps: int = 20000) -> object:
+    """Benchmark 8 of tools/bench: the core's step against its float floor, fig9c and
+    hil_fig9c, as a `stats.Section`."""
+    from stats import Section, Spread, ratio_text, verdict
+
+    s = Section("8", "The core's step against its CPython floor (3 links, µs)")
+    for name in ("fig9c_consensus_de", "hil_fig9c"):
+        scenario = load_scenario(ROOT / f"config/scenarios/{name}.yaml")
+        t_core, t_float = timed_steps(scenario, measurements(scenario, steps))
+        core, floor = Spread.of(t_core), Spread.of(t_float)
+        s.add(
+            f"controller.step, {name}",
+            core.text("µs", 2),
+            f"plain-float loop, gains folded: {floor.text('µs', 2)}",
+            ratio_text(core.median, floor.median),
+            f"median <= {TARGET_RATIO:.1f}x the floor",
+            verdict(core.median <= TARGET_RATIO * floor.median),
+        )
+        s.data[name] = {"core_us": core.as_dict(), "float_us": floor.as_dict()}
+    s.notes.append(
+        "The floor is tools/bench/core.py's hand-written float loop of the same law, checked "
+        "to give the core's numbers bit for bit before it is timed; both timed over the same "
+        "measurements in alternating blocks of 500 steps."
+    )
+    return s
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = ROOT / "config/scenarios/fig9c_consensus_de.yaml"

@@ -11,7 +11,7 @@ log-uniformly in 0.5x..2x: config/sweeps/fig9c_mismatch_mc.yaml), in one run:
 Rows are checked equal between the engines (bit for bit) before a figure is printed. The
 issue's target (10,000 runs in under 60 s in-process) is extrapolated from the measured rate.
 
-    .venv/bin/python tools/bench/sweep.py [--runs 1000] [--naive 20] [--batch 100] [--dask]
+    .venv/bin/python tools/bench/sweep.py [--runs 1000] [--naive 20] [--batch 500] [--dask]
 """
 
 from __future__ import annotations
@@ -42,9 +42,13 @@ def _same(a: dict, b: dict) -> bool:
     )
 
 
-def _timed(fn):
-    t0 = time.perf_counter()
+def _timed(fn, cpu: dict | None = None):
+    """(result, wall seconds); the process's CPU seconds into ``cpu["s"]`` (on a loaded machine
+    the CPU time says what a quiet one would take, the wall time what this one took)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
+    if cpu is not None:
+        cpu["s"] = time.process_time() - c0
     return out, time.perf_counter() - t0
 
 
@@ -70,7 +74,7 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--naive", type=int, default=20)
     ap.add_argument("--cli", type=int, default=3, help="members timed through simulate+inspect")
-    ap.add_argument("--batch", type=int, default=100)
+    ap.add_argument("--batch", type=int, default=500)
     ap.add_argument("--dask", action="store_true")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
@@ -79,16 +83,21 @@ def main() -> int:
     fig: dict = {"runs": args.runs, "batch": args.batch, "cpus": os.cpu_count(),
                  "loadavg": os.getloadavg()[0]}
 
+    cpu_batched, cpu_naive = {}, {}
     rows, t_batched = _timed(
         lambda: [r for c in engines.in_process(spec, engines.chunks(ids, args.batch), args.batch)
-                 for r in c]
+                 for r in c],
+        cpu_batched,
     )
     fig["batched_s"] = t_batched
+    fig["batched_cpu_s"] = cpu_batched["s"]
     fig["batched_runs_per_s"] = args.runs / t_batched
     naive_ids = ids[: args.naive]
-    naive, t_naive = _timed(lambda: [members.run_member(spec, k) for k in naive_ids])
+    naive, t_naive = _timed(lambda: [members.run_member(spec, k) for k in naive_ids], cpu_naive)
     assert all(_same(a, b) for a, b in zip(naive, rows, strict=False)), "batched != simulate"
     fig["naive_s_per_run"] = t_naive / len(naive_ids)
+    fig["naive_cpu_s_per_run"] = cpu_naive["s"] / len(naive_ids)
+    fig["extrapolated_10k_cpu_s"] = TARGET_RUNS * cpu_batched["s"] / args.runs
     fig["speedup"] = fig["naive_s_per_run"] * args.runs / t_batched
     fig["cli_s_per_run"] = naive_cli(spec, ids[: args.cli]) if args.cli else None
     fig["extrapolated_10k_s"] = TARGET_RUNS / fig["batched_runs_per_s"]
@@ -111,15 +120,18 @@ def main() -> int:
     print(f"sweep bench: {args.runs} fig9c runs (5 s at 1 kHz), batch {args.batch}, "
           f"{fig['cpus']} CPUs, load average {fig['loadavg']:.1f}")
     print("| what | figure |\n|---|---|")
-    print(f"| batched in-process | {t_batched:.1f} s, {fig['batched_runs_per_s']:.1f} runs/s |")
+    print(f"| batched in-process | {t_batched:.1f} s, {fig['batched_runs_per_s']:.1f} runs/s "
+          f"({fig['batched_cpu_s']:.1f} CPU s) |")
     print(f"| one simulate.run per run ({len(naive_ids)} timed) | "
-          f"{fig['naive_s_per_run'] * 1e3:.0f} ms/run |")
+          f"{fig['naive_s_per_run'] * 1e3:.0f} ms/run ({fig['naive_cpu_s_per_run'] * 1e3:.0f} "
+          "CPU ms) |")
     if fig["cli_s_per_run"]:
         print(f"| simulate to MCAP + inspect per run ({args.cli} timed) | "
               f"{fig['cli_s_per_run'] * 1e3:.0f} ms/run |")
     print(f"| batched / naive | {fig['speedup']:.1f}x |")
     print(f"| 10,000 runs in-process, extrapolated | {fig['extrapolated_10k_s']:.0f} s "
-          f"(target < {TARGET_S:.0f} s: {'met' if fig['target_met'] else 'NOT met'}) |")
+          f"(target < {TARGET_S:.0f} s: {'met' if fig['target_met'] else 'NOT met'}); "
+          f"{fig['extrapolated_10k_cpu_s']:.0f} CPU s |")
     if args.dask:
         print(f"| 2-worker LocalCluster | {fig['dask_s']:.1f} s, "
               f"{fig['dask_over_in_process']:.2f}x in-process time |")
