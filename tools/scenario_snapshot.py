@@ -82,7 +82,7 @@ def _how(a: np.ndarray, b: np.ndarray) -> str:
     if not np.any(differ):
         return ": only the sign of zeros"
     x, y = a[differ], b[differ]
-    ulps = np.abs(_ordered(x) - _ordered(y))
+    ulps = np.array([abs(i - j) for i, j in zip(_ordered(x), _ordered(y), strict=True)])
     diff = np.abs(x - y)
     relative = float(np.max(diff / np.maximum(np.abs(x), np.abs(y))))
     return (
@@ -92,10 +92,9 @@ def _how(a: np.ndarray, b: np.ndarray) -> str:
     )
 
 
-def _ordered(x: np.ndarray) -> np.ndarray:
+def _ordered(x: np.ndarray) -> list[int]:
     """float64 as integers in the order of the floats (adjacent floats differ by 1)."""
-    i = x.astype(np.float64).view(np.int64)
-    return np.where(i < 0, np.int64(-(2**63)) - i, i).astype(np.float64)
+    return [i if i >= 0 else -(2**63) - i for i in x.astype(np.float64).view(np.int64).tolist()]
 
 
 def main() -> int:
