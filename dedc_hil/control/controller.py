@@ -11,7 +11,9 @@ Per cycle, from the measured position y (and velocity, or a difference of positi
     DE advanced with v = u - D_hat          (the current actually applied)
 
 Every part is switchable by leaving its parameters out. ``step`` has no I/O, no clock and no
-hidden state: same inputs, same bits.
+hidden state: same inputs, same bits. It computes through `folded`: the law compiled for
+these parameters and this start into straight-line float arithmetic (issue 14), the same
+operations a sweep runs on B members at once.
 """
 
 from __future__ import annotations

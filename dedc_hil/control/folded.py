@@ -1,14 +1,15 @@
 """The control law as one sequence of scalar operations per link, for one run or B at once.
 
-`controller` states the law. Here it is written once (`_link`), as plain arithmetic on the
-values of one link: the gains are prepared once per (parameters, start) by `fold`, and the
-arithmetic runs either on Python floats, link after link (one run: the daemon, `simulate`,
-`replay`), or on numpy arrays of shape (B, N), all links of B members at once (a sweep's pass,
-`fold_batch`; also one run of many links, where B = 1).
+`controller` states the law. Here it is written once (`_law`), as statements of plain
+arithmetic on the values of one link, and compiled when the parameters meet their start
+(`fold`, `fold_batch`) into straight-line Python: for one run on floats, every link unrolled
+and every gain a literal (the daemon, `simulate`, `replay`: the floor CPython allows, see
+tools/bench/core.py), or on numpy arrays of shape (B, N), all links of B members at once (a
+sweep's pass; also one run of many links, where B = 1).
 
 Why both give the same bits: IEEE-754 doubles round every +, -, *, / and compare the same way in
 a Python float and in a numpy elementwise ufunc (no contraction into FMAs, no reordering), and
-the one function does the same operations in the same order for either. The sums over links
+both functions are compiled from the same statements. The sums over links
 (consensus) and over C(s)'s states are taken term by term in index order, never by a BLAS
 product or a numpy reduction (their summation order and FMA use depend on the shape and the
 kernel). So a member's numbers do not depend on the batch it runs in, and a sweep's row K is
@@ -92,7 +93,7 @@ class Shape:
     c_b: tuple[float, ...]
 
 
-# Per-link gains, in this order, in `Folded.links` (floats) and `Batch.gains` ((B, N) arrays).
+# Per-link gains, in this order: `gain_table`'s rows, `Batch.gains` ((B, N) arrays).
 GAINS = (
     "c0", "c1", "c2", "d", "kp", "kd", "open_A", "lim", "rated", "n_max", "a2c",
     "model_K", "model_J", "phi_qv", "phi_vv", "gam_q", "gam_v",

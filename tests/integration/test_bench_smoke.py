@@ -30,14 +30,14 @@ def test_every_benchmark_runs_briefly(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     sections = result["sections"]
-    assert sorted(sections) == ["1", "2", "3", "4", "5", "6", "7"]
-    for key in ("1", "2", "4", "5", "6", "7"):
+    assert sorted(sections) == ["1", "2", "3", "4", "5", "6", "7", "8"]
+    for key in ("1", "2", "4", "5", "6", "7", "8"):
         assert not sections[key]["skipped"], (key, sections[key]["skipped"])
         assert sections[key]["data"], key
     if not Path("/sys/class/net/vcan0").exists():
         assert "no vcan0" in sections["3"]["skipped"]
     # the printed table carries every benchmark and the machine it ran on
-    for key in ("| 1 |", "| 2 |", "| 4 |", "| 5 |", "| 6 |", "| 7 |"):
+    for key in ("| 1 |", "| 2 |", "| 4 |", "| 5 |", "| 6 |", "| 7 |", "| 8 |"):
         assert key in proc.stdout
     assert "nproc:" in proc.stdout and "kernel:" in proc.stdout
     # figures that are exact, not timing: the bus-load arithmetic of the default config
