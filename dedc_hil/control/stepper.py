@@ -51,7 +51,19 @@ def step_counts(
 ) -> tuple[Along, ctl.CycleOutput]:
     """`step` from the drives' raw (int32, wrapping) position counts; velocity by difference,
     or from 0x606C in counts/s where the drives measure it."""
-    counts = units.unwrap(s.counts, raw_counts)
+    counts, y_rad, dq = from_counts(s.counts, raw_counts, counts_per_rev, velocity_counts)
+    return step(p, s._replace(counts=counts), seq, y_rad, dq)
+
+
+def from_counts(
+    prev: units.Unwrapped | None,
+    raw_counts: np.ndarray,
+    counts_per_rev: np.ndarray,
+    velocity_counts: np.ndarray | None = None,
+) -> tuple[units.Unwrapped, np.ndarray, np.ndarray | None]:
+    """The unwrapped counts, the position (rad) and the measured velocity (rad/s, or None)
+    of a TPDO1 reading, elementwise (a sweep converts all members' links at once)."""
+    counts = units.unwrap(prev, raw_counts)
     y_rad = units.counts_to_rad(counts.total, counts_per_rev)
     dq = None if velocity_counts is None else units.counts_to_rad(velocity_counts, counts_per_rev)
-    return step(p, s._replace(counts=counts), seq, y_rad, dq)
+    return counts, y_rad, dq

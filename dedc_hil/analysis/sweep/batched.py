@@ -26,7 +26,7 @@ import numpy as np
 from dedc_hil.analysis.sweep.members import CYCLE_COLUMNS, Columns
 from dedc_hil.compose import controller_params
 from dedc_hil.config import Disturbance, Plant, Scenario, per_link, to_plain
-from dedc_hil.control import folded, start, units
+from dedc_hil.control import folded, start, stepper
 from dedc_hil.control.controller import ControllerParams
 from dedc_hil.plant.links import LinkBank
 
@@ -104,13 +104,10 @@ def run_pass(
     for k in range(n_cycles):
         m = bank.measure()
         # the measurement as `control.stepper` turns it into radians, on every link at once
-        dq = m.dq_rad_s
         if cpr is None:
-            y = m.y_rad
+            y, dq = m.y_rad, m.dq_rad_s
         else:
-            counts = units.unwrap(counts, m.counts)
-            y = units.counts_to_rad(counts.total, cpr)
-            dq = None if m.velocity_counts is None else units.counts_to_rad(m.velocity_counts, cpr)
+            counts, y, dq = stepper.from_counts(counts, m.counts, cpr, m.velocity_counts)
         y = y.reshape(b, n)
         if batch is None:
             batch = folded.fold_batch(params, _starts(params, y))
