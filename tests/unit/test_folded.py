@@ -21,7 +21,7 @@ from dedc_hil.compose import controller_params
 from dedc_hil.config import load_scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import folded
-from dedc_hil.control.trajectory import reference_from
+from dedc_hil.control.trajectory import TrajectoryParams, reference_from
 from dedc_hil.resources import shipped
 
 SCENARIOS = sorted(p.name for p in shipped("scenarios").iterdir() if p.suffix == ".yaml")
@@ -136,3 +136,28 @@ def test_many_links_step_as_a_batch_of_one_with_the_floats_bits():
         state, out = ctl.step(p, state, y, dq)
         for field in FIELDS:
             assert np.array_equal(getattr(out, field), getattr(big[k], field)), (k, field)
+
+
+@pytest.mark.parametrize("rated", [None, 2.0])
+def test_the_stop_ramps_limit_is_the_laws(rated):
+    # controller.limit_command (the daemon's stop ramp) spells the law's limit and per-mille
+    # path in numpy: an open loop commanding exactly these currents must agree bit for bit.
+    u_cmd = np.array([0.0, 0.0011, 0.003, -0.003, 1.2345, 7.9999, 8.0, 8.0004, -9.0, 70.0])
+    n = len(u_cmd)
+    p = ctl.ControllerParams(
+        n_links=n,
+        period_s=0.001,
+        trajectory=TrajectoryParams(kind="hold"),
+        current_limit_A=np.full(n, 8.0) * np.linspace(0.5, 1.0, n),
+        open_loop_A=u_cmd,
+        rated_current_A=None if rated is None else np.full(n, rated),
+    )
+    state = ctl.initial_state(p, np.zeros(n))
+    _, out = ctl.step(p, state, np.zeros(n), np.zeros(n))
+    u, saturated, target = ctl.limit_command(p, u_cmd)
+    assert np.array_equal(out.u, u) and np.array_equal(out.saturated, saturated)
+    assert saturated.any() and not saturated.all()
+    if rated is None:
+        assert out.target_torque is None and target is None
+    else:
+        assert np.array_equal(out.target_torque, target) and target.dtype == np.int64
