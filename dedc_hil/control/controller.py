@@ -11,21 +11,23 @@ Per cycle, from the measured position y (and velocity, or a difference of positi
     DE advanced with v = u - D_hat          (the current actually applied)
 
 Every part is switchable by leaving its parameters out. ``step`` has no I/O, no clock and no
-hidden state: same inputs, same bits.
+hidden state: same inputs, same bits. It computes through `folded`: the law compiled for
+these parameters and this start into straight-line float arithmetic (issue 14), the same
+operations a sweep runs on B members at once.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
 from dedc_hil.control import de as de_mod
-from dedc_hil.control import units
-from dedc_hil.control.consensus import consensus_accel
+from dedc_hil.control import folded
 from dedc_hil.control.start import start_positions
-from dedc_hil.control.trajectory import TrajectoryParams, excitation_current, reference_from
+from dedc_hil.control.trajectory import TrajectoryParams
 
 
 @dataclass(frozen=True)
@@ -61,17 +63,36 @@ class ControllerParams:
     @property
     def per_mille_max(self) -> np.ndarray | None:
         """Largest target torque that stays within the current limit (and int16)."""
-        if self.rated_current_A is None:
-            return None
-        n = np.floor(self.current_limit_A * 1000.0 / self.rated_current_A)
-        return np.minimum(n, units.I16_MAX).astype(np.int64)
+        n = self.limits.per_mille_max
+        return None if n is None else n.astype(np.int64)
+
+    @cached_property
+    def limits(self) -> folded.Limits:
+        """The limit and per-mille path, computed once (`folded.limit`)."""
+        return folded.limits_of(self)
 
 
 class ControllerState(NamedTuple):
+    """A value, like every state of the core (a NamedTuple: cheap to make once per cycle)."""
+
     k: int
     prev_y_rad: np.ndarray | None
-    de: de_mod.DEState | None
+    z: object  # the DE's states in `folded`'s form (None without a DE)
     start_q_rad: np.ndarray | None = None  # (N,) where the reference started (control.start)
+    fold: folded.Folded | None = None  # the law folded for this start ...
+    folded_from: ControllerParams | None = None  # ... from these parameters
+    prev_y_floats: list | None = None  # prev_y_rad as floats (the float path's difference)
+
+    @property
+    def de(self) -> de_mod.DEState | None:
+        """The DE's states as the paper names them: model_q, model_dq (N,), c_x (N, nc)."""
+        if self.z is None:
+            return None
+        if self.fold.batch is not None:
+            q, dq, c_x = self.z
+            return de_mod.DEState(q[0], dq[0], np.stack([c[0] for c in c_x], axis=1))
+        q, dq, c_x = zip(*self.z, strict=True)
+        return de_mod.DEState(np.array(q), np.array(dq), np.array(c_x).reshape(len(q), -1))
 
 
 class CycleOutput(NamedTuple):
@@ -108,13 +129,13 @@ class CycleOutput(NamedTuple):
 
 
 def initial_state(p: ControllerParams, y0_rad: np.ndarray | None = None) -> ControllerState:
-    de_state = None if p.de is None else de_mod.initial_de_state(p.de, y0_rad)
     q0 = p.trajectory.q0_rad
     if y0_rad is None:
         start = np.full(p.n_links, q0)
     else:
         start = start_positions(q0, y0_rad, p.position_quantum_rad, p.start_from_measured)
-    return ControllerState(k=0, prev_y_rad=None, de=de_state, start_q_rad=start)
+    f = folded.fold(p, start)
+    return ControllerState(0, None, folded.initial_z(f, y0_rad), start, f, p)
 
 
 def step(
@@ -123,55 +144,53 @@ def step(
     y_rad: np.ndarray,
     dq_rad_s: np.ndarray | None = None,
 ) -> tuple[ControllerState, CycleOutput]:
-    """One control cycle at t = k * period from the measurement of that instant."""
+    """One control cycle at t = k * period from the measurement of that instant
+    (`folded`: on floats, link after link; as a batch of one for many links)."""
     y = np.asarray(y_rad, dtype=np.float64)
-    n = p.n_links
+    # parameters reloaded between cycles: fold them for the same start
+    f = s.fold if s.folded_from is p else folded.fold(p, s.start_q_rad)
+    if f.batch is not None:
+        return _step_as_batch(p, s, f, y, dq_rad_s)
+    y_floats = y.tolist()
     if p.velocity_from_position:
-        dq = np.zeros(n) if s.prev_y_rad is None else (y - s.prev_y_rad) / p.period_s
+        dq_floats = s.prev_y_floats  # the law takes the difference
+    elif dq_rad_s is None:
+        raise ValueError("this controller needs a measured velocity")
     else:
-        if dq_rad_s is None:
-            raise ValueError("this controller needs a measured velocity")
-        dq = np.asarray(dq_rad_s, dtype=np.float64)
-
-    t_s = s.k * p.period_s
-    q_ref, dq_ref = reference_from(p.trajectory, t_s, s.start_q_rad)
-
-    if p.open_loop_A is not None:
-        u_pd = np.zeros(n)
-        u_outer = p.open_loop_A + excitation_current(p.trajectory, t_s)
-    else:
-        u_pd = p.pd_kp * (q_ref - y) + p.pd_kd * (dq_ref - dq)
-        u_outer = u_pd
-    if p.laplacian is not None:
-        accel = consensus_accel(p.laplacian, p.consensus_kp, p.consensus_kv, y, dq)
-        u_cons = p.accel_to_current * accel
-        u_outer = u_outer + u_cons
-    else:
-        u_cons = np.zeros(n)
-
-    if p.de is not None:
-        err, d_hat = de_mod.estimate(p.de, s.de, y)
-        u_cmd = u_outer + d_hat if p.compensate else u_outer
-    else:
-        d_hat = np.zeros(n)
-        u_cmd = u_outer
-
-    u, saturated, target_torque = limit_command(p, u_cmd)
-    de_state = None if p.de is None else de_mod.advance(p.de, s.de, err, u - d_hat)
-    out = CycleOutput(
-        q=y,
-        dq=dq,
-        q_ref=q_ref,
-        dq_ref=dq_ref,
-        u_pd=u_pd,
-        u_cons=u_cons,
-        u_outer=np.asarray(u_outer, dtype=np.float64),
-        d_hat=d_hat,
-        u=u,
-        saturated=saturated,
-        target_torque=target_torque,
+        dq_floats = np.asarray(dq_rad_s, dtype=np.float64).tolist()
+    z, flat, saturated = folded.step_floats(f, s.k, s.z, y_floats, dq_floats)
+    b = np.array(flat)  # one block, the fields views of it (fresh every cycle)
+    n = len(y_floats)
+    # tuple.__new__: the NamedTuples' own __new__ is a Python function, a third of the cost
+    out = _new(
+        CycleOutput,
+        (
+            y,
+            b[:n],
+            b[n : 2 * n],
+            b[2 * n : 3 * n],
+            b[3 * n : 4 * n],
+            b[4 * n : 5 * n],
+            b[5 * n : 6 * n],
+            b[6 * n : 7 * n],
+            b[7 * n : 8 * n],
+            np.array(saturated),
+            b[8 * n :].astype(np.int64) if f.shape.quantised else None,
+        ),
     )
-    return s._replace(k=s.k + 1, prev_y_rad=y, de=de_state), out
+    return _new(ControllerState, (s.k + 1, y, z, s.start_q_rad, f, p, y_floats)), out
+
+
+_new = tuple.__new__
+
+
+def _step_as_batch(p, s, f, y, dq_rad_s) -> tuple[ControllerState, CycleOutput]:
+    prev = None if s.prev_y_rad is None else s.prev_y_rad[None, :]
+    dq = folded.velocity(f.shape, prev, y[None, :], None if dq_rad_s is None else dq_rad_s)
+    dq = dq.reshape(1, -1)
+    z, o = folded.step_batch(f.batch, s.k, s.z, y[None, :], dq)
+    out = CycleOutput(y, dq[0], *(None if v is None else v[0] for v in o))
+    return ControllerState(s.k + 1, y, z, s.start_q_rad, f, p), out
 
 
 def limit_command(
@@ -179,15 +198,8 @@ def limit_command(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """A commanded current through the limit and, when the drive is modelled, the per-mille
     path: (the current the drive applies, which links were clipped, the target torques).
-    `step` and the daemon's stop ramp both command through here."""
-    saturated = np.abs(u_cmd_A) > p.current_limit_A
-    u = np.minimum(np.maximum(u_cmd_A, -p.current_limit_A), p.current_limit_A)
-    target_torque = None
-    if p.rated_current_A is not None:
-        n_max = p.per_mille_max
-        target_torque = np.clip(units.current_to_per_mille(u, p.rated_current_A), -n_max, n_max)
-        u = units.per_mille_to_current(target_torque, p.rated_current_A)
-    return u, saturated, target_torque
+    `step` and the daemon's stop ramp both command through here (`folded.limit`)."""
+    return folded.limit(p, u_cmd_A)
 
 
 CATCH_UP_MAX_CYCLES = 50  # skipped cycles the core is stepped through (see catch_up)

@@ -10,6 +10,7 @@
 2 recorder (tools/bench/recorder.py)                       6 bus load (dedc_hil.fieldbus.busload)
 3 lockstep on vcan0, 3 masters (tools/bench/vcan.py)       7 scaling with N links (cycle.py)
 4 in-process lockstep demo (tools/bench/demo.py)           8 N links on B buses (scaling.py)
+9 core step vs its float floor (core.py)
 
 Benchmark 3 needs a real SocketCAN vcan0: it runs here when the host has one, else through
 ``--vcan-runner CMD`` / $DEDC_VCAN_RUNNER (e.g. ../shared/vcan-vm/run, which runs CMD in a
@@ -40,7 +41,7 @@ from stats import Section, markdown, ratio_text, verdict  # noqa: E402
 
 from dedc_hil.fieldbus import busload  # noqa: E402
 
-ALL = ("1", "2", "3", "4", "5", "6", "7", "8")
+ALL = ("1", "2", "3", "4", "5", "6", "7", "8", "9")
 
 
 # -- machine ------------------------------------------------------------------------------------
@@ -240,6 +241,7 @@ def bench_vcan(seconds: float, runner: str | None) -> Section:
 
 
 def run(selected: tuple[str, ...], smoke: bool, runner: str | None) -> list[Section]:
+    import core
     import cycle
     import demo
     import recorder
@@ -254,6 +256,7 @@ def run(selected: tuple[str, ...], smoke: bool, runner: str | None) -> list[Sect
         "6": lambda: bench_busload(),
         "7": lambda: cycle.bench_scaling(n_cycles=300 if smoke else 5000),
         "8": lambda: scaling.bench_bus_scaling(300 if smoke else 3000),
+        "9": lambda: core.bench_core(300 if smoke else 20_000),
     }
     if smoke and runner and not Path("/sys/class/net/vcan0").exists():
         plan["3"] = lambda: Section("3", "Lockstep throughput on vcan0", skipped="smoke: no vcan0")

@@ -1,42 +1,36 @@
-"""Many members in one numpy pass per cycle, without a batch axis in the core.
+"""Many members in one numpy pass per cycle: the core's batch axis (`control.folded`).
 
-A chunk of B members of N links each runs as one bank of B*N links: the plant and the
-controller are per-link arrays already, so their parameters are concatenated, and the
-consensus graph becomes block-diagonal, as a CSR matrix (links of different members never
-couple). What cannot differ between links is a value per scenario (the period, duration,
-trajectory, drive units, consensus kp/kv, the DE's C(s) and compensate): members are grouped
-by it (`group_key`).
+A chunk of B members of N links each runs as one plant bank of B*N links (its parameters
+concatenated, `merged_plant`) and one folded law of B members, (B, N) arrays
+(`folded.fold_batch`). What cannot differ between members is a value per scenario (the
+period, duration, trajectory, drive units, consensus kp/kv, the DE's C(s) and compensate):
+members are grouped by it (`group_key`).
 
-Bit-identity with `simulate` of each member, and why it holds: every step is elementwise per
-link except three products. The consensus product runs over a member's own row of the CSR
-matrix, in column order, as the member's dense 3x3 product does (a dense block-diagonal
-matrix would not: its matrix-vector kernel sums in another order, measured); the DE's
-``c_x @ c_a_t`` and ``c_x @ c_c`` are row-wise products whose kernel gave the same bits for
-(3, 2) and (3B, 2) (measured, and checked on random members by the tests). Disturbance
-terms of the members are merged per (position in the member's list, timing) with zeros
-outside the member's links: x + 0.0 is x, so each link sees its own terms in its own order.
-The loop mirrors `simulate.run` step for step; issue 14 gives the core a batch axis and
-folds the two into one.
+Bit-identity with `simulate` of each member holds by construction: the plant is elementwise
+per link, the law runs the same scalar operations on a member's (B, N) row as a single run
+runs on its floats (`folded`), and the measurement goes through the same unit conversions
+(elementwise). Disturbance terms of the members are merged per (position in the member's
+list, timing) with zeros outside the member's links: x + 0.0 is x, so each link sees its own
+terms in its own order.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import numpy as np
-from scipy import sparse
 
-from dedc_hil import simulate
 from dedc_hil.analysis.sweep.members import CYCLE_COLUMNS, Columns
 from dedc_hil.compose import controller_params
 from dedc_hil.config import Disturbance, Plant, Scenario, per_link, to_plain
-from dedc_hil.control import de as de_mod
-from dedc_hil.control import stepper
+from dedc_hil.control import folded, start, stepper
 from dedc_hil.control.controller import ControllerParams
-from dedc_hil.control.link import LinkZoh
 from dedc_hil.plant.links import LinkBank
+
+T = TypeVar("T")
 
 # Parts of a scenario that may differ between the members of one pass (per-link arrays).
 _PER_LINK_CONTROLLER = ("desired_model", "current_limit_A", "pd", "open_loop")
@@ -44,9 +38,12 @@ _PER_LINK_CONTROLLER = ("desired_model", "current_limit_A", "pd", "open_loop")
 
 def group_key(scenario: Scenario) -> str:
     """Members with the same key can share a pass: the scenario less its per-link parts."""
-    doc = to_plain(dataclasses.asdict(scenario))
-    for key in ("name", "description", "plant", "disturbances"):
-        doc.pop(key, None)
+    skip = ("name", "description", "plant", "disturbances")  # asdict of these is most of it
+    doc = {
+        f.name: to_plain(_plain(getattr(scenario, f.name)))
+        for f in dataclasses.fields(scenario)
+        if f.name not in skip
+    }
     c = doc.get("controller") or {}
     for key in _PER_LINK_CONTROLLER:
         c[key] = c.get(key) is not None  # which parts exist, not their values
@@ -55,51 +52,8 @@ def group_key(scenario: Scenario) -> str:
     return json.dumps(doc, sort_keys=True)
 
 
-def _combine_de(ds: Sequence[de_mod.DEParams]) -> de_mod.DEParams:
-    first = ds[0]
-    for d in ds[1:]:
-        for name in ("c_a_t", "c_b", "c_c"):
-            if not np.array_equal(getattr(d, name), getattr(first, name)):
-                raise ValueError(f"members of one pass differ in the DE's {name}")
-        if d.c_d != first.c_d:
-            raise ValueError("members of one pass differ in the DE's c_d")
-    zoh = LinkZoh(
-        *(
-            np.concatenate([getattr(d.model_zoh, f) for d in ds])
-            for f in ("phi_qv", "phi_vv", "gam_q", "gam_v")
-        )
-    )
-    return dataclasses.replace(
-        first,
-        model_K=np.concatenate([d.model_K for d in ds]),
-        model_J=np.concatenate([d.model_J for d in ds]),
-        model_zoh=zoh,
-    )
-
-
-def combine_params(ps: Sequence[ControllerParams]) -> ControllerParams:
-    """One ControllerParams for the members' links side by side."""
-    out = {}
-    for f in dataclasses.fields(ControllerParams):
-        values = [getattr(p, f.name) for p in ps]
-        first = values[0]
-        if f.name == "n_links":
-            out[f.name] = sum(values)
-        elif first is None:
-            if any(v is not None for v in values):
-                raise ValueError(f"members of one pass differ in {f.name}")
-            out[f.name] = None
-        elif f.name == "laplacian":
-            out[f.name] = sparse.block_diag(values, format="csr")
-        elif f.name == "de":
-            out[f.name] = _combine_de(values)
-        elif isinstance(first, np.ndarray):
-            out[f.name] = np.concatenate(values)
-        else:
-            if any(v != first for v in values):
-                raise ValueError(f"members of one pass differ in {f.name}")
-            out[f.name] = first
-    return ControllerParams(**out)
+def _plain(value):
+    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
 
 
 def merged_plant(scenarios: Sequence[Scenario]) -> Scenario:
@@ -123,44 +77,93 @@ def merged_plant(scenarios: Sequence[Scenario]) -> Scenario:
         for k, v in sorted(merged.items(), key=lambda kv: kv[0][0])
     )
     return dataclasses.replace(
-        scenarios[0], plant=Plant(links=links), disturbances=terms, controller=None,
+        scenarios[0],
+        plant=Plant(links=links),
+        disturbances=terms,
+        controller=None,
         trajectory=None,
     )
 
 
-def run_pass(scenarios: Sequence[Scenario]) -> list[tuple[Columns, np.ndarray]]:
-    """Every member's /cycle columns and last true position, from one pass over the cycles.
-
-    The scenarios must share a `group_key`."""
-    params = combine_params([controller_params(s) for s in scenarios])
+def run_pass(
+    scenarios: Sequence[Scenario], consume: Callable[[int, Columns, np.ndarray], T]
+) -> list[T]:
+    """``consume(i, columns, last true position)`` of every member i, from one pass over the
+    cycles. The columns are views into buffers the next pass reuses (`_buffers`): consume
+    them there. The scenarios must share a `group_key`."""
+    params = [controller_params(s) for s in scenarios]
     plant = merged_plant(scenarios)
     bank = LinkBank(plant)
     first = scenarios[0]
-    cpr = None if first.drive is None else first.drive.encoder_counts_per_rev
-    n_cycles = first.n_cycles
-    width = params.n_links
-    store = {name: np.empty((n_cycles, width)) for name in CYCLE_COLUMNS}
-    store["saturated"] = np.empty((n_cycles, width), dtype=bool)
-    along = stepper.Along()
-    truth = None
+    cpr = bank.counts_per_rev
+    n_cycles, n, b = first.n_cycles, first.n_links, len(scenarios)
+    # Member-major, so each member's columns are C-contiguous views at the end; written
+    # through a time-major block (writing B strided rows per cycle is what costs at large B).
+    store, block = _buffers(b, n_cycles, n)
+    counts = prev = z = batch = truth = None
     for k in range(n_cycles):
         m = bank.measure()
+        # the measurement as `control.stepper` turns it into radians, on every link at once
         if cpr is None:
-            along, out = stepper.step(params, along, k, m.y_rad, m.dq_rad_s)
+            y, dq = m.y_rad, m.dq_rad_s
         else:
-            along, out = stepper.step_counts(params, along, k, m.counts, cpr)
-        truth = bank.apply(simulate.applied_current(plant, out))
-        for name in CYCLE_COLUMNS:
-            store[name][k] = getattr(out, name)
+            counts, y, dq = stepper.from_counts(counts, m.counts, cpr, m.velocity_counts)
+        y = y.reshape(b, n)
+        if batch is None:
+            batch = folded.fold_batch(params, _starts(params, y))
+            z = folded.initial_batch_z(batch, y)
+        dq = folded.velocity(batch.shape, prev, y, None if dq is None else dq.reshape(b, n))
+        z, out = folded.step_batch(batch, k, z, y, dq)
+        prev = y
+        # u is what the drive applies (the per-mille path's current, when modelled)
+        truth = bank.apply(out[6].reshape(-1))
+        row = k % _BLOCK_CYCLES
+        block["q"][row] = y
+        for name, value in zip(_STORED, (out[0], out[5], out[6], out[7]), strict=True):
+            block[name][row] = value
+        if row == _BLOCK_CYCLES - 1 or k == n_cycles - 1:
+            k0 = k - row
+            for name, a in block.items():
+                store[name][:, k0 : k + 1] = a[: row + 1].transpose(1, 0, 2)
     t = np.arange(n_cycles) * first.period_s
-    results = []
-    offset = 0
-    for s in scenarios:
-        cut = slice(offset, offset + s.n_links)
-        cols = Columns(t, *(np.ascontiguousarray(store[name][:, cut]) for name in CYCLE_COLUMNS))
-        results.append((cols, truth.q[cut].copy()))
-        offset += s.n_links
-    return results
+    q_final = truth.q.reshape(b, n)
+    return [
+        consume(i, Columns(t, *(store[name][i] for name in CYCLE_COLUMNS)), q_final[i].copy())
+        for i in range(b)
+    ]
+
+
+_BUFFERS: dict[tuple[int, int, int], tuple[dict, dict]] = {}
+
+
+def _buffers(b: int, n_cycles: int, n: int) -> tuple[dict, dict]:
+    """The pass's column store (member-major) and its time-major block, kept for the next
+    pass of the same shape in this process: touching fresh memory cost more than the pass's
+    arithmetic here (first-touch page faults in this VM: 2.4 s for 300 MB, BENCHMARKS.md)."""
+    key = (b, n_cycles, n)
+    if key not in _BUFFERS:
+        _BUFFERS.clear()
+        store = {name: np.empty((b, n_cycles, n)) for name in CYCLE_COLUMNS}
+        store["saturated"] = np.empty((b, n_cycles, n), dtype=bool)
+        block = {k: np.empty((_BLOCK_CYCLES, b, n), dtype=a.dtype) for k, a in store.items()}
+        _BUFFERS[key] = (store, block)
+    return _BUFFERS[key]
+
+
+_BLOCK_CYCLES = 256
+_STORED = ("q_ref", "d_hat", "u", "saturated")  # the CYCLE_COLUMNS besides q, from step_batch
+
+
+def _starts(params: Sequence[ControllerParams], y0: np.ndarray) -> np.ndarray:
+    """Where each member's reference starts (`controller.initial_state`)."""
+    return np.stack(
+        [
+            start.start_positions(
+                p.trajectory.q0_rad, y, p.position_quantum_rad, p.start_from_measured
+            )
+            for p, y in zip(params, y0, strict=True)
+        ]
+    )
 
 
 def groups(scenarios: dict[int, Scenario], size: int) -> list[list[int]]:
@@ -174,4 +177,4 @@ def groups(scenarios: dict[int, Scenario], size: int) -> list[list[int]]:
     return out
 
 
-__all__ = ["run_pass", "groups", "group_key", "combine_params", "merged_plant"]
+__all__ = ["run_pass", "groups", "group_key", "merged_plant"]
