@@ -52,6 +52,11 @@ def _non_finite_path(obj: Any, path: str = "") -> str | None:
     return None
 
 
+# One encoder for every payload: json.dumps with options builds a new one per call (~2 µs).
+# It holds no state between calls, so threads may share it.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
 def encode_json(obj: Any) -> bytes:
     """Deterministic compact JSON bytes; numpy arrays and scalars become plain lists/numbers.
 
@@ -59,7 +64,7 @@ def encode_json(obj: Any) -> bytes:
     would break replay.
     """
     try:
-        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
+        text = _ENCODER.encode(obj)
     except ValueError as exc:
         where = _non_finite_path(obj)
         raise ValueError(f"non-finite number in record: {where or exc}") from exc
@@ -81,6 +86,35 @@ def _ordered(
 
 def encode_cycle(record: dict[str, Any]) -> bytes:
     return encode_json(_ordered(record, schemas.CYCLE_FIELDS, schemas.CYCLE_REQUIRED, CYCLE))
+
+
+_CYCLE_LINK_FIELDS = (*schemas.CYCLE_LINK_FLOAT_FIELDS, *schemas.CYCLE_LINK_BOOL_FIELDS)
+
+
+def encode_cycle_of(
+    seq: int,
+    t_s: float,
+    links: Any,
+    missed: Any = None,
+    late_us: float | None = None,
+    exec_us: float | None = None,
+) -> bytes:
+    """The /cycle payload from the numbers themselves: `links` has the link fields of the
+    schema as (N,) arrays by name (a `CycleOutput`); the optional fields are left out when None.
+
+    The same bytes as `encode_cycle` of the equivalent dict: the dict is built here, in schema
+    order, so a recorder can run this in its writer thread instead of the control thread.
+    """
+    record: dict[str, Any] = {"seq": seq, "t": t_s}
+    for name in _CYCLE_LINK_FIELDS:
+        record[name] = getattr(links, name).tolist()
+    if late_us is not None:
+        record["late_us"] = late_us
+    if exec_us is not None:
+        record["exec_us"] = exec_us
+    if missed is not None:
+        record["missed"] = [bool(m) for m in missed]
+    return encode_json(record)
 
 
 def encode_truth(record: dict[str, Any]) -> bytes:

@@ -8,9 +8,10 @@ False if it was dropped (a full queue, a view nobody watches, a topic the sink d
 carry). As in python-can's `BusABC`, the public methods live here once; each sink only
 implements `_offer(spec, encode, args, log_time_ns)`, where `encode(*args)` returns the
 payload bytes.
-A sink decides when to call it: the file writer and the recorder at once, in the caller's
-thread (so a bad record raises where it was made), the live view later, in its publisher
-thread (so the control thread never pays for it). `Tee` feeds several sinks from one call.
+A sink decides when to call it: the file writer at once, in the caller's thread (so a bad
+record raises where it was made), the recorder and the live view later, in their own threads
+(so the control thread never pays for it; a bad record is dropped there, counted and
+reported). `Tee` feeds several sinks from one call.
 """
 
 from __future__ import annotations
@@ -19,7 +20,13 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
-from dedc_hil.recorder.encoding import encode_can, encode_cycle, encode_event, encode_truth
+from dedc_hil.recorder.encoding import (
+    encode_can,
+    encode_cycle,
+    encode_cycle_of,
+    encode_event,
+    encode_truth,
+)
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH, ChannelSpec, LogLevel
 
 Encoder = Callable[..., bytes]
@@ -30,6 +37,23 @@ class RecordSink(ABC):
 
     def write_cycle(self, record: dict[str, Any], log_time_ns: int) -> bool:
         return self._offer(CYCLE, encode_cycle, (record,), log_time_ns)
+
+    def write_cycle_of(
+        self,
+        seq: int,
+        t_s: float,
+        links: Any,
+        log_time_ns: int,
+        *,
+        missed: Any = None,
+        late_us: float | None = None,
+        exec_us: float | None = None,
+    ) -> bool:
+        """A /cycle record from the numbers (`encoding.encode_cycle_of`): no dict, no lists,
+        no JSON in the caller's thread when the sink encodes later (the recorder, the live
+        view). `links` (a `CycleOutput`) is kept by reference: its arrays must not change."""
+        args = (seq, t_s, links, missed, late_us, exec_us)
+        return self._offer(CYCLE, encode_cycle_of, args, log_time_ns)
 
     def write_truth(self, record: dict[str, Any], log_time_ns: int) -> bool:
         return self._offer(TRUTH, encode_truth, (record,), log_time_ns)

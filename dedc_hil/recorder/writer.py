@@ -1,7 +1,8 @@
-"""MCAP log writer: `McapLog` (synchronous) and `ThreadedRecorder` (bounded queue + thread).
+"""MCAP log writer: `McapLog` (synchronous) and `ThreadedRecorder` (bounded hand-off + thread).
 
 Both are `sink.RecordSink`s (`write_cycle`, `write_truth`, `write_event`, `write_can`);
-payloads are compact JSON from `encoding`.
+payloads are compact JSON from `encoding` (encoded in the caller's thread by `McapLog`, in
+the writer thread by `ThreadedRecorder`).
 
 Sizes, measured by tests/unit/test_recorder.py::test_cycle_message_size_and_default_chunking
 (3 links, full-precision random floats, no realtime fields): a /cycle payload is ~670 bytes,
@@ -17,10 +18,11 @@ from __future__ import annotations
 
 import errno
 import threading
+import time
+from collections import deque
 from collections.abc import Callable
 from enum import Enum
 from pathlib import Path
-from queue import Full, Queue
 from typing import IO, Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
@@ -33,6 +35,8 @@ from dedc_hil.threads import helper_thread
 DEFAULT_CHUNK_SIZE = 768 * 1024
 DEFAULT_CHUNK_SPAN_S = 1.0
 DEFAULT_QUEUE_SIZE = 4096
+DEFAULT_BATCH = 64  # records per wake-up of the writer thread (64 ms at 1 kHz)
+DEFAULT_FLUSH_S = 0.05  # the longest a record waits for the writer thread to wake
 _NS_PER_S = 1_000_000_000
 _U32 = 1 << 32
 
@@ -281,23 +285,28 @@ class McapLog(RecordSink):
 
 # -- threaded recorder ----------------------------------------------------------------------------
 
-_STOP = object()
-
 
 class ThreadedRecorder(RecordSink):
-    """Puts records on a bounded queue from the control thread; a thread writes them.
+    """Hands records from the control thread to a writer thread that encodes and writes them.
 
-    `write_*` never block: they encode in the caller's thread (so a bad record raises where it
-    was made, and the caller may reuse its arrays), then `put_nowait`; on a full queue the
-    record is dropped and counted. The writer thread reports drops as an /events WARNING
-    before the next record it writes. An OSError from the disk (or any other error in the
-    writer thread) does not propagate: the recorder stops writing, sets `failed`, calls
-    `on_failure(exc)` from the writer thread, and counts every later record as dropped.
-    Records already in the chunk being built when the disk failed are lost with it; the
-    reader recovers everything up to the last finished chunk.
+    `write_*` never block and do almost nothing: one `deque.append` of the record's arguments
+    (atomic under the GIL, no lock, no encoding, no syscall); the record, arrays included, is
+    kept by reference and must not change afterwards. The writer thread wakes when `batch`
+    records are waiting (the producer sets an Event once per batch, so a 1 kHz loop costs one
+    futex wake-up per batch, not per record) or after `flush_s` (so events and a slow loop still
+    reach the file); it encodes each record (the same bytes as `McapLog`), writes it, and
+    releases the GIL between records, so a control thread waking meanwhile waits for one record,
+    not for the batch. At `queue_size` records waiting, a record is dropped and counted; the
+    writer reports drops as an /events WARNING before the next record it writes. A record that
+    does not encode (NaN, a wrong field) is dropped there, counted, and named in an /events
+    ERROR. An OSError from the disk (or any other error in the writer thread) does not
+    propagate: the recorder stops writing, sets `failed`, calls `on_failure(exc)` from the
+    writer thread, and counts every later record as dropped. Records already in the chunk being
+    built when the disk failed are lost with it; the reader recovers everything up to the last
+    finished chunk.
 
     `start()` opens the first file in the caller's thread, so a bad output path raises there.
-    `finish()` drains the queue, writes the summary and closes the file.
+    `finish()` writes everything still waiting, then the summary, and closes the file.
     """
 
     def __init__(
@@ -306,9 +315,17 @@ class ThreadedRecorder(RecordSink):
         queue_size: int = DEFAULT_QUEUE_SIZE,
         *,
         on_failure: Callable[[BaseException], None] | None = None,
+        batch: int = DEFAULT_BATCH,
+        flush_s: float | None = DEFAULT_FLUSH_S,
     ) -> None:
+        if queue_size < 1 or batch < 1:
+            raise ValueError("queue_size and batch must be >= 1")
         self.log = log
-        self._queue: Queue[Any] = Queue(maxsize=queue_size)
+        self._pending: deque[tuple[ChannelSpec, Encoder, tuple, int]] = deque()
+        self._queue_size = queue_size
+        self._batch = batch
+        self._flush_s = flush_s  # None: wake on a full batch or finish() only
+        self._wake = threading.Event()
         self._on_failure = on_failure
         self._thread: threading.Thread | None = None
         self._drop_lock = threading.Lock()
@@ -316,22 +333,23 @@ class ThreadedRecorder(RecordSink):
         self._reported = 0
         self._high_water = 0
         self._finished = False
-        self._stop_queued = False
+        self._stopping = False
+        self.wakeups = 0  # times the writer thread woke (a full batch, the timer, finish)
         self.failed: BaseException | None = None
 
     @property
     def dropped(self) -> int:
-        """Records not written: queue full, or after a failure."""
+        """Records not written: queue full, a record that did not encode, or after a failure."""
         return self._dropped
 
     @property
     def high_water(self) -> int:
-        """Largest queue depth seen right after a put."""
+        """Largest number of records waiting, seen right after a write_*."""
         return self._high_water
 
     @property
     def queue_size(self) -> int:
-        return self._queue.maxsize
+        return self._queue_size
 
     def start(self) -> None:
         if self._thread is not None:
@@ -342,17 +360,12 @@ class ThreadedRecorder(RecordSink):
         self._thread.start()
 
     def finish(self, timeout_s: float | None = None) -> bool:
-        """Drain, finish the file and join; False if the thread did not end in time."""
+        """Write what waits, finish the file and join; False if the thread did not end in time."""
         if self._thread is None:
             return True
-        self._finished = True  # from now on puts are dropped
-        if not self._stop_queued:
-            try:
-                # Blocking is fine here: the writer thread is draining.
-                self._queue.put(_STOP, timeout=timeout_s)
-            except Full:
-                return False
-            self._stop_queued = True
+        self._finished = True  # from now on writes are dropped
+        self._stopping = True
+        self._wake.set()
         self._thread.join(timeout_s)
         return not self._thread.is_alive()
 
@@ -364,25 +377,20 @@ class ThreadedRecorder(RecordSink):
         self.finish()
 
     def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:
-        # Encoded here, in the caller's thread: a bad record raises where it was made, and
-        # the caller may reuse its arrays once the call returns.
-        return self._put(spec, encode(*args), log_time_ns)
-
-    def _put(self, spec: ChannelSpec, data: bytes, log_time_ns: int) -> bool:
-        """True if queued, False if dropped."""
+        """True if taken, False if dropped. The control thread's whole cost of a record."""
         if self._thread is None:
-            raise RuntimeError("put before start()")
-        if self.failed is not None or self._finished:
+            raise RuntimeError("write before start()")
+        pending = self._pending
+        depth = len(pending)
+        if depth >= self._queue_size or self.failed is not None or self._finished:
             self._count_drop()
             return False
-        try:
-            self._queue.put_nowait((spec, data, int(log_time_ns)))
-        except Full:
-            self._count_drop()
-            return False
-        depth = self._queue.qsize()
+        pending.append((spec, encode, args, log_time_ns))
+        depth += 1
         if depth > self._high_water:
             self._high_water = depth
+        if depth >= self._batch and not self._wake.is_set():
+            self._wake.set()
         return True
 
     def _count_drop(self, n: int = 1) -> None:
@@ -403,26 +411,46 @@ class ThreadedRecorder(RecordSink):
 
     def _run(self) -> None:
         last_ns = 0
+        pending = self._pending
         while True:
-            item = self._queue.get()
-            if item is _STOP:
+            self._wake.wait(self._flush_s)
+            self._wake.clear()
+            self.wakeups += 1
+            stopping = self._stopping  # read before draining: nothing is taken after it is set
+            while pending:
+                spec, encode, args, log_time_ns = pending.popleft()
+                if self.failed is not None:
+                    self._count_drop()
+                    continue
+                last_ns = log_time_ns
+                self._write_one(spec, encode, args, log_time_ns)
+                # Release the GIL between records: a control thread woken from its sleep
+                # meanwhile waits for one record, not for the switch interval.
+                time.sleep(0)
+            if stopping:
                 break
-            if self.failed is not None:
-                self._count_drop()
-                continue
-            spec, data, log_time_ns = item
-            last_ns = log_time_ns
-            try:
-                self._report_drops(log_time_ns)
-                self.log.write_message(spec, data, log_time_ns)
-            except Exception as exc:  # OSError mostly; nothing may end this thread early
-                self._fail(exc, lost=1)
         if self.failed is None:
             try:
                 self._report_drops(last_ns)
                 self.log.finish()
             except Exception as exc:
                 self._fail(exc, lost=0)
+
+    def _write_one(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> None:
+        try:
+            data = encode(*args)
+        except (ValueError, TypeError) as exc:
+            # A bad record of the caller's: lose it, not the log.
+            self._count_drop()
+            data, bad = None, f"recorder dropped a {spec.topic} record that did not encode: {exc}"
+        try:
+            self._report_drops(log_time_ns)
+            if data is None:
+                self.log.write_event(LogLevel.ERROR, bad, log_time_ns, name="dedc_hil.recorder")
+            else:
+                self.log.write_message(spec, data, log_time_ns)
+        except Exception as exc:  # OSError mostly; nothing may end this thread early
+            self._fail(exc, lost=0 if data is None else 1)
 
     def _fail(self, exc: Exception, lost: int) -> None:
         self.failed = exc

@@ -12,8 +12,8 @@ One cycle is ros2_control's read -> update -> write, then record and health:
     update  `control.stepper` (counts -> rad, catch-up, `controller.step`, all pure), then the
             control checks of `control.supervision`
     write   RPDO1s (controlword, per-mille target torque)
-    record  the cycle record on the recorder's bounded queue: the control thread never
-            touches the disk
+    record  the cycle's numbers handed to the recorder's thread (no JSON, no dict here): the
+            control thread never encodes nor touches the disk
     health  the watchdog, READY after the first good cycle, the status line
 
 The other jobs have modules of their own: the run plan (`runplan`, everything checked before
@@ -243,8 +243,7 @@ class Daemon:
             )
         )
         for w in warnings:
-            log.warning("%s", w)
-            self.recording.event(LogLevel.WARNING, w)
+            self.recording.warn(w)
         try:
             with self.bringup.pump():
                 words = self.bringup.activate()
@@ -384,18 +383,16 @@ class Daemon:
                 seq += 1
 
     def _record(self, seq: int, sample: Sample, out: ctl.CycleOutput, tick) -> None:
-        record = out.as_record(seq, self.period_s)
-        if not sample.complete:
-            record["missed"] = [not f for f in sample.fresh]
+        # The numbers only: the recorder's thread builds and encodes the /cycle JSON.
+        missed = None if sample.complete else [not f for f in sample.fresh]
+        late_us = exec_us = None
         if tick is not None:
             done_ns = rt.monotonic_ns()
             late_us = tick.late_ns / 1000.0
             exec_us = (done_ns - tick.woke_ns) / 1000.0
-            record["late_us"] = late_us
-            record["exec_us"] = exec_us
             self._late.add(late_us)
             self._exec.add(exec_us)
-        self.recording.cycle(record)
+        self.recording.cycle(seq, seq * self.period_s, out, missed, late_us, exec_us)
         self.report.cycles += 1
         self.report.last_seq = seq
         self.report.last_output = out
@@ -414,8 +411,7 @@ class Daemon:
                 f"{tick.seq - tick.skipped}'s deadline, skipped {skipped} cycle(s) "
                 f"(total {self.report.overruns}){more}"
             )
-            log.warning("%s", msg)
-            self.recording.event(LogLevel.WARNING, msg)
+            self.recording.warn(msg)
 
     def _start_heartbeat(self) -> None:
         """The master's heartbeat from before NMT start on: the drives' consumers (0x1016,

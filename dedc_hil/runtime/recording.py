@@ -1,5 +1,6 @@
-"""The run's recording: the MCAP log (records go on the recorder's bounded queue, so the control
-thread never touches the disk), raw frames on /can, and events on /events.
+"""The run's recording: the MCAP log (records are handed to the recorder's thread, which encodes
+and writes them, so the control thread never makes JSON nor touches the disk), raw frames on
+/can, and events on /events.
 
 The log opens only once the drives are configured (its metadata holds what they reported), but
 bring-up already has things to say: events before the log are kept, up to a bound, and written
@@ -15,6 +16,7 @@ from typing import Any
 
 import can
 
+from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 from dedc_hil.runtime.daemon_config import RecordCfg
 from dedc_hil.runtime.report import Report
@@ -67,8 +69,25 @@ class Recording:
         report.recorder_high_water = rec.high_water
         report.log_paths = [str(p) for p in rec.log.paths]
 
-    def cycle(self, record: dict) -> None:
-        self.recorder.write_cycle(record, self.log_time_ns)
+    def cycle(
+        self,
+        seq: int,
+        t_s: float,
+        out: Any,
+        missed: list[bool] | None = None,
+        late_us: float | None = None,
+        exec_us: float | None = None,
+    ) -> None:
+        """One /cycle record: the numbers are handed over by reference (`out`, a CycleOutput,
+        must not change); the recorder's thread makes the JSON."""
+        self.recorder.write_cycle_of(
+            seq, t_s, out, self.log_time_ns, missed=missed, late_us=late_us, exec_us=exec_us
+        )
+
+    def warn(self, text: str) -> None:
+        """A warning for the journal and for /events (kept until the log opens)."""
+        log.warning("%s", text)
+        self.event(LogLevel.WARNING, text)
 
     def early(self, level: int, text: str) -> None:
         """An event that may come before the log opens (kept until it does)."""

@@ -69,8 +69,7 @@ class DriveWatch:
                         f"last value ({t.missed_run} of {max_missed} allowed; "
                         f"{t.missed_total} in total){more}"
                     )
-                    log.warning("%s", msg)
-                    self.recording.event(LogLevel.WARNING, msg)
+                    self.recording.warn(msg)
         now = time.monotonic() if self.limits.heartbeat_timeout_ms else None
         drives = []
         for t in self.io.tracks:
@@ -122,8 +121,7 @@ class DriveWatch:
             self.recording.event(LogLevel.INFO, msg)
         else:
             msg = f"drive node {n}: bad frame: {event.detail}"
-            log.warning("%s", msg)
-            self.recording.event(LogLevel.WARNING, msg)
+            self.recording.warn(msg)
 
 
 def nmt_name(state: int) -> str:
