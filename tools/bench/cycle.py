@@ -11,7 +11,7 @@ same calls it makes in the same order, on a real `Daemon` (real `FieldBus`, `Cyc
     convert  unwrap.update(); units.counts_to_rad()
     step     controller.step()                       (the pure core)
     write    io.command()                            (3 RPDO1 encoded and sent)
-    record   out.as_record(); recorder.write_cycle()   (JSON encode + bounded-queue put)
+    record   daemon._record()   (the numbers handed to the recorder's thread: one deque append)
 
 The python-can bus under FieldBus is a stub whose "drives" answer a SYNC at once with TPDO1s
 (prebuilt frames; positions of a `simulate` run of the same scenario, so the controller sees a
@@ -21,7 +21,7 @@ the recorder's writer thread runs between cycles as it does in the daemon; the t
 not counted.
 
 Reference, in the same run: the same work written as straight-line code (struct codecs, the
-same `controller.step`, the same `write_cycle`) without the daemon's shell (FieldBus, CyclicIO,
+same `controller.step`, the same `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO,
 drive tracking, checks) - the floor a hand-written loop in Python would reach.
 
     .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
@@ -186,8 +186,8 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
                 t4 = now()
                 io.command(enable_words, out.target_torque)
                 t5 = now()
-                record = out.as_record(seq, scenario.period_s)
-                recorder.write_cycle(record, seq * period_ns)
+                daemon.recording.log_time_ns = seq * period_ns
+                daemon._record(seq, sample, out, None)
                 t6 = now()
                 marks[seq] = (t0, t1, t2, t3, t4, t5, t6)
         except Fault as exc:  # a broken stub would fault the drives: say so, keep figures
@@ -243,7 +243,7 @@ def time_bare_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> n
                 sink.append(
                     can.Message(arbitration_id=cob, data=pack(enable, t), is_extended_id=False)
                 )
-            recorder.write_cycle(out.as_record(k, scenario.period_s), k * period_ns)
+            recorder.write_cycle_of(k, k * scenario.period_s, out, k * period_ns)
             out_us[k] = (now() - t0) / 1000.0
             sink.clear()
         recorder.finish(timeout_s=30.0)
@@ -301,7 +301,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     )
     s.notes.append(
         "Reference = the same work as straight-line code (struct codecs, same controller.step, "
-        "same ThreadedRecorder.write_cycle), without FieldBus/CyclicIO/checks."
+        "same ThreadedRecorder.write_cycle_of), without FieldBus/CyclicIO/checks."
     )
     for t, _ in runs.values():
         if t.daemon_faulted:
