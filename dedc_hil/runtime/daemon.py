@@ -24,6 +24,7 @@ recovery (`recovery`), the safe stop (`safestop`) and SIGHUP reload (`reload`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -257,8 +258,10 @@ class Daemon:
         )
         self.lifecycle.to(Lifecycle.ACTIVE, "drives enabled")
         loop_started = time.monotonic()
+        tuned = rt.interpreter_for_cycling() if self.realtime else contextlib.nullcontext()
         try:
-            self._loop()
+            with tuned:
+                self._loop()
         except Fault as fault:
             self.report.cycling_s = time.monotonic() - loop_started
             self._fault_now(fault.reason, reaction=fault.reaction, lost=fault.lost)

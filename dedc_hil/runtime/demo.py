@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import queue
+import time
 from pathlib import Path
 
+import can
 import numpy as np
 import yaml
+from can.interfaces.virtual import VirtualBus
 
 from dedc_hil.analysis.metrics import ControlMetrics
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
@@ -114,6 +118,53 @@ def demo_config(
     return with_overrides(cfg, **overrides)
 
 
+class QuickVirtualBus(VirtualBus):
+    """python-can's virtual bus, with a cheap copy of each frame for each receiver.
+
+    `VirtualBus.send` gives every receiver a `copy.deepcopy` of the frame: ~20 µs here, of
+    which the bytearray's generic deepcopy is most; a demo cycle sends eight frames between
+    the daemon's and the emulator's threads, so that was a sixth of the cycle. The copy here
+    is a new Message with a new bytearray: the same fields, the same isolation (the emulator
+    reuses its frames), a fifth of the time. Same channels (`can.interfaces.virtual`), so it
+    shares a channel with plain virtual buses.
+    """
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copied = can.Message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(msg.data),
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            try:
+                bus_queue.put(copied, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+def open_bus(interface: str, channel: str, **kwargs) -> can.BusABC:
+    """`can.Bus`, but `QuickVirtualBus` for the virtual interface (the demo's default)."""
+    if interface == "virtual":
+        return QuickVirtualBus(channel=channel, **kwargs)
+    return can.Bus(interface=interface, channel=channel, **kwargs)
+
+
 def run_demo(
     scenario_path: str | Path | None,
     out: str | Path,
@@ -125,8 +176,6 @@ def run_demo(
     base_config: DaemonConfig | None = None,  # daemon settings instead of the schema's defaults
 ) -> tuple[Report, str]:
     """Run the demo; returns the daemon's report and the printed summary."""
-    import can
-
     from sim_device.config import default_config
     from sim_device.emulator import Emulator
 
@@ -146,7 +195,7 @@ def run_demo(
         mode=mode,
     )
     try:
-        emulator_bus = can.Bus(interface=interface, channel=channel)
+        emulator_bus = open_bus(interface, channel)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         why = f"cannot open CAN interface {interface} channel {channel}: {exc}"
         raise BusOpenError(why) from None
@@ -155,6 +204,7 @@ def run_demo(
             report = Daemon(
                 plan,
                 install_signals=True,
+                bus_opener=open_bus,
                 metadata_extra={"demo": "emulator in process"},
                 live=live,
             ).run()

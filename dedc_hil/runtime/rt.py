@@ -1,4 +1,5 @@
-"""Cycle timing on CLOCK_MONOTONIC and the realtime knobs (SCHED_FIFO, mlockall, affinity).
+"""Cycle timing on CLOCK_MONOTONIC, the realtime knobs (SCHED_FIFO, mlockall, affinity) and the
+interpreter's (switch interval, frozen start-up heap) while a realtime loop runs.
 
 Why absolute deadlines: sleeping "one period" after each cycle adds the cycle's own run time
 and the wake-up latency to every period, so the SYNC grid drifts. Sleeping to
@@ -12,13 +13,16 @@ recorder thread keeps running while the control thread sleeps.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import errno
+import gc
 import os
 import platform
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from dedc_hil.threads import helper_thread, reset_calling_thread
@@ -279,3 +283,33 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
     if settings.timer_slack_ns is not None:
         results.append(_apply_timer_slack(settings.timer_slack_ns))
     return [warning for warning in results if warning is not None]
+
+
+# -- the interpreter while the loop is timed --------------------------------------------------
+
+# A thread that wants the GIL asks its holder to drop it after this long. CPython's 5 ms is a
+# throughput choice: a control thread woken from its sleep while the emulator's or the
+# recorder's thread runs Python would be up to 5 ms late. 100 µs bounds that wait at a tenth
+# of a 1 kHz period; threads that do not compete never switch more often.
+SWITCH_INTERVAL_S = 100e-6
+
+
+@contextlib.contextmanager
+def interpreter_for_cycling(switch_interval_s: float = SWITCH_INTERVAL_S) -> Iterator[None]:
+    """The interpreter tuned for a timed loop, and restored after it (tests run many daemons
+    in one process).
+
+    - the switch interval (see SWITCH_INTERVAL_S), process-wide;
+    - `gc.freeze()` after a full collection: everything built at start-up (config, bring-up,
+      numpy's and python-can's modules) moves to the permanent generation, so the collections
+      the loop's own allocations trigger scan only what the loop made, not the whole heap.
+    """
+    old_interval = sys.getswitchinterval()
+    sys.setswitchinterval(switch_interval_s)
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        sys.setswitchinterval(old_interval)
