@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import can
 import numpy as np
@@ -82,9 +83,11 @@ class DriveTrack:
     emcy_total: int = 0
 
 
-@dataclass(frozen=True)
-class Sample:
-    """What the drives reported for one cycle (held values where ``fresh`` is False)."""
+class Sample(NamedTuple):
+    """What the drives reported for one cycle (held values where ``fresh`` is False).
+
+    A NamedTuple, not a frozen dataclass: one is built every cycle, and a frozen dataclass's
+    __init__ costs several times a tuple's."""
 
     statusword: tuple[int | None, ...]
     counts: np.ndarray | None  # int64, None until every drive reported once
@@ -125,6 +128,8 @@ class CyclicIO:
         self._emcy = {cia402.emcy_id(n): j for j, n in enumerate(self.node_ids)}
         self._heartbeat = {cia402.heartbeat_id(n): j for j, n in enumerate(self.node_ids)}
         self._in_cycle = False
+        self._want = (True,) * len(self.tracks)  # the drives collect() waits for
+        self._outstanding = 0
 
     # read
 
@@ -146,44 +151,50 @@ class CyclicIO:
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
-        want = [True] * len(self.tracks) if wait_for is None else list(wait_for)
-        while self.bus.active:
-            if all(t.fresh or not w for t, w in zip(self.tracks, want, strict=True)):
-                break
-            left = deadline_s - self.clock()
+        tracks = self.tracks
+        want = (True,) * len(tracks) if wait_for is None else tuple(wait_for)
+        # Counted down by _dispatch as drives become fresh: no scan of the tracks per frame.
+        self._want = want
+        self._outstanding = sum(1 for t, w in zip(tracks, want, strict=True) if w and not t.fresh)
+        bus, clock, dispatch = self.bus, self.clock, self._dispatch
+        while self._outstanding > 0 and bus.active:
+            left = deadline_s - clock()
             if left <= 0:
                 # Past the deadline, but this process may itself have been descheduled while
                 # the frames arrived: take what is already queued before calling them missing.
-                for msg in self.bus.drain():
-                    self._dispatch(msg)
+                for msg in bus.drain():
+                    dispatch(msg)
                 break
-            msg = self.bus.recv(left)
+            msg = bus.recv(left)
             if msg is not None:
-                self._dispatch(msg)
+                dispatch(msg)
         self._in_cycle = False
-        for t in self.tracks:
+        all_counts = True
+        for t in tracks:
             if t.fresh:
                 t.missed_run = 0
             else:
                 t.missed_run += 1
                 t.missed_total += 1
+            if t.counts is None:
+                all_counts = False
         counts = None
-        if all(t.counts is not None for t in self.tracks):
-            counts = np.array([t.counts for t in self.tracks], dtype=np.int64)
+        if all_counts:
+            counts = np.array([t.counts for t in tracks], dtype=np.int64)
         velocity = None
         if self.velocity_measured:
-            velocity = np.array([t.velocity for t in self.tracks], dtype=np.int64)
+            velocity = np.array([t.velocity for t in tracks], dtype=np.int64)
         return Sample(
-            statusword=tuple(t.statusword for t in self.tracks),
-            counts=counts,
-            torque=tuple(t.torque for t in self.tracks),
-            fresh=tuple(t.fresh for t in self.tracks),
-            velocity=velocity,
+            tuple([t.statusword for t in tracks]),
+            counts,
+            tuple([t.torque for t in tracks]),
+            tuple([t.fresh for t in tracks]),
+            velocity,
         )
 
     def _dispatch(self, msg: can.Message) -> None:
         can_id = msg.arbitration_id
-        data = bytes(msg.data)
+        data = msg.data  # bytes or bytearray: struct and the decoders take either
         tpdo = self._tpdo.get(can_id)
         if tpdo is not None:
             j, bit, codec, names = tpdo
@@ -204,7 +215,10 @@ class CyclicIO:
             if track.got & bit:
                 track.duplicates += 1
             track.got |= bit
-            track.fresh = track.got == track.all_tpdos
+            if not track.fresh and track.got == track.all_tpdos:
+                track.fresh = True
+                if self._want[j]:
+                    self._outstanding -= 1
             return
         j = self._emcy.get(can_id)
         if j is not None:

@@ -8,6 +8,7 @@ here as they are taken from the cycle's I/O, each one an event in the log.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 
@@ -85,18 +86,18 @@ class DriveWatch:
 
     def _status(self, t, heartbeat_age_s: float | None) -> supervision.DriveStatus:
         sw = t.statusword
-        decoded = sw is not None and t.fresh  # the checks look at fresh words only
-        state = cia402.state_from_statusword(sw) if decoded else None
+        # the checks look at fresh words only
+        fault, enabled, state = _decoded(sw) if sw is not None and t.fresh else _UNDECODED
         return supervision.DriveStatus(
-            node_id=t.node_id,
-            fresh=t.fresh,
-            missed_run=t.missed_run,
-            statusword=sw,
-            fault=decoded and cia402.is_fault(sw),
-            enabled=decoded and cia402.is_operation_enabled(sw),
-            state=state.value if state else None,
-            heartbeat_age_s=heartbeat_age_s,
-            last_emcy=self._emcy_seen.get(t.node_id) or 0,
+            t.node_id,
+            t.fresh,
+            t.missed_run,
+            sw,
+            fault,
+            enabled,
+            state,
+            heartbeat_age_s,
+            self._emcy_seen.get(t.node_id) or 0,
         )
 
     def _drive_event(self, event: DriveEvent) -> None:
@@ -122,6 +123,17 @@ class DriveWatch:
         else:
             msg = f"drive node {n}: bad frame: {event.detail}"
             self.recording.warn(msg)
+
+
+_UNDECODED = (False, False, None)
+
+
+@functools.lru_cache(maxsize=256)
+def _decoded(sw: int) -> tuple[bool, bool, str | None]:
+    """(fault, enabled, state name) of a statusword; a drive repeats the same word every cycle,
+    so decoding it once beats walking the CiA 402 state table per drive per cycle."""
+    state = cia402.state_from_statusword(sw)
+    return cia402.is_fault(sw), cia402.is_operation_enabled(sw), state.value if state else None
 
 
 def nmt_name(state: int) -> str:
