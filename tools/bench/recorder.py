@@ -6,8 +6,9 @@ the daemon's record settings (queue 8192, 0.5 s chunks, 768 KiB, zstd), for ``--
 - writer thread: CPU time (`time.thread_time_ns` inside the thread) and wall time of every
   `McapLog.write_message` call, plus the final `finish()`, divided by the records written;
 - disk: file size / records;
-- control thread: the time of each `write_cycle` (JSON encode + `put_nowait`), the queue high
-  water mark (largest depth right after a put) and drops: it never blocks, by construction.
+- control thread: the time of each `write_cycle_of` (the hand-off of the numbers: one deque
+  append; the writer thread encodes), the high water mark (most records waiting right after a
+  hand-off) and drops: it never blocks, by construction.
 
 Records are those of a `simulate` run of hil_fig9c (full-precision floats), with realtime's
 `late_us` / `exec_us` fields, so sizes and compression are those of a real realtime log.
@@ -24,6 +25,8 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
+from typing import NamedTuple
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -32,7 +35,7 @@ from stats import Section, Spread, ratio_text, verdict
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
 from dedc_hil.recorder import schemas
-from dedc_hil.recorder.encoding import encode_cycle
+from dedc_hil.recorder.encoding import encode_cycle_of
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.daemon_config import RecordCfg
@@ -40,9 +43,20 @@ from dedc_hil.runtime.daemon_config import RecordCfg
 ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 RECORD = RecordCfg()  # the daemon's defaults: what `dedc-hil run` records with
+TARGET_HANDOFF_US = 5.0  # issue 14: recording costs the control thread at most 5 µs a cycle
 
 
-def _records(n: int) -> list[dict]:
+class _Numbers(NamedTuple):
+    """What the daemon hands over per cycle: seq, t, the CycleOutput's arrays, late/exec."""
+
+    seq: int
+    t_s: float
+    links: SimpleNamespace  # the /cycle link fields as (N,) arrays, as a CycleOutput has them
+    late_us: float
+    exec_us: float
+
+
+def _records(n: int) -> list[_Numbers]:
     """n distinct /cycle records of a real run (the 5 s trace repeated, seq and t advancing)."""
     scenario = load_scenario(HIL_FIG9C)
     trace = simulate.run(scenario, keep_trace=True)
@@ -52,13 +66,27 @@ def _records(n: int) -> list[dict]:
     out = []
     for k in range(n):
         j = k % m
-        rec = {"seq": k, "t": k * scenario.period_s}
-        for name in simulate.FIELDS:
-            rec[name] = c[name][j].tolist()
-        rec["late_us"] = float(rng.gamma(2.0, 30.0))
-        rec["exec_us"] = float(rng.gamma(4.0, 25.0))
-        out.append(rec)
+        links = SimpleNamespace(**{name: c[name][j].copy() for name in simulate.FIELDS})
+        late_us, exec_us = float(rng.gamma(2.0, 30.0)), float(rng.gamma(4.0, 25.0))
+        out.append(_Numbers(k, k * scenario.period_s, links, late_us, exec_us))
     return out
+
+
+def _payload(r: _Numbers) -> bytes:
+    return encode_cycle_of(r.seq, r.t_s, r.links, late_us=r.late_us, exec_us=r.exec_us)
+
+
+class _TimedRecorder(ThreadedRecorder):
+    """ThreadedRecorder whose writer thread reports its whole CPU time (encode + write)."""
+
+    thread_cpu_ns = 0
+
+    def _run(self):
+        c0 = time.thread_time_ns()
+        try:
+            super()._run()
+        finally:
+            self.thread_cpu_ns = time.thread_time_ns() - c0
 
 
 class _TimedLog(McapLog):
@@ -93,7 +121,7 @@ def run_threaded(records: list[dict], n_cycles: int, path: Path, period_ns: int)
         chunk_size=RECORD.chunk_kib * 1024,
         chunk_span_s=RECORD.chunk_span_s,
     )
-    recorder = ThreadedRecorder(log, RECORD.queue_size)
+    recorder = _TimedRecorder(log, RECORD.queue_size)
     recorder.start()
     clock = rt.CycleClock(period_ns)
     put_us = np.zeros(n_cycles)
@@ -103,7 +131,10 @@ def run_threaded(records: list[dict], n_cycles: int, path: Path, period_ns: int)
         tick = clock.wait_next()
         late_ns[k] = tick.late_ns
         t0 = now()
-        recorder.write_cycle(records[k % len(records)], tick.seq * period_ns)
+        r = records[k % len(records)]
+        recorder.write_cycle_of(
+            tick.seq, r.t_s, r.links, tick.seq * period_ns, late_us=r.late_us, exec_us=r.exec_us
+        )
         put_us[k] = (now() - t0) / 1000.0
     recorder.finish(timeout_s=60.0)
     written = log.message_counts[schemas.CYCLE.topic]
@@ -116,6 +147,8 @@ def run_threaded(records: list[dict], n_cycles: int, path: Path, period_ns: int)
         "queue_size": recorder.queue_size,
         "writer_cpu_us_per_cycle": log.cpu_ns / 1000.0 / max(1, written),
         "writer_wall_us_per_cycle": log.wall_ns / 1000.0 / max(1, written),
+        "writer_thread_cpu_us_per_cycle": recorder.thread_cpu_ns / 1000.0 / max(1, written),
+        "writer_wakeups_per_s": recorder.wakeups / (n_cycles * period_ns / 1e9),
         "bytes_per_cycle": size / max(1, written),
         "file_bytes": size,
         "put_us": Spread.of(put_us),
@@ -125,7 +158,7 @@ def run_threaded(records: list[dict], n_cycles: int, path: Path, period_ns: int)
 
 def run_plain_mcap(records: list[dict], n_cycles: int, path: Path) -> dict:
     """Reference: mcap's Writer, same payloads and chunking, synchronous, back to back."""
-    payloads = [encode_cycle(r) for r in records]
+    payloads = [_payload(r) for r in records]
     cpu0, wall0 = time.thread_time_ns(), time.perf_counter_ns()
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=RECORD.chunk_kib * 1024, compression=CompressionType.ZSTD)
@@ -153,7 +186,7 @@ def run_plain_mcap(records: list[dict], n_cycles: int, path: Path) -> dict:
 def run_mcaplog_back_to_back(records: list[dict], n_cycles: int, path: Path) -> float:
     """Our McapLog, synchronous and back to back: separates its own cost from the cost of
     waking a thread once per record (cold caches) in the threaded, paced run."""
-    payloads = [encode_cycle(r) for r in records]
+    payloads = [_payload(r) for r in records]
     log = McapLog(
         path, _metadata(), chunk_size=RECORD.chunk_kib * 1024, chunk_span_s=RECORD.chunk_span_s
     )
@@ -194,12 +227,21 @@ def bench_recorder(seconds: float = 60.0) -> Section:
         "",
     )
     s.add(
-        "control thread: write_cycle (encode + put_nowait)",
+        "writer thread, whole (encode + write + waits' bookkeeping), per cycle",
+        f"{r['writer_thread_cpu_us_per_cycle']:.1f} µs CPU; woke "
+        f"{r['writer_wakeups_per_s']:.1f} times a second",
+        f"per record at 1 kHz: {1000.0:.0f} wake-ups a second",
+        "",
+        "wakes on a batch or a timer, not per record",
+        verdict(r["writer_wakeups_per_s"] < 100.0),
+    )
+    s.add(
+        "control thread: write_cycle_of (the hand-off: one deque append)",
         r["put_us"].text("µs"),
         "",
         "",
-        "never waits on the writer",
-        verdict(r["dropped"] == 0),
+        f"median ≤ {TARGET_HANDOFF_US:g} µs, never waits on the writer",
+        verdict(r["dropped"] == 0 and r["put_us"].median <= TARGET_HANDOFF_US),
     )
     s.add(
         f"queue high-water mark over {seconds:g} s",
@@ -216,8 +258,9 @@ def bench_recorder(seconds: float = 60.0) -> Section:
     )
     s.notes.append(
         "Writer time = CPU (and wall) time of the writer thread inside McapLog.write_message and "
-        "finish (chunk building, zstd, file writes), per record written. The control thread "
-        "encodes the JSON itself (write_cycle), so that cost is in benchmark 1's record stage."
+        "finish (chunk building, zstd, file writes), per record written; 'whole' adds the JSON "
+        "encoding, which the writer thread does since issue 14 (the control thread hands over "
+        "the numbers: benchmark 1's record stage)."
     )
     s.data = {
         **{k: v for k, v in r.items() if k != "put_us"},
