@@ -33,7 +33,8 @@ from dedc_hil import simulate
 from dedc_hil.runtime.demo import demo_scenario, run_demo
 
 HISTOGRAM_BINS_US = 100_000  # cyclictest histogram range: lateness past 100 ms is "overflow"
-JITTER_TARGET_FACTOR = 2.0
+P99_TARGET_FACTOR = 3.0  # issue 14 goal 7: SYNC lateness p99 at most 3x cyclictest's
+LATE_COUNT_TARGET_FACTOR = 2.0  # ... and wake-ups later than a period at most 2x its count
 
 
 def bench_lockstep_demo(duration_s: float | None = None) -> Section:
@@ -161,8 +162,9 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         )
     else:
         cmp = unskipped or late
-        ok = cmp.get("p50", 0) <= JITTER_TARGET_FACTOR * max(ct["p50"], 1.0)
-        ok = ok and cmp.get("p99", 0) <= JITTER_TARGET_FACTOR * max(ct["p99"], 1.0)
+        ok = cmp.get("p99", 0) <= P99_TARGET_FACTOR * max(ct["p99"], 1.0)
+        late_ok = cmp.get("over_period", 0) <= LATE_COUNT_TARGET_FACTOR * max(ct["over_period"], 1)
+        ok = ok and late_ok
         s.add("SYNC lateness as the daemon reports it (after overrun skips)", ours)
         s.add(
             "SYNC lateness against the first missed deadline (as cyclictest counts)",
@@ -172,8 +174,10 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
             f"cyclictest: p50 {ct['p50']:.0f} / p99 {ct['p99']:.0f} / max {ct['max']:.0f} µs; "
             f"{ct['over_period']} wake-ups later than a period",
             f"p50 {ratio_text(cmp.get('p50', 0), ct['p50'])}, "
-            f"p99 {ratio_text(cmp.get('p99', 0), ct['p99'])}",
-            "p50 and p99 within 2x of cyclictest",
+            f"p99 {ratio_text(cmp.get('p99', 0), ct['p99'])}, late wake-ups "
+            f"{ratio_text(cmp.get('over_period', 0), max(ct['over_period'], 1))}",
+            f"p99 ≤ {P99_TARGET_FACTOR:g}x cyclictest's, wake-ups later than a period "
+            f"≤ {LATE_COUNT_TARGET_FACTOR:g}x its count (quiet machine)",
             verdict(ok),
         )
         s.notes.append(f"cyclictest command: `{ct['command']}` ({ct['cycles']} wake-ups).")
@@ -197,7 +201,10 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     s.notes.append(
         f"{seconds:g} s of `dedc-hil demo --mode realtime` (daemon defaults: SCHED_OTHER, no "
         "mlockall; the emulator is a thread of the same process, so the control thread also "
-        "waits for the GIL), then cyclictest for as many wake-ups; the two run one after the "
+        "waits for the GIL; the loop runs with rt.interpreter_for_cycling: a 100 µs switch "
+        "interval and the start-up heap frozen; the demo's virtual bus is QuickVirtualBus, "
+        "python-can's without the deepcopy per frame), then cyclictest for as many wake-ups; "
+        "the two run one after the "
         f"other, never together. Exit {int(report.exit_code)}"
         + (f", fault: {report.fault}" if report.fault else "")
         + "."
