@@ -150,6 +150,7 @@ class Daemon:
         )
         self.bringup: Bringup | None = None
         self._ready_sent = False
+        self._interpreter = contextlib.ExitStack()  # rt.interpreter_for_cycling while cycling
 
     @property
     def recorder(self):
@@ -172,6 +173,7 @@ class Daemon:
         try:
             self._run()
         finally:
+            self._interpreter.close()  # the interpreter's settings back (rt)
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
             self.report.wall_s = time.monotonic() - started
@@ -245,6 +247,8 @@ class Daemon:
         )
         for w in warnings:
             self.recording.warn(w)
+        if self.realtime:  # before the enable too: its full collection takes a while
+            self._interpreter.enter_context(rt.interpreter_for_cycling())
         try:
             with self.bringup.pump():
                 words = self.bringup.activate()
@@ -258,10 +262,8 @@ class Daemon:
         )
         self.lifecycle.to(Lifecycle.ACTIVE, "drives enabled")
         loop_started = time.monotonic()
-        tuned = rt.interpreter_for_cycling() if self.realtime else contextlib.nullcontext()
         try:
-            with tuned:
-                self._loop()
+            self._loop()
         except Fault as fault:
             self.report.cycling_s = time.monotonic() - loop_started
             self._fault_now(fault.reason, reaction=fault.reaction, lost=fault.lost)

@@ -244,3 +244,19 @@ def test_timer_slack_is_applied_to_the_calling_thread():
     thread.join()
     assert seen["warnings"] == []
     assert seen["slack"] == 1000
+
+
+def test_interpreter_for_cycling_tunes_and_restores_the_interpreter():
+    import gc
+
+    before = sys.getswitchinterval()
+    assert gc.get_freeze_count() == 0
+    made_before = [[k] for k in range(100)]  # lists are tracked by the collector
+    with rt.interpreter_for_cycling(switch_interval_s=200e-6):
+        assert sys.getswitchinterval() == pytest.approx(200e-6)
+        assert gc.get_freeze_count() >= len(made_before)  # the start-up heap is frozen
+    assert sys.getswitchinterval() == before
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(ZeroDivisionError), rt.interpreter_for_cycling():
+        1 / 0  # noqa: B018 - a loop that raises still gets its interpreter back
+    assert sys.getswitchinterval() == before and gc.get_freeze_count() == 0
