@@ -35,7 +35,10 @@ from dedc_hil.threads import helper_thread
 DEFAULT_CHUNK_SIZE = 768 * 1024
 DEFAULT_CHUNK_SPAN_S = 1.0
 DEFAULT_QUEUE_SIZE = 4096
-DEFAULT_BATCH = 64  # records per wake-up of the writer thread (64 ms at 1 kHz)
+# Records per wake-up of the writer thread: 8 ms at 1 kHz, and ~8 x 40 µs of writer work that
+# fits the control thread's sleep after the cycle that woke it (64 did not: measured in
+# BENCHMARKS.md, issue 14).
+DEFAULT_BATCH = 8
 DEFAULT_FLUSH_S = 0.05  # the longest a record waits for the writer thread to wake
 _NS_PER_S = 1_000_000_000
 _U32 = 1 << 32
@@ -294,7 +297,7 @@ class ThreadedRecorder(RecordSink):
     kept by reference and must not change afterwards. The writer thread wakes when `batch`
     records are waiting (the producer sets an Event once per batch, so a 1 kHz loop costs one
     futex wake-up per batch, not per record) or after `flush_s` (so events and a slow loop still
-    reach the file); it encodes each record (the same bytes as `McapLog`), writes it, and
+    reach the file); it then encodes (the same bytes as `McapLog`) and writes one batch, and
     releases the GIL between records, so a control thread waking meanwhile waits for one record,
     not for the batch. At `queue_size` records waiting, a record is dropped and counted; the
     writer reports drops as an /events WARNING before the next record it writes. A record that
@@ -417,7 +420,13 @@ class ThreadedRecorder(RecordSink):
             self._wake.clear()
             self.wakeups += 1
             stopping = self._stopping  # read before draining: nothing is taken after it is set
-            while pending:
+            # One batch per wake-up, not the whole backlog: the wake-up comes from the control
+            # thread's record stage, at the end of its cycle, so a batch fits the time it then
+            # sleeps; a backlog (after a disk stall) is taken a batch per cycle, not as one
+            # burst the control thread would wake into. finish() takes everything.
+            left = self._batch
+            while pending and (stopping or left > 0):
+                left -= 1
                 spec, encode, args, log_time_ns = pending.popleft()
                 if self.failed is not None:
                     self._count_drop()
