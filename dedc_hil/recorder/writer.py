@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import errno
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 from enum import Enum
@@ -297,16 +296,16 @@ class ThreadedRecorder(RecordSink):
     kept by reference and must not change afterwards. The writer thread wakes when `batch`
     records are waiting (the producer sets an Event once per batch, so a 1 kHz loop costs one
     futex wake-up per batch, not per record) or after `flush_s` (so events and a slow loop still
-    reach the file); it then encodes (the same bytes as `McapLog`) and writes one batch, and
-    releases the GIL between records, so a control thread waking meanwhile waits for one record,
-    not for the batch. At `queue_size` records waiting, a record is dropped and counted; the
-    writer reports drops as an /events WARNING before the next record it writes. A record that
-    does not encode (NaN, a wrong field) is dropped there, counted, and named in an /events
-    ERROR. An OSError from the disk (or any other error in the writer thread) does not
-    propagate: the recorder stops writing, sets `failed`, calls `on_failure(exc)` from the
-    writer thread, and counts every later record as dropped. Records already in the chunk being
-    built when the disk failed are lost with it; the reader recovers everything up to the last
-    finished chunk.
+    reach the file); it then encodes (the same bytes as `McapLog`) and writes one batch. (It
+    does not `sleep(0)` between records to hand the GIL over: measured, that made a SCHED_FIFO
+    control thread's cycles slower, BENCHMARKS.md, issue 14.) At `queue_size` records waiting, a
+    record is dropped and counted; the writer reports drops as an /events WARNING before the
+    next record it writes. A record that does not encode (NaN, a wrong field) is dropped there,
+    counted, and named in an /events ERROR. An OSError from the disk (or any other error in the
+    writer thread) does not propagate: the recorder stops writing, sets `failed`, calls
+    `on_failure(exc)` from the writer thread, and counts every later record as dropped. Records
+    already in the chunk being built when the disk failed are lost with it; the reader recovers
+    everything up to the last finished chunk.
 
     `start()` opens the first file in the caller's thread, so a bad output path raises there.
     `finish()` writes everything still waiting, then the summary, and closes the file.
@@ -433,9 +432,6 @@ class ThreadedRecorder(RecordSink):
                     continue
                 last_ns = log_time_ns
                 self._write_one(spec, encode, args, log_time_ns)
-                # Release the GIL between records: a control thread woken from its sleep
-                # meanwhile waits for one record, not for the switch interval.
-                time.sleep(0)
             if stopping:
                 break
         if self.failed is None:

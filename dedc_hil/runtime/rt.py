@@ -1,5 +1,5 @@
 """Cycle timing on CLOCK_MONOTONIC, the realtime knobs (SCHED_FIFO, mlockall, affinity) and the
-interpreter's (switch interval, frozen start-up heap) while a realtime loop runs.
+interpreter's (a frozen start-up heap) while a realtime loop runs.
 
 Why absolute deadlines: sleeping "one period" after each cycle adds the cycle's own run time
 and the wake-up latency to every period, so the SYNC grid drifts. Sleeping to
@@ -287,25 +287,23 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
 
 # -- the interpreter while the loop is timed --------------------------------------------------
 
-# A thread that wants the GIL asks its holder to drop it after this long. CPython's 5 ms is a
-# throughput choice: a control thread woken from its sleep while the emulator's or the
-# recorder's thread runs Python would be up to 5 ms late. 100 µs bounds that wait at a tenth
-# of a 1 kHz period; threads that do not compete never switch more often.
-SWITCH_INTERVAL_S = 100e-6
-
 
 @contextlib.contextmanager
-def interpreter_for_cycling(switch_interval_s: float = SWITCH_INTERVAL_S) -> Iterator[None]:
+def interpreter_for_cycling(switch_interval_s: float | None = None) -> Iterator[None]:
     """The interpreter tuned for a timed loop, and restored after it (tests run many daemons
     in one process).
 
-    - the switch interval (see SWITCH_INTERVAL_S), process-wide;
     - `gc.freeze()` after a full collection: everything built at start-up (config, bring-up,
       numpy's and python-can's modules) moves to the permanent generation, so the collections
-      the loop's own allocations trigger scan only what the loop made, not the whole heap.
+      the loop's own allocations trigger scan only what the loop made, not the whole heap;
+    - the GIL switch interval, when given (process-wide). By default CPython's 5 ms is left:
+      100 µs, which bounds how long a woken control thread waits for a thread holding the GIL,
+      measured worse in the in-process demo (more forced hand-offs in the middle of a cycle;
+      BENCHMARKS.md, issue 14).
     """
     old_interval = sys.getswitchinterval()
-    sys.setswitchinterval(switch_interval_s)
+    if switch_interval_s is not None:
+        sys.setswitchinterval(switch_interval_s)
     gc.collect()
     gc.freeze()
     try:

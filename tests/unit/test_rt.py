@@ -257,6 +257,8 @@ def test_interpreter_for_cycling_tunes_and_restores_the_interpreter():
         assert gc.get_freeze_count() >= len(made_before)  # the start-up heap is frozen
     assert sys.getswitchinterval() == before
     assert gc.get_freeze_count() == 0
-    with pytest.raises(ZeroDivisionError), rt.interpreter_for_cycling():
+    with rt.interpreter_for_cycling():  # by default CPython's interval stays
+        assert sys.getswitchinterval() == before
+    with pytest.raises(ZeroDivisionError), rt.interpreter_for_cycling(switch_interval_s=1e-4):
         1 / 0  # noqa: B018 - a loop that raises still gets its interpreter back
     assert sys.getswitchinterval() == before and gc.get_freeze_count() == 0

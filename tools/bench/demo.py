@@ -201,8 +201,8 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     s.notes.append(
         f"{seconds:g} s of `dedc-hil demo --mode realtime` (daemon defaults: SCHED_OTHER, no "
         "mlockall; the emulator is a thread of the same process, so the control thread also "
-        "waits for the GIL; the loop runs with rt.interpreter_for_cycling: a 100 µs switch "
-        "interval and the start-up heap frozen; the demo's virtual bus is QuickVirtualBus, "
+        "waits for the GIL; the loop runs with rt.interpreter_for_cycling: the start-up heap "
+        "frozen; the demo's virtual bus is QuickVirtualBus, "
         "python-can's without the deepcopy per frame), then cyclictest for as many wake-ups; "
         "the two run one after the "
         f"other, never together. Exit {int(report.exit_code)}"

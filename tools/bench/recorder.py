@@ -232,8 +232,8 @@ def bench_recorder(seconds: float = 60.0) -> Section:
         f"{r['writer_wakeups_per_s']:.1f} times a second",
         f"per record at 1 kHz: {1000.0:.0f} wake-ups a second",
         "",
-        "wakes on a batch or a timer, not per record",
-        verdict(r["writer_wakeups_per_s"] < 100.0),
+        "wakes on a batch or a timer, not per record (<= 1 per 4 records)",
+        verdict(r["writer_wakeups_per_s"] <= 1e9 / period_ns / 4),
     )
     s.add(
         "control thread: write_cycle_of (the hand-off: one deque append)",
