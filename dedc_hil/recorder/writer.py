@@ -419,11 +419,11 @@ class ThreadedRecorder(RecordSink):
             self._wake.clear()
             self.wakeups += 1
             stopping = self._stopping  # read before draining: nothing is taken after it is set
-            # One batch per wake-up, not the whole backlog: the wake-up comes from the control
-            # thread's record stage, at the end of its cycle, so a batch fits the time it then
-            # sleeps; a backlog (after a disk stall) is taken a batch per cycle, not as one
-            # burst the control thread would wake into. finish() takes everything.
-            left = self._batch
+            # What waits now, not what comes in meanwhile: the wake-up comes from the control
+            # thread's record stage at the end of its cycle, so this batch is written while it
+            # sleeps, and records of the next cycle wait for their own batch. finish() takes
+            # everything.
+            left = len(pending)
             while pending and (stopping or left > 0):
                 left -= 1
                 spec, encode, args, log_time_ns = pending.popleft()

@@ -164,9 +164,9 @@ def test_a_record_that_does_not_encode_is_dropped_not_the_log(tmp_path: Path, ba
     assert len(errors) == 1 and "d_hat[2]" in errors[0]
 
 
-def test_a_backlog_is_written_a_batch_per_wake_up(tmp_path: Path) -> None:
+def test_records_that_came_during_a_stalled_write_are_not_stranded(tmp_path: Path) -> None:
     log = CountingLog(tmp_path / "backlog.mcap")
-    rec = ThreadedRecorder(log, queue_size=100, batch=2, flush_s=None)
+    rec = ThreadedRecorder(log, queue_size=100, batch=2, flush_s=None)  # no timer to rescue
     rec.start()
     outs = outputs(7)
     log.gate.clear()
@@ -174,11 +174,8 @@ def test_a_backlog_is_written_a_batch_per_wake_up(tmp_path: Path) -> None:
     assert write(rec, 1, outs[1])  # a full one: the writer takes 0 and stalls in its write
     assert log.stalled.wait(20)
     for k in range(2, 7):
-        assert write(rec, k, outs[k])  # the backlog grows; the event is set again once
+        assert write(rec, k, outs[k])  # a backlog, which sets the event again
     log.gate.set()
-    # This wake-up's batch (0, 1), then the one the backlog set (2, 3); then it sleeps on,
-    # with no timer and no new record to wake it: no burst through the whole backlog.
-    assert log.wait_cycles(4)
-    assert log.message_counts[CYCLE.topic] == 4
-    assert rec.finish(timeout_s=20)  # finish() takes the rest
+    assert log.wait_cycles(7)  # all of it, without finish()
+    assert rec.finish(timeout_s=20)
     assert list(read_log(tmp_path / "backlog.mcap").cycles.seq) == list(range(7))
