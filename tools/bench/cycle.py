@@ -62,8 +62,11 @@ STAGES = ("read", "checks", "convert", "step", "write", "record")
 WARMUP_CYCLES = 100  # first calls fill caches and numpy's dispatch tables: not steady state
 STATUSWORD_ENABLED = 0x0237  # operation enabled, voltage enabled, remote
 HEARTBEAT_EVERY_CYCLES = 100  # 100 ms at 1 kHz, as config/dedc-hil.yaml sets 0x1017
-TARGET_MEDIAN_US = 60.0
-TARGET_P99_US = 200.0
+# Issue 14 goal 2: back to back under 45 µs median and at most 1.3x the straight-line loop;
+# paced at 1 kHz at most 1.5x back to back.
+TARGET_MEDIAN_US = 45.0
+TARGET_BARE_RATIO = 1.3
+TARGET_PACED_RATIO = 1.5
 
 
 def scenario_with_links(n_links: int, duration_s: float, base: Path = HIL_FIG9C) -> Scenario:
@@ -263,17 +266,25 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     runs = {}
     for label, paced in (("paced at 1 kHz", True), ("back to back", False)):
         t = time_daemon_cycles(scenario, n_cycles, paced)
-        bare = Spread.of(time_bare_cycles(scenario, n_cycles, paced))
-        runs[label] = (t, bare)
+        runs[label] = (t, Spread.of(time_bare_cycles(scenario, n_cycles, paced)))
+    b2b = Spread.of(runs["back to back"][0].total_us)
+    for label, (t, bare) in runs.items():
         total = Spread.of(t.total_us)
-        ok = total.median < TARGET_MEDIAN_US and total.p99 < TARGET_P99_US
+        if label == "back to back":
+            target = (
+                f"median < {TARGET_MEDIAN_US:g} µs and <= {TARGET_BARE_RATIO:g}x the bare loop"
+            )
+            ok = total.median < TARGET_MEDIAN_US and total.median <= TARGET_BARE_RATIO * bare.median
+        else:
+            target = f"median <= {TARGET_PACED_RATIO:g}x back to back ({b2b.median:.1f} µs)"
+            ok = total.median <= TARGET_PACED_RATIO * b2b.median
         s.add(
             f"whole cycle, {label}",
             total.text("µs"),
             "bare loop: " + bare.text("µs"),
             f"median {ratio_text(total.median, bare.median)}, "
             f"p99 {ratio_text(total.p99, bare.p99)}",
-            f"median < {TARGET_MEDIAN_US:g} µs, p99 < {TARGET_P99_US:g} µs",
+            target,
             verdict(ok),
         )
     for stage in STAGES:
