@@ -1,4 +1,5 @@
-"""Cycle timing on CLOCK_MONOTONIC and the realtime knobs (SCHED_FIFO, mlockall, affinity).
+"""Cycle timing on CLOCK_MONOTONIC, the realtime knobs (SCHED_FIFO, mlockall, affinity) and the
+interpreter's (a frozen start-up heap) while a realtime loop runs.
 
 Why absolute deadlines: sleeping "one period" after each cycle adds the cycle's own run time
 and the wake-up latency to every period, so the SYNC grid drifts. Sleeping to
@@ -12,13 +13,16 @@ recorder thread keeps running while the control thread sleeps.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import errno
+import gc
 import os
 import platform
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from dedc_hil.threads import helper_thread, reset_calling_thread
@@ -282,3 +286,31 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
     if settings.timer_slack_ns is not None:
         results.append(_apply_timer_slack(settings.timer_slack_ns))
     return [warning for warning in results if warning is not None]
+
+
+# -- the interpreter while the loop is timed --------------------------------------------------
+
+
+@contextlib.contextmanager
+def interpreter_for_cycling(switch_interval_s: float | None = None) -> Iterator[None]:
+    """The interpreter tuned for a timed loop, and restored after it (tests run many daemons
+    in one process).
+
+    - `gc.freeze()` after a full collection: everything built at start-up (config, bring-up,
+      numpy's and python-can's modules) moves to the permanent generation, so the collections
+      the loop's own allocations trigger scan only what the loop made, not the whole heap;
+    - the GIL switch interval, when given (process-wide). By default CPython's 5 ms is left:
+      100 µs, which bounds how long a woken control thread waits for a thread holding the GIL,
+      measured worse in the in-process demo (more forced hand-offs in the middle of a cycle;
+      BENCHMARKS.md, issue 14).
+    """
+    old_interval = sys.getswitchinterval()
+    if switch_interval_s is not None:
+        sys.setswitchinterval(switch_interval_s)
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        sys.setswitchinterval(old_interval)
