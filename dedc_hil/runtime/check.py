@@ -19,7 +19,7 @@ from dedc_hil.fieldbus.profile import (
     profile_file,
     profile_names,
 )
-from dedc_hil.runtime.daemon_config import DaemonConfig
+from dedc_hil.runtime.daemon_config import DaemonConfig, bus_configs
 
 
 @dataclass(frozen=True)
@@ -30,23 +30,45 @@ class CheckResult:
     load: float | None  # worst-case bus load of the cyclic frames (None: not computed)
     rate_bps: float | None = None
 
+    per_bus: tuple[CheckResult, ...] = ()  # several buses: each bus's own (load, rate)
+
     def summary(self, cfg: DaemonConfig) -> str:
         names = sorted({p.name for p in self.profiles if p is not None})
         n_pdos = sum(len(p.tpdo) + len(p.rpdo) for p in self.profiles if p is not None)
+        if not self.per_bus:
+            return (
+                f"{len(self.profiles)} nodes {list(cfg.drives.node_ids)}, profiles "
+                f"{', '.join(names)}, {n_pdos} PDOs per cycle, bus load {self.load:.0%} "
+                f"(worst case, {_rate(self.rate_bps, cfg.bus.bitrate)})"
+            )
+        loads = "; ".join(
+            f"{b.bus.channel} nodes {list(b.drives.node_ids)} load {r.load:.0%}"
+            for b, r in zip(bus_configs(cfg), self.per_bus, strict=True)
+        )
         return (
-            f"{len(self.profiles)} nodes {list(cfg.drives.node_ids)}, profiles "
-            f"{', '.join(names)}, {n_pdos} PDOs per cycle, bus load {self.load:.0%} "
-            f"(worst case, {self.rate_bps / 1000:g} kbit/s{'' if cfg.bus.bitrate else ' assumed'})"
+            f"{len(self.profiles)} nodes on {len(self.per_bus)} buses, profiles "
+            f"{', '.join(names)}, {n_pdos} PDOs per cycle; bus load (worst case): {loads}"
         )
 
 
+def _rate(rate_bps: float, bitrate: int | None) -> str:
+    return f"{rate_bps / 1000:g} kbit/s{'' if bitrate else ' assumed'}"
+
+
 def node_profile_names(cfg: DaemonConfig, scenario: Scenario) -> tuple[str, ...]:
-    """Each node's drive profile name: the config's, else the scenario's, else the default."""
-    n = len(cfg.drives.node_ids)
-    names = cfg.drives.profile
-    if names is None:
-        return profile_names(scenario) or (DEFAULT_PROFILE,) * n
-    return (names,) * n if isinstance(names, str) else names
+    """Each node's drive profile name, in link order: the config's, else the scenario's, else
+    the default."""
+    n = cfg.n_drives
+    from_scenario = profile_names(scenario) or (DEFAULT_PROFILE,) * n
+    out: list[str] = []
+    for b in bus_configs(cfg):
+        k, names = len(out), b.drives.profile
+        m = len(b.drives.node_ids)
+        if names is None:
+            out.extend(from_scenario[k : k + m])
+        else:
+            out.extend((names,) * m if isinstance(names, str) else names)
+    return tuple(out)
 
 
 def _nodes(nodes: list[int]) -> str:
@@ -54,8 +76,28 @@ def _nodes(nodes: list[int]) -> str:
 
 
 def check_drives(cfg: DaemonConfig, scenario: Scenario, config_where: str) -> CheckResult:
-    """Every node's profile against its EDS, and the bus load of the frames they configure."""
+    """Every node's profile against its EDS, and each bus's load of the frames they configure."""
+    if cfg.buses is None:
+        return _check_bus(cfg, node_profile_names(cfg, scenario), scenario, config_where)
     names = node_profile_names(cfg, scenario)
+    results, k = [], 0
+    for b in bus_configs(cfg):
+        m = len(b.drives.node_ids)
+        results.append(_check_bus(b, names[k : k + m], scenario, config_where))
+        k += m
+    return CheckResult(
+        tuple(p for r in results for p in r.problems),
+        tuple(w for r in results for w in r.warnings),
+        tuple(p for r in results for p in r.profiles),
+        None if any(r.load is None for r in results) else max(r.load for r in results),
+        None,
+        tuple(results),
+    )
+
+
+def _check_bus(
+    cfg: DaemonConfig, names: tuple[str, ...], scenario: Scenario, config_where: str
+) -> CheckResult:
     users: dict[str, list[int]] = {}
     for node, name in zip(cfg.drives.node_ids, names, strict=True):
         users.setdefault(name, []).append(node)

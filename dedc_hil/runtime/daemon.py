@@ -47,17 +47,15 @@ from dedc_hil.fieldbus.bringup import (
     BringupError,
     DriveMismatch,
 )
-from dedc_hil.fieldbus.bus import BusOpenError, BusSettings, FieldBus
+from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.fieldbus.cia402 import Controlword, State402
 from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.runtime import rt
-from dedc_hil.runtime.cycle import CyclicIO, Sample, tpdo_ids
+from dedc_hil.runtime import buses, rt
+from dedc_hil.runtime.cycle import Sample
 from dedc_hil.runtime.daemon_config import as_yaml
-from dedc_hil.runtime.heartbeat import MasterHeartbeat
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
-from dedc_hil.runtime.recovery import recover_bus
 from dedc_hil.runtime.reload import Reloader, ReloadLoader
 from dedc_hil.runtime.report import Report, Stats
 from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
@@ -72,7 +70,7 @@ from dedc_hil.runtime.startup import (
     measured_positions,
     presence_check,
 )
-from dedc_hil.runtime.watch import DriveWatch, Fault
+from dedc_hil.runtime.watch import Fault
 
 log = logging.getLogger("dedc_hil.daemon")
 
@@ -117,25 +115,16 @@ class Daemon:
         self._warn_throttle = rt.Throttle(1.0)
         self.scenario: Scenario = plan.scenario
         self.params: ctl.ControllerParams | None = None
-        b = self.cfg.bus
-        self.bus = FieldBus(
-            BusSettings(
-                interface=b.interface,
-                channel=b.channel,
-                node_ids=self.cfg.drives.node_ids,
-                tpdo_ids=tpdo_ids(self.cfg.drives.node_ids, plan.profiles),
-                bitrate=b.bitrate,
-                reopen_initial_s=b.reopen_initial_s,
-                reopen_max_s=b.reopen_max_s,
-            ),
-            opener=bus_opener,
-            on_frame=self.recording.on_frame if self.cfg.record.can else None,
+        # One FieldBus, CyclicIO, bring-up, heartbeat and drive watch per bus (`buses`).
+        self.units = buses.make_units(
+            plan.buses,
+            plan.profiles,
+            self.recording,
+            bus_opener,
+            self.recording.on_frame if self.cfg.record.can else None,
         )
-        self.node_ids = self.cfg.drives.node_ids
-        m = self.cfg.master
-        self.heartbeat = MasterHeartbeat(self.bus, m.node_id, m.heartbeat_ms)
-        self.io = CyclicIO(self.bus, self.node_ids, profiles=plan.profiles)
-        self.watch = DriveWatch(self.cfg, self.io, self.recording)
+        self.io = buses.MultiIO(self.units)
+        self.node_ids = self.io.node_ids
         self.stopper = SafeStop(
             self.cfg, self.io, self.petter, self.recording, self.period_s, self.realtime
         )
@@ -147,8 +136,12 @@ class Daemon:
             self.report,
             reload_loader,
         )
-        self.bringup: Bringup | None = None
         self._ready_sent = False
+
+    @property
+    def bus(self):
+        """The first bus's FieldBus (with one bus: the bus)."""
+        return self.units[0].bus
 
     @property
     def recorder(self):
@@ -175,7 +168,7 @@ class Daemon:
                 signal.signal(sig, handler)
             self.report.wall_s = time.monotonic() - started
             self.report.lifecycle = [s.value for s in self.lifecycle.history]
-            self.report.bus = self.bus.counters.as_dict()
+            self.report.bus = buses.counters(self.units)
             self.report.late_us = self._late.summary() if self.realtime else {}
             self.report.exec_us = self._exec.summary()
             self.report.missed_tpdo = sum(t.missed_total for t in self.io.tracks)
@@ -185,39 +178,51 @@ class Daemon:
 
     def _run(self) -> None:
         cfg = self.cfg
-        _, warning = busload.check(
-            frame_dlcs(self.node_ids, self.plan.profiles), self.period_s, cfg.bus.bitrate
-        )
-        if warning:
-            log.warning("%s", warning)
-            self.recording.early(LogLevel.WARNING, warning)
+        for u in self.units:
+            _, warning = busload.check(
+                frame_dlcs(u.node_ids, u.profiles), self.period_s, u.cfg.bus.bitrate
+            )
+            if warning:
+                log.warning("%s%s", u.label, warning)
+                self.recording.early(LogLevel.WARNING, u.label + warning)
         try:
-            self.bus.open()
+            for u in self.units:
+                u.bus.open()
         except BusOpenError as exc:
+            self._close_buses()
             self._fault_before_log(str(exc))
             return
-        presence_check(self.bus, self.cfg.drives, self.plan.config_where)
+        for u in self.units:
+            presence_check(u.bus, u.cfg.drives, self.plan.config_where)
+        units = self.units
         try:
             where = self.plan.config_where
-            settings = bringup_settings(
-                cfg, self.realtime, self.tpdo_wait_s, where, self.plan.profiles
+            for u in units:
+                settings = bringup_settings(
+                    u.cfg, self.realtime, self.tpdo_wait_s, where, u.profiles
+                )
+                u.bringup = Bringup(u.bus, settings)
+            infos = buses.each_bus(units, _configure)
+            self.report.drives = {
+                name: dataclasses.asdict(d)
+                for name, d in zip(self.io.names, buses.drive_infos(units, infos), strict=True)
+            }
+            summary = " | ".join(
+                u.label + drive_summary(i) for u, i in zip(units, infos, strict=True)
             )
-            self.bringup = Bringup(self.bus, settings)
-            with self.bringup.pump():
-                info = self.bringup.configure()
-            self.report.drives = {n: dataclasses.asdict(d) for n, d in info.items()}
-            self.recording.early(LogLevel.INFO, "drives configured: " + drive_summary(info))
-            self.scenario = effective_scenario(self.plan, info)
+            self.recording.early(LogLevel.INFO, "drives configured: " + summary)
+            per_link = buses.drive_infos(units, infos)
+            names = buses.drive_names(units)
+            self.scenario = effective_scenario(self.plan, per_link, names)
             self.params = controller_params(self.scenario)
-            check_max_current(self.params, self.node_ids, info, self.recording)
+            check_max_current(self.params, names, per_link, self.recording)
             if self.scenario.start.require_q0:
                 cpr = np.array([d.counts_per_link_rev for d in self.scenario.drive_units()])
-                with self.bringup.pump():
-                    y0 = measured_positions(self.bringup, self.node_ids, cpr)
+                y0 = np.concatenate(buses.each_bus(units, lambda u: _positions(u, cpr[u.first :])))
                 check_start(self.scenario, self.node_ids, y0, self.plan.scenario_where)
         except (DriveMismatch, StartRefused):
-            pre_operational(self.bringup, self.bus, self.recording)
-            self.bus.close()
+            self._pre_operational()
+            self._close_buses()
             raise
         except BringupError as exc:
             self._start_recorder()
@@ -225,7 +230,7 @@ class Daemon:
             self._fault_now(str(exc), reaction=None, read_back=False)
             return
         self._start_recorder()
-        self.lifecycle.to(Lifecycle.CONFIGURED, f"{len(info)} drives configured by SDO")
+        self.lifecycle.to(Lifecycle.CONFIGURED, f"{len(self.node_ids)} drives configured by SDO")
         if self._stop_requested.is_set():
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return
@@ -246,15 +251,17 @@ class Daemon:
             log.warning("%s", w)
             self.recording.event(LogLevel.WARNING, w)
         try:
-            with self.bringup.pump():
-                words = self.bringup.activate()
+            words = buses.each_bus(self.units, _activate)
         except BringupError as exc:
             self._fault_now(str(exc), reaction="disable")
             return
         self.recording.event(
             LogLevel.INFO,
             "drives OPERATION ENABLED: "
-            + ", ".join(f"node {n} sw {w:#06x}" for n, w in words.items()),
+            + "; ".join(
+                u.label + ", ".join(f"node {n} sw {w:#06x}" for n, w in ws.items())
+                for u, ws in zip(self.units, words, strict=True)
+            ),
         )
         self.lifecycle.to(Lifecycle.ACTIVE, "drives enabled")
         loop_started = time.monotonic()
@@ -317,18 +324,14 @@ class Daemon:
                 self.recording.log_time_ns = seq * self.period_ns
             if n_cycles is not None and seq >= n_cycles:
                 return
-            if not self.bus.active:
-                recover_bus(
-                    self.cfg.bus,
-                    self.bus,
-                    self.bringup,
-                    self.io,
-                    self.node_ids,
+            if not self.io.active:
+                buses.recover(
+                    self.units,
                     self.recording,
                     self.report,
                     self._stop_requested,
                     clock,
-                    on_reopen=self.heartbeat.ensure,
+                    ramp_others=lambda lost: self._safe_stop("ramp", lost),
                 )
                 continue
             self._seq = seq
@@ -341,7 +344,7 @@ class Daemon:
             else:
                 deadline_s = time.monotonic() + self.tpdo_wait_s
             sample = self.io.collect(deadline_s)
-            self.watch.check(seq)
+            buses.check_all(self.units, seq)
             if sample.counts is None:
                 # Nothing to hold yet (a drive never answered): keep the drives fed with 0.
                 self.io.command(enable_words, [0] * len(self.node_ids))
@@ -423,7 +426,8 @@ class Daemon:
         m = self.cfg.master
         if not m.heartbeat_ms:
             return
-        self.heartbeat.start()
+        for u in self.units:
+            u.heartbeat.start()
         self.recording.event(
             LogLevel.INFO,
             f"master heartbeat 0x{0x700 + m.node_id:03X} every {m.heartbeat_ms} ms; without it "
@@ -451,14 +455,14 @@ class Daemon:
         self.lifecycle.to(Lifecycle.FAULT, reason)
         self.notifier.stopping(f"fault: {reason}")
         try:
-            if reaction is not None and self.bus.active:
+            if reaction is not None and self.io.any_active:
                 self._safe_stop(reaction, lost)
-            pre_operational(self.bringup, self.bus, self.recording)
+            self._pre_operational()
             if read_back:
                 self._final_statuswords(lost)
         finally:
             self.recording.close(self.report)
-            self.bus.close()
+            self._close_buses()
 
     def _finish_stop(self, why: str, lost: frozenset[int], skip_ramp: bool = False) -> None:
         was_active = self.lifecycle.state is Lifecycle.ACTIVE
@@ -466,9 +470,9 @@ class Daemon:
         self.notifier.stopping(f"stopping: {why}")
         self.recording.event(LogLevel.INFO, f"stopping: {why}")
         try:
-            if self.bus.active and was_active:
+            if self.io.any_active and was_active:
                 self._safe_stop("ramp" if not skip_ramp else self.cfg.stop.method, lost)
-            pre_operational(self.bringup, self.bus, self.recording)
+            self._pre_operational()
             self._final_statuswords()
             self.lifecycle.to(Lifecycle.FINISHED, why)
         except Fault as fault:
@@ -477,16 +481,29 @@ class Daemon:
         finally:
             if self.lifecycle.state is Lifecycle.FINISHED:
                 self.recording.close(self.report)
-                self.bus.close()
+                self._close_buses()
 
     def _safe_stop(self, reaction: str, lost: frozenset[int]) -> None:
         self.stopper.run(reaction, lost, self._last_u, self.params, self._seq)
         self._seq = self.stopper.seq
 
     def _final_statuswords(self, lost: frozenset[int] = frozenset()) -> None:
-        words = final_statuswords(self.bringup, self.bus, self.node_ids, self.recording, lost)
-        if words is not None:
-            self.report.final_statuswords = words
+        """``lost``: columns. The report's keys are the drives' names (`MultiIO.names`)."""
+        for u in self.units:
+            words = final_statuswords(
+                u.bringup, u.bus, u.node_ids, self.recording, u.node_of(lost), u.label
+            )
+            if words is not None:
+                names = self.io.names[u.first : u.first + len(u.node_ids)]
+                self.report.final_statuswords.update(zip(names, words.values(), strict=True))
+
+    def _pre_operational(self) -> None:
+        for u in self.units:
+            pre_operational(u.bringup, u.bus, self.recording, u.label)
+
+    def _close_buses(self) -> None:
+        for u in self.units:
+            u.bus.close()
 
     # -- recording and status ------------------------
 
@@ -499,6 +516,7 @@ class Daemon:
                 "mode": self.cfg.cycle.mode,
                 "daemon_config": as_yaml(self.cfg),
                 "drives": json.dumps(self.report.drives, sort_keys=True),
+                **buses.metadata(self.cfg, self.units),
                 **self._metadata_extra,
             }
         )
@@ -509,7 +527,10 @@ class Daemon:
             self.notifier.status(f"{new.value}: {why}")
 
     def _status_text(self) -> str:
-        states = [f"{t.node_id}:{_short_state(t.statusword)}" for t in self.io.tracks]
+        states = [
+            f"{n}:{_short_state(t.statusword)}"
+            for n, t in zip(self.io.names, self.io.tracks, strict=True)
+        ]
         return (
             f"{self.lifecycle.state.value}: cycle {self._seq}, overruns {self.report.overruns}, "
             f"missed TPDO {sum(t.missed_total for t in self.io.tracks)}, drives " + " ".join(states)
@@ -539,6 +560,22 @@ class Daemon:
 
 
 # -- small helpers --------------------------
+
+
+def _configure(u: buses.BusUnit) -> dict:
+    with u.bringup.pump():
+        return u.bringup.configure()
+
+
+def _activate(u: buses.BusUnit) -> dict:
+    with u.bringup.pump():
+        return u.bringup.activate()
+
+
+def _positions(u: buses.BusUnit, cpr: np.ndarray) -> np.ndarray:
+    with u.bringup.pump():
+        return measured_positions(u.bringup, u.node_ids, cpr[: len(u.node_ids)])
+
 
 _SHORT = {
     State402.NOT_READY_TO_SWITCH_ON: "NRTSO",

@@ -40,6 +40,24 @@ class BusCfg:
 
 
 @dataclass(frozen=True)
+class BusEntry(BusCfg):
+    """One bus of ``buses:``: the bus and the drives on it (their node ids may repeat on
+    another bus); the scenario's links map in order onto (bus, node)."""
+
+    node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1)
+    # As drives.profile, for this bus's nodes; None: drives.profile if it is one name, else
+    # the scenario's drive section's profiles of these links.
+    profile: str | tuple[str, ...] | None = None
+
+    def check(self):
+        if len(set(self.node_ids)) != len(self.node_ids):
+            return ("node_ids", f"must be distinct, got {list(self.node_ids)}")
+        if isinstance(self.profile, tuple) and len(self.profile) != len(self.node_ids):
+            return ("profile", f"has {len(self.profile)} entries for {len(self.node_ids)} nodes")
+        return super().check()
+
+
+@dataclass(frozen=True)
 class DrivesCfg:
     node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1)  # one per link
     # The drive profile of each node (config/drives/NAME.yaml, or a .yaml path relative to
@@ -169,6 +187,9 @@ class DaemonConfig:
     scenario: str = "scenarios/hil_fig9c.yaml"  # relative to this file
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     bus: BusCfg = BusCfg()
+    # Several buses in one cycle: each with its nodes (then `bus` and drives.node_ids and
+    # drives.profile are not used). None: the one bus of `bus` with drives.node_ids.
+    buses: tuple[BusEntry, ...] | None = rule(None, min_len=1)
     drives: DrivesCfg = DrivesCfg()
     cycle: CycleCfg = CycleCfg()
     faults: FaultsCfg = FaultsCfg()
@@ -178,9 +199,51 @@ class DaemonConfig:
     master: MasterCfg = MasterCfg()
 
     def check(self):
-        if self.master.heartbeat_ms and self.master.node_id in self.drives.node_ids:
-            return ("master.node_id", f"{self.master.node_id} is one of drives.node_ids")
+        if self.buses is None:
+            if self.master.heartbeat_ms and self.master.node_id in self.drives.node_ids:
+                return ("master.node_id", f"{self.master.node_id} is one of drives.node_ids")
+            return None
+        if isinstance(self.drives.profile, tuple):
+            return ("drives.profile", "a list per node goes in each bus's buses[i].profile")
+        seen: dict[str, int] = {}
+        for i, b in enumerate(self.buses):
+            if b.channel in seen:
+                return (f"buses[{i}].channel", f"{b.channel} is also buses[{seen[b.channel]}]'s")
+            seen[b.channel] = i
+            if self.master.heartbeat_ms and self.master.node_id in b.node_ids:
+                return ("master.node_id", f"{self.master.node_id} is one of buses[{i}].node_ids")
         return None
+
+    @property
+    def n_drives(self) -> int:
+        return sum(len(c.drives.node_ids) for c in bus_configs(self))
+
+    def nodes_key(self) -> str:
+        """The config key that lists the drives (for error messages)."""
+        return "drives.node_ids" if self.buses is None else "buses"
+
+
+def bus_configs(cfg: DaemonConfig) -> tuple[DaemonConfig, ...]:
+    """One single-bus config per bus, in link order: every per-bus step (bring-up, the
+    checks, recovery) takes one of these, as it took the whole config of a one-bus setup.
+    Without `buses:` that is the config itself."""
+    if cfg.buses is None:
+        return (cfg,)
+    shared = cfg.drives.profile  # one name (check() refuses a list here)
+    bus_fields = [f.name for f in dataclasses.fields(BusCfg)]
+    return tuple(
+        dataclasses.replace(
+            cfg,
+            buses=None,
+            bus=BusCfg(**{k: getattr(b, k) for k in bus_fields}),
+            drives=dataclasses.replace(
+                cfg.drives,
+                node_ids=b.node_ids,
+                profile=b.profile if b.profile is not None else shared,
+            ),
+        )
+        for b in cfg.buses
+    )
 
 
 def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:
@@ -200,6 +263,14 @@ def _resolve(cfg: DaemonConfig, base: Path) -> DaemonConfig:
             profile_folder=rel(cfg.drives.profile_folder),
         ),
         record=dataclasses.replace(cfg.record, folder=rel(cfg.record.folder)),
+        buses=None
+        if cfg.buses is None
+        else tuple(
+            dataclasses.replace(
+                b, profile=_rel_profiles(b.profile, rel, rel(cfg.drives.profile_folder))
+            )
+            for b in cfg.buses
+        ),
     )
 
 
@@ -252,9 +323,11 @@ def as_yaml(cfg: DaemonConfig) -> str:
 
 def check_against_scenario(cfg: DaemonConfig, scenario: Scenario, where: str) -> None:
     """The checks that need both files: one drive per link."""
-    n_drives, n_links = len(cfg.drives.node_ids), scenario.n_links
+    n_drives, n_links = cfg.n_drives, scenario.n_links
     if n_drives != n_links:
+        nodes = [list(c.drives.node_ids) for c in bus_configs(cfg)]
+        listed = nodes[0] if cfg.buses is None else " + ".join(map(str, nodes))
         raise ConfigError(
-            f"{where}: drives.node_ids: {n_drives} drives {list(cfg.drives.node_ids)} for "
+            f"{where}: {cfg.nodes_key()}: {n_drives} drives {listed} for "
             f"{n_links} links of scenario {scenario.name}"
         )

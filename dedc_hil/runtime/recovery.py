@@ -34,20 +34,24 @@ def recover_bus(
     stop_requested: threading.Event,
     clock: rt.CycleClock | None,
     on_reopen: Callable[[], None] | None = None,  # e.g. restart the master heartbeat
+    label: str = "",  # "bus CHANNEL: " where there are several
+    on_down: Callable[[], None] | None = None,  # e.g. stop the other buses' drives
 ) -> None:
     reason = bus.bus_off_reason
-    msg = f"CAN bus off ({reason}): drives are without commands; reopening with backoff"
+    msg = f"{label}CAN bus off ({reason}): drives are without commands; reopening with backoff"
     log.error("%s", msg)
     recording.event(LogLevel.ERROR, msg)
+    if on_down is not None:
+        on_down()
     if b.recover_timeout_s == 0:
-        raise Fault(f"CAN bus off ({reason})", "disable", frozenset(node_ids))
+        raise Fault(f"{label}CAN bus off ({reason})", "disable", frozenset(node_ids))
     give_up = time.monotonic() + b.recover_timeout_s
     last = ""
     while True:
         while not bus.try_reopen():
             if time.monotonic() > give_up or stop_requested.is_set():
                 raise Fault(
-                    f"CAN bus off ({reason}): not recovered within {b.recover_timeout_s} s"
+                    f"{label}CAN bus off ({reason}): not recovered within {b.recover_timeout_s} s"
                     + (f" (last attempt: {last})" if last else ""),
                     "disable",
                     frozenset(node_ids),
@@ -65,12 +69,12 @@ def recover_bus(
             last = str(exc)
             if bus.active:
                 if time.monotonic() > give_up:
-                    raise Fault(f"after bus-off: {exc}", "disable") from None
-                log.warning("after bus-off: %s; retrying", exc)
+                    raise Fault(f"{label}after bus-off: {exc}", "disable") from None
+                log.warning("%safter bus-off: %s; retrying", label, exc)
                 time.sleep(min(0.1, b.reopen_initial_s))
     io.reset_after_reopen()
     report.bus_recoveries += 1
-    msg = "CAN bus reopened, drives re-enabled: " + ", ".join(
+    msg = f"{label}CAN bus reopened, drives re-enabled: " + ", ".join(
         f"node {n} sw {w:#06x}" for n, w in words.items()
     )
     log.warning("%s", msg)

@@ -26,7 +26,12 @@ from dedc_hil.fieldbus.profile import (
     with_profiles_from,
 )
 from dedc_hil.runtime.check import CheckResult, check_drives, node_profile_names
-from dedc_hil.runtime.daemon_config import DaemonConfig, check_against_scenario, with_overrides
+from dedc_hil.runtime.daemon_config import (
+    DaemonConfig,
+    bus_configs,
+    check_against_scenario,
+    with_overrides,
+)
 
 
 @dataclass(frozen=True)
@@ -37,7 +42,13 @@ class RunPlan:
     out_path: Path
     n_cycles: int | None  # None: until SIGTERM
     config_where: str = "config"
-    profiles: tuple[DriveProfile, ...] = ()  # per node
+    profiles: tuple[DriveProfile, ...] = ()  # per node, in link order (over all buses)
+
+    @property
+    def buses(self) -> tuple[DaemonConfig, ...]:
+        """One single-bus config per bus (`daemon_config.bus_configs`), each with its nodes'
+        profile names as the checks found them."""
+        return bus_configs(self.cfg)
 
 
 def node_profiles(cfg: DaemonConfig, scenario: Scenario) -> tuple[DriveProfile, ...]:
@@ -70,6 +81,11 @@ def prepare(
     config_where: str = "config",
 ) -> RunPlan:
     """Validate the config, the scenario, the EDS and the output before anything else."""
+    if cfg.buses is not None and (interface is not None or channel is not None):
+        raise ConfigError(
+            f"--{'interface' if interface is not None else 'channel'}: {config_where} has "
+            "buses:; each bus's interface and channel are set there"
+        )
     cfg = with_overrides(
         cfg,
         **{
@@ -81,10 +97,12 @@ def prepare(
     )
     if cfg.cycle.duration_s is not None and cfg.cycle.duration_s < 0:
         raise ConfigError("--duration: must be >= 0 (0 = until SIGTERM)")
-    if cfg.bus.interface not in can.interfaces.VALID_INTERFACES:
-        raise ConfigError(
-            f"{config_where}: bus.interface: unknown python-can interface {cfg.bus.interface!r}"
-        )
+    for i, b in enumerate(bus_configs(cfg)):
+        if b.bus.interface not in can.interfaces.VALID_INTERFACES:
+            key = "bus" if cfg.buses is None else f"buses[{i}]"
+            raise ConfigError(
+                f"{config_where}: {key}.interface: unknown python-can interface {b.bus.interface!r}"
+            )
     if scenario is None:
         path = Path(scenario_path) if scenario_path is not None else Path(cfg.scenario)
         scenario = load_controller_part(path)
@@ -118,30 +136,34 @@ def prepare(
     return RunPlan(cfg, scenario, where, out_path, n_cycles, config_where, profiles)
 
 
-def effective_scenario(plan: RunPlan, info: dict[int, DriveInfo]) -> Scenario:
+def effective_scenario(
+    plan: RunPlan, info: list[DriveInfo], names: list[str] | None = None
+) -> Scenario:
     """The scenario with the drives' own units; a `drive` section that disagrees is refused.
+    ``info``: each link's drive, in link order; ``names``: how messages name them (default
+    "drive node N").
 
     The drives are the authority on what their numbers mean: a lab's real drives must not be
     run with another drive's scaling, so every disagreement is a DriveMismatch (exit 2).
     """
     where = plan.scenario_where
-    nodes = plan.cfg.drives.node_ids
+    names = names or [f"drive node {i.node_id}" for i in info]
     profiles = plan.profiles or node_profiles(plan.cfg, plan.scenario)
     measured = []
-    for n, prof in zip(nodes, profiles, strict=True):
+    for i, name, prof in zip(info, names, profiles, strict=True):
         try:
-            measured.append(units_of(prof, info[n].unit_objects, f"drive node {n}"))
+            measured.append(units_of(prof, i.unit_objects, name))
         except ConfigError as exc:
             raise DriveMismatch(f"{where}: drive: {exc}") from None
     stated = plan.scenario.drive_units()
     if stated is None:
         return dataclasses.replace(plan.scenario, drive=tuple(measured))
-    for n, sd, d in zip(nodes, stated, measured, strict=True):
-        _check_agrees(where, n, resolve_units(sd, where), d, info[n])
+    for i, name, sd, d in zip(info, names, stated, measured, strict=True):
+        _check_agrees(where, name, resolve_units(sd, where), d, i)
     return resolve_scenario(plan.scenario)  # what it says, now checked: as the file has it
 
 
-def _check_agrees(where: str, n: int, sd: DriveUnits, d: DriveUnits, info: DriveInfo) -> None:
+def _check_agrees(where: str, n: str, sd: DriveUnits, d: DriveUnits, info: DriveInfo) -> None:
     """The scenario's units of a link against what its drive reports (refused if they differ:
     a lab's real drives must not be run with another drive's scaling)."""
     if sd.counts_per_link_rev != d.counts_per_link_rev:
@@ -151,13 +173,13 @@ def _check_agrees(where: str, n: int, sd: DriveUnits, d: DriveUnits, info: Drive
             else (f" (gear ratio {sd.gear_ratio:g} in the scenario, {d.gear_ratio:g} on the drive)")
         )
         raise DriveMismatch(
-            f"{where}: drive.encoder_counts_per_rev: {sd.encoder_counts_per_rev}, but drive "
-            f"node {n} reports 0x608F = {info.encoder_increments}/{info.motor_revolutions} "
+            f"{where}: drive.encoder_counts_per_rev: {sd.encoder_counts_per_rev}, but "
+            f"{n} reports 0x608F = {info.encoder_increments}/{info.motor_revolutions} "
             f"increments per revolution{gears}"
         )
     if abs(sd.rated_current_A * 1000.0 - info.rated_current_mA) > 1e-6:
         raise DriveMismatch(
-            f"{where}: drive.rated_current_A: {sd.rated_current_A} A, but drive node "
+            f"{where}: drive.rated_current_A: {sd.rated_current_A} A, but "
             f"{n} reports 0x6075 = {info.rated_current_mA} mA"
         )
     if (
@@ -166,12 +188,12 @@ def _check_agrees(where: str, n: int, sd: DriveUnits, d: DriveUnits, info: Drive
         and abs(sd.rated_torque_Nm * 1000.0 - info.rated_torque_mNm) > 1e-6
     ):
         raise DriveMismatch(
-            f"{where}: drive.rated_torque_Nm: {sd.rated_torque_Nm} Nm, but drive node "
+            f"{where}: drive.rated_torque_Nm: {sd.rated_torque_Nm} Nm, but "
             f"{n} reports 0x6076 = {info.rated_torque_mNm} mNm"
         )
     if sd.full_scale_A != d.full_scale_A or sd.velocity_measured != d.velocity_measured:
         raise DriveMismatch(
-            f"{where}: drive: drive node {n}'s profile {d.profile} scales torque or velocity "
+            f"{where}: drive: {n}'s profile {d.profile} scales torque or velocity "
             f"otherwise than the scenario's ({sd.profile or 'units'})"
         )
 

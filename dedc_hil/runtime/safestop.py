@@ -43,6 +43,7 @@ class SafeStop:
         self.cfg = cfg
         self.io = io
         self.node_ids = io.node_ids
+        self.names = getattr(io, "names", io.node_ids)  # per column (MultiIO: with the bus)
         self.petter = petter
         self.recording = recording
         self.period_s = period_s
@@ -59,11 +60,12 @@ class SafeStop:
         seq: int,
     ) -> None:
         """Ramp (reaction "ramp", from the last command ``last_u_A``), then the stop method;
-        or the reaction itself ("disable", "quick_stop") at once. ``seq``: the last cycle."""
+        or the reaction itself ("disable", "quick_stop") at once. ``seq``: the last cycle;
+        ``lost``: the columns (links) whose drives no longer answer."""
         self.seq = seq
         s = self.cfg.stop
         n = len(self.node_ids)
-        answering = tuple(nid not in lost for nid in self.node_ids)
+        answering = tuple(j not in lost for j in range(n))
         enable = int(Controlword.ENABLE_OPERATION)
         if reaction == "ramp" and last_u_A is not None and s.ramp_s > 0:
             steps = max(1, math.ceil(s.ramp_s / self.period_s - 1e-9))
@@ -118,7 +120,7 @@ class SafeStop:
             sample = self._cycle([word] * n, targets, answering)
             # The statusword of this SYNC predates the RPDO just sent: one more cycle shows it.
             waiting = [
-                self.node_ids[j]
+                self.names[j]
                 for j in range(n)
                 if answering[j] and not (sample.fresh[j] and done(sample.statusword[j]))
             ]
@@ -137,11 +139,13 @@ class SafeStop:
                 return
 
 
-def pre_operational(bringup: Bringup | None, bus: FieldBus, recording: Recording) -> None:
+def pre_operational(
+    bringup: Bringup | None, bus: FieldBus, recording: Recording, label: str = ""
+) -> None:
     if bringup is None or not bus.active:
         return
     bringup.pre_operational()
-    recording.event(LogLevel.INFO, "NMT pre-operational sent to every drive")
+    recording.event(LogLevel.INFO, f"{label}NMT pre-operational sent to every drive")
 
 
 def final_statuswords(
@@ -150,6 +154,7 @@ def final_statuswords(
     node_ids: tuple[int, ...],
     recording: Recording,
     lost: frozenset[int] = frozenset(),
+    label: str = "",  # "bus CHANNEL: " where there are several
 ) -> dict[int, int | None] | None:
     """Read back by SDO what each answering drive ended in (for the log and the tests);
     None when nothing could be asked."""
@@ -172,8 +177,8 @@ def final_statuswords(
         else f"node {n} {w:#06x} {_state_name(w)}"
         for n, w in words.items()
     )
-    recording.event(LogLevel.INFO, f"drives at the end: {text}")
-    log.info("drives at the end: %s", text)
+    recording.event(LogLevel.INFO, f"{label}drives at the end: {text}")
+    log.info("%sdrives at the end: %s", label, text)
     return words
 
 

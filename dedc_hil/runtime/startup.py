@@ -91,19 +91,19 @@ def bringup_settings(
 
 def check_max_current(
     params: ctl.ControllerParams,
-    node_ids: tuple[int, ...],
-    info: dict[int, DriveInfo],
+    names: list[str],
+    info: list[DriveInfo],
     recording: Recording,
 ) -> None:
     """Warn when a drive clips below the controller's limit: the DE would then be fed a
-    current that was not applied."""
+    current that was not applied. ``info`` and ``names``: each link's drive, in link order."""
     n_max = params.per_mille_max
-    for j, n in enumerate(node_ids):
-        drive_max = info[n].max_current_per_mille
+    for j, (name, i) in enumerate(zip(names, info, strict=True)):
+        drive_max = i.max_current_per_mille
         if drive_max is not None and drive_max < n_max[j]:
             recording.early(
                 LogLevel.WARNING,
-                f"drive node {n}: 0x6073 max current {drive_max} per mille is below the "
+                f"{name}: 0x6073 max current {drive_max} per mille is below the "
                 f"controller's limit ({n_max[j]} per mille): larger commands are clipped "
                 "by the drive",
             )

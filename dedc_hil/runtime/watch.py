@@ -38,8 +38,11 @@ class Fault(Exception):
 
 
 class DriveWatch:
-    def __init__(self, cfg: DaemonConfig, io: CyclicIO, recording: Recording) -> None:
+    def __init__(
+        self, cfg: DaemonConfig, io: CyclicIO, recording: Recording, label: str = ""
+    ) -> None:
         self.cfg = cfg
+        self.label = label  # "bus CHANNEL: " before each line where there are several buses
         self.io = io
         self.recording = recording
         d = cfg.drives
@@ -65,8 +68,8 @@ class DriveWatch:
                 if ok:
                     more = f" ({suppressed} more not shown)" if suppressed else ""
                     msg = (
-                        f"drive node {t.node_id}: TPDO1 missing at cycle {seq}, holding the "
-                        f"last value ({t.missed_run} of {max_missed} allowed; "
+                        f"{self.label}drive node {t.node_id}: TPDO1 missing at cycle {seq}, "
+                        f"holding the last value ({t.missed_run} of {max_missed} allowed; "
                         f"{t.missed_total} in total){more}"
                     )
                     log.warning("%s", msg)
@@ -82,7 +85,7 @@ class DriveWatch:
             drives.append(self._status(t, age))
         trip = supervision.check_drives(self.limits, seq, drives)
         if trip is not None:
-            raise Fault.of(trip)
+            raise Fault(self.label + trip.reason, trip.reaction, trip.lost)
 
     def _status(self, t, heartbeat_age_s: float | None) -> supervision.DriveStatus:
         sw = t.statusword
@@ -105,23 +108,23 @@ class DriveWatch:
         if event.kind == "emcy":
             self._emcy_seen[n] = event.code
             if event.code == EmcyCode.NO_ERROR:
-                self.recording.event(LogLevel.INFO, f"drive node {n}: EMCY error reset")
+                self.recording.event(LogLevel.INFO, f"{self.label}drive node {n}: EMCY error reset")
                 return
             msg = (
-                f"drive node {n}: EMCY {event.code:#06x} register {event.register:#04x} "
-                f"vendor {event.detail}"
+                f"{self.label}drive node {n}: EMCY {event.code:#06x} register "
+                f"{event.register:#04x} vendor {event.detail}"
             )
             log.error("%s", msg)
             self.recording.event(LogLevel.ERROR, msg)
             if self.cfg.faults.on_emcy != "log":
                 raise Fault(msg, self.cfg.faults.on_emcy)
         elif event.kind == "nmt":
-            msg = f"drive node {n}: heartbeat reports NMT {nmt_name(event.code)}"
+            msg = f"{self.label}drive node {n}: heartbeat reports NMT {nmt_name(event.code)}"
             if event.code != NmtState.OPERATIONAL:
                 raise Fault(msg + ", not OPERATIONAL", self.cfg.faults.on_drive_fault)
             self.recording.event(LogLevel.INFO, msg)
         else:
-            msg = f"drive node {n}: bad frame: {event.detail}"
+            msg = f"{self.label}drive node {n}: bad frame: {event.detail}"
             log.warning("%s", msg)
             self.recording.event(LogLevel.WARNING, msg)
 
