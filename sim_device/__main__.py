@@ -2,7 +2,11 @@
 
     dedc-sim [--config config/sim.yaml] [--scenario FILE] [--mode lockstep|realtime]
              [--interface socketcan] [--channel vcan0] [--truth FILE.mcap]
-             [--control-socket PATH] [--duration S] [-v]
+             [--control-socket PATH] [--duration S] [--links FIRST-LAST]
+             [--node-ids 1,2,3] [-v]
+
+One process serves one bus: with several buses, one dedc-sim per bus, each with the links
+of the scenario behind its nodes (``--links 4-6 --node-ids 1,2,3`` on vcan1).
 
 Exit codes: 0 done (SIGTERM / SIGINT / a control-socket "stop" / --duration end), 1 runtime
 fault (the bus failed), 2 bad usage or config: one line naming file, field and problem.
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import signal
 import sys
@@ -41,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", help="record /sim/truth to this MCAP file")
     p.add_argument("--control-socket", help="AF_UNIX control socket path (mode 0600)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--links", help="serve only these links of the scenario, FIRST-LAST (1-based): one bus's"
+    )
+    p.add_argument("--node-ids", help="the emulated node ids, comma-separated (default: config's)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log (-vv: debug)")
     return p
 
@@ -50,6 +59,7 @@ def _load(args: argparse.Namespace):
         build_scenario,
         default_config,
         load_sim_config,
+        parse_links,
         with_overrides,
     )
 
@@ -61,7 +71,18 @@ def _load(args: argparse.Namespace):
         cfg = default_config()
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration: must be > 0, got {args.duration}")
-    cfg = with_overrides(cfg, mode=args.mode, interface=args.interface, channel=args.channel)
+    node_ids = None
+    if args.node_ids is not None:
+        try:
+            node_ids = tuple(int(n) for n in args.node_ids.split(","))
+        except ValueError:
+            raise ConfigError(f"--node-ids: {args.node_ids!r} is not N,N,...") from None
+    cfg = with_overrides(
+        cfg, mode=args.mode, interface=args.interface, channel=args.channel, node_ids=node_ids
+    )
+    problem = cfg.check()
+    if problem:
+        raise ConfigError(f"--node-ids: {problem[0]}: {problem[1]}")
     if args.truth is not None:
         from dataclasses import replace
 
@@ -72,13 +93,15 @@ def _load(args: argparse.Namespace):
         cfg = replace(cfg, faults=replace(cfg.faults, control_socket=args.control_socket))
     if cfg.eds is not None and not Path(cfg.eds).is_file():
         raise ConfigError(f"{args.config or 'sim config'}: eds: file {cfg.eds} not found")
-    scenario = build_scenario(cfg, args.scenario)
+    links = parse_links(args.links) if args.links is not None else None
+    scenario = build_scenario(cfg, args.scenario, links)
     if cfg.truth.enabled and not Path(cfg.truth.path).resolve().parent.is_dir():
         raise ConfigError(f"--truth: folder of {cfg.truth.path} does not exist")
     return cfg, scenario
 
 
 def _truth_sink(cfg, scenario, args):
+    from sim_device.config import parse_links
     from sim_device.truth import McapTruth, NullTruth
 
     if not cfg.truth.enabled:
@@ -96,6 +119,12 @@ def _truth_sink(cfg, scenario, args):
         "scenario": scenario.name,
         "mode": cfg.mode,
     }
+    if args.links is not None:
+        # Which of the scenario's links this emulator's /sim/truth columns are (1-based):
+        # `inspect` merges the truth logs of one emulator per bus by these.
+        first, _ = parse_links(args.links)
+        metadata["links"] = json.dumps(list(range(first, first + scenario.n_links)))
+        metadata["channel"] = cfg.channel
     return McapTruth(cfg.truth.path, metadata)
 
 

@@ -193,9 +193,14 @@ def default_config() -> SimConfig:
     return SimConfig()
 
 
-def build_scenario(cfg: SimConfig, scenario_path: str | Path | None = None) -> Scenario:
+def build_scenario(
+    cfg: SimConfig,
+    scenario_path: str | Path | None = None,
+    links: tuple[int, int] | None = None,
+) -> Scenario:
     """The scenario the emulator runs (its plant part): the file if any, else the config's
-    own plant, or Table II without one, with no loads.
+    own plant, or Table II without one, with no loads; ``links`` (first, last, 1-based): only
+    those links of it (one emulator per bus, `link_subset`).
 
     A scenario without drive units (``drive: null``, an ideal measurement) gets the config's:
     a drive on a bus always has an encoder resolution and a rated current.
@@ -214,12 +219,54 @@ def build_scenario(cfg: SimConfig, scenario_path: str | Path | None = None) -> S
         where = "sim config"
     if scenario.drive is None:
         scenario = replace(scenario, drive=cfg.drive)
+    if links is not None:
+        scenario = link_subset(scenario, *links, where=f"{where}: --links")
     if scenario.n_links != len(cfg.node_ids):
         raise ConfigError(
             f"{where}: plant.links: has {scenario.n_links} links for "
             f"{len(cfg.node_ids)} node ids {list(cfg.node_ids)}"
         )
     return scenario
+
+
+def link_subset(scenario: Scenario, first: int, last: int, where: str = "--links") -> Scenario:
+    """Links ``first``..``last`` (1-based, inclusive) of a plant part, renumbered from 1: the
+    plant's links, their drive units and their share of each disturbance term (a term on none
+    of them is dropped). The links of the plant are independent of each other, so an emulator
+    of a subset computes exactly what one of all links computes for them."""
+    n = scenario.n_links
+    if not 1 <= first <= last <= n:
+        raise ConfigError(f"{where}: {first}-{last} is not a range of links 1-{n}")
+    cut = slice(first - 1, last)
+    terms = []
+    for d in scenario.disturbances:
+        kept = None
+        if d.links is not None:
+            kept = tuple(i - first + 1 for i in d.links if first <= i <= last)
+            if not kept:
+                continue
+        value = d.value if not isinstance(d.value, tuple) else d.value[cut]
+        terms.append(replace(d, value=value, links=kept))
+    drive = scenario.drive
+    if isinstance(drive, tuple):
+        drive = drive[cut]
+    plant = scenario.plant
+    return replace(
+        scenario,
+        plant=None if plant is None else replace(plant, links=plant.links[cut]),
+        disturbances=tuple(terms),
+        drive=drive,
+    )
+
+
+def parse_links(text: str) -> tuple[int, int]:
+    """``4-6`` (or ``4``) -> (4, 6): the scenario links an emulator serves."""
+    first, _, last = text.partition("-")
+    try:
+        a, b = int(first), int(last or first)
+    except ValueError:
+        raise ConfigError(f"--links: {text!r} is not FIRST-LAST (1-based, e.g. 4-6)") from None
+    return a, b
 
 
 def with_overrides(cfg: SimConfig, **changes) -> SimConfig:

@@ -1,0 +1,216 @@
+"""Several buses in one cycle, in one process: two emulators on two python-can `virtual`
+channels (one per bus, each with its links of the scenario) and one daemon over both."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import can
+import numpy as np
+import pytest
+
+from dedc_hil import simulate
+from dedc_hil.config import ConfigError, ExitCode
+from dedc_hil.recorder.reader import read_log
+from dedc_hil.runtime.daemon import Daemon
+from dedc_hil.runtime.daemon_config import config_from_mapping, with_overrides
+from dedc_hil.runtime.runplan import check_setup, prepare
+from dedc_hil.runtime.sdnotify import Notifier
+from sim_device.config import FaultSpec, build_scenario, default_config, link_subset
+from sim_device.emulator import Emulator
+from tests.integration.test_daemon_support import (
+    PATIENT_MASTER,
+    REPO,
+    event_texts,
+    fresh_channel,
+    hil_scenario,
+    wait_for,
+)
+
+SIX = REPO / "config" / "scenarios" / "hil_6arms_2buses.yaml"
+
+
+def _two_bus_cfg(channels, bus=None, **overrides):
+    cfg = config_from_mapping(
+        {
+            "buses": [
+                {"interface": "virtual", "channel": ch, "node_ids": [1, 2, 3], **(bus or {})}
+                for ch in channels
+            ],
+            "cycle": {"mode": "lockstep"},
+        },
+        REPO / "config",
+    )
+    return with_overrides(cfg, **{**PATIENT_MASTER, **overrides})
+
+
+def _run(tmp_path, scenario, during=None, bus=None, faults=((), ()), **overrides):
+    """``bus``: keys of every bus entry; ``overrides``: dotted keys of the rest; ``faults``:
+    each emulator's fault plan."""
+    channels = [fresh_channel(), fresh_channel()]
+    cfg = _two_bus_cfg(channels, bus, **overrides)
+    plan = prepare(cfg, scenario=scenario, out=tmp_path / "r.mcap")
+    raw = [can.Bus(interface="virtual", channel=ch) for ch in channels]
+    base = default_config()
+    emus = [
+        Emulator(
+            dataclasses.replace(
+                base,
+                interface="virtual",
+                channel=ch,
+                faults=dataclasses.replace(base.faults, plan=tuple(faults[i])),
+            ),
+            link_subset(scenario, 1 + 3 * i, 3 + 3 * i),
+            bus,
+            mode="lockstep",
+        )
+        for i, (ch, bus) in enumerate(zip(channels, raw, strict=True))
+    ]
+    try:
+        for e in emus:
+            e.start()
+        d = Daemon(plan, notifier=Notifier(None), install_signals=False)
+        helper = None
+        if during is not None:
+            helper = threading.Thread(target=during, args=(d,), daemon=True)
+            helper.start()
+        report = d.run()
+        if helper is not None:
+            helper.join(5.0)
+    finally:
+        for e in emus:
+            e.stop()
+        for b in raw:
+            b.shutdown()
+    return report, read_log(report.log_paths), d
+
+
+def test_six_links_on_two_buses_are_bit_identical_to_simulate(tmp_path):
+    scenario = hil_scenario(duration_s=1.6, path=SIX)  # past the load step at 1.5 s
+    report, log, _ = _run(tmp_path, scenario)
+    assert report.exit_code == ExitCode.OK, report.fault
+    c = log.cycles
+    assert np.array_equal(c.seq, np.arange(scenario.n_cycles))
+    assert c.u.shape == (scenario.n_cycles, 6)
+    assert c.missed is None
+    expected = simulate.run(scenario, keep_trace=True).cycle["u"][: scenario.n_cycles]
+    assert np.array_equal(c.u, expected)
+    # Both buses' drives, named with their bus (node ids repeat).
+    assert sorted(report.final_statuswords) == sorted(
+        f"{ch}:{n}" for ch in {k.split(":")[0] for k in report.final_statuswords} for n in (1, 2, 3)
+    )
+    assert len(report.final_statuswords) == 6
+
+
+def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
+    scenario = hil_scenario(duration_s=3.0, path=SIX)
+
+    def inject(d):
+        assert wait_for(lambda: d.report.cycles > 300)
+        d.units[1].bus.mark_bus_off("test: interface removed")
+
+    report, log, d = _run(tmp_path, scenario, during=inject, bus={"recover_timeout_s": 0})
+    ch = d.units[1].cfg.bus.channel
+    assert report.exit_code == ExitCode.FAULT
+    assert report.fault == f"bus {ch}: CAN bus off (test: interface removed)"
+    texts = event_texts(log)
+    off = [t for t in texts if t.startswith(f"bus {ch}: CAN bus off")]
+    assert off == [
+        f"bus {ch}: CAN bus off (test: interface removed): drives are without commands; "
+        "reopening with backoff"
+    ]
+    # The other bus's drives ramp from the last command of all six to 0, then shut down.
+    ramp = [t for t in texts if t.startswith("stop: ramping currents")]
+    assert len(ramp) == 1 and ramp[0].count(",") == 5
+    assert texts.index(off[0]) < texts.index(ramp[0])
+    assert "stop: ramp done, currents commanded 0" in texts
+    first = d.units[0].cfg.bus.channel
+    assert all(report.final_statuswords[f"{first}:{n}"] is not None for n in (1, 2, 3))
+    assert all(report.final_statuswords.get(f"{ch}:{n}") is None for n in (1, 2, 3))
+
+
+def test_a_bus_down_recovers_and_the_others_are_enabled_again(tmp_path):
+    scenario = hil_scenario(duration_s=2.0, path=SIX)
+
+    def inject(d):
+        assert wait_for(lambda: d.report.cycles > 300)
+        d.units[1].bus.mark_bus_off("test: bus-off")
+
+    report, log, d = _run(tmp_path, scenario, during=inject)
+    assert report.exit_code == ExitCode.OK, report.fault
+    assert report.bus_recoveries == 1
+    ch0, ch1 = (u.cfg.bus.channel for u in d.units)
+    texts = event_texts(log)
+    assert any(t.startswith(f"bus {ch1}: CAN bus reopened, drives re-enabled") for t in texts)
+    assert any(t.startswith(f"bus {ch0}: drives re-enabled") for t in texts)
+    assert log.cycles.u.shape[1] == 6
+
+
+def test_links_map_onto_bus_and_node_and_a_drive_lost_names_its_bus(tmp_path):
+    scenario = hil_scenario(duration_s=2.0, path=SIX)
+    # Link 5's drive (node 2 on the second bus) falls silent; node 2 of the first bus goes on.
+    silent = FaultSpec(kind="silent", nodes=(2,), from_cycle=200)
+    report, log, d = _run(tmp_path, scenario, faults=((), (silent,)))
+    ch0, ch1 = (u.cfg.bus.channel for u in d.units)
+    assert report.exit_code == ExitCode.FAULT
+    assert report.fault.startswith(f"bus {ch1}: drive node 2: "), report.fault
+    assert report.fault.endswith("drive lost")
+    assert report.final_statuswords[f"{ch1}:2"] is None  # lost: not asked
+    assert report.final_statuswords[f"{ch0}:2"] is not None
+    texts = event_texts(log)
+    ramp = [t for t in texts if t.startswith("stop: ramping currents")]
+    assert len(ramp) == 1 and ramp[0].count(",") == 5  # all six links ramp
+
+
+def test_check_refuses_a_bus_over_its_bitrate_naming_it(tmp_path):
+    scenario = hil_scenario(path=SIX)
+    cfg = config_from_mapping(
+        {"buses": [{"channel": "can0", "bitrate": 1_000_000, "node_ids": [1, 2, 3, 4, 5, 6]}]},
+        REPO / "config",
+    )
+    _, result = check_setup(cfg, scenario, "cfg.yaml")
+    assert len(result.problems) == 1
+    assert result.problems[0].startswith("cfg.yaml: bus socketcan can0: the cyclic frames do not")
+    ok = config_from_mapping(
+        {
+            "buses": [
+                {"channel": "can0", "bitrate": 1_000_000, "node_ids": [1, 2, 3]},
+                {"channel": "can1", "bitrate": 1_000_000, "node_ids": [1, 2, 3]},
+            ]
+        },
+        REPO / "config",
+    )
+    _, result = check_setup(ok, scenario, "cfg.yaml")
+    assert result.problems == () and [r.load for r in result.per_bus] == [result.load] * 2
+
+
+@pytest.mark.parametrize(
+    ("buses", "line"),
+    [
+        (
+            [{"channel": "a", "node_ids": [1, 2]}, {"channel": "b", "node_ids": [1, 2, 3]}],
+            "cfg.yaml: buses: 5 drives [1, 2] + [1, 2, 3] for 6 links of scenario hil_6arms_2buses",
+        ),
+    ],
+)
+def test_links_must_match_the_nodes_of_all_buses(buses, line):
+    cfg = config_from_mapping({"buses": buses}, REPO / "config")
+    with pytest.raises(ConfigError) as err:
+        check_setup(cfg, hil_scenario(path=SIX), "cfg.yaml")
+    assert str(err.value) == line
+
+
+def test_a_channel_at_most_once():
+    with pytest.raises(ConfigError, match=r"buses\[1\]\.channel: a is also buses\[0\]'s"):
+        config_from_mapping({"buses": [{"channel": "a"}, {"channel": "a"}]})
+
+
+def test_emulator_of_a_link_subset_has_those_links():
+    cfg = default_config()
+    sub = build_scenario(cfg, SIX, (4, 6))
+    whole = hil_scenario(path=SIX)
+    assert sub.plant.links == whole.plant.links[3:]
+    assert sub.disturbances[0].value == (0.0, 0.0, 0.0)
+    with pytest.raises(ConfigError, match="--links: 5-7 is not a range of links 1-6"):
+        build_scenario(cfg, SIX, (5, 7))
