@@ -101,7 +101,10 @@ class Sim:
         seed: int = 7,
         name: str = "sim",
         eds: str | None = str(REPO / "config" / "drive.eds"),  # None: each profile's EDS
+        channel: str = CHANNEL,
+        args: tuple[str, ...] = (),  # more dedc-sim options (e.g. --links 4-6)
     ):
+        self.channel = channel
         self.tmp = tmp
         self.name = name
         self.truth_path = tmp / f"{name}-truth.mcap"
@@ -122,8 +125,9 @@ class Sim:
                 "-m",
                 "sim_device",
                 *("--config", str(self.config), "--scenario", str(scenario)),
-                *("--mode", mode, "--interface", "socketcan", "--channel", CHANNEL),
+                *("--mode", mode, "--interface", "socketcan", "--channel", channel),
                 *("--control-socket", str(self.control), "--truth", str(self.truth_path)),
+                *args,
             ],
             cwd=REPO,
             stdout=subprocess.DEVNULL,
@@ -133,7 +137,9 @@ class Sim:
 
     def _wait_booted(self) -> None:
         with can.Bus(
-            interface="socketcan", channel=CHANNEL, can_filters=_ids_filter(0x701, 0x702, 0x703)
+            interface="socketcan",
+            channel=self.channel,
+            can_filters=_ids_filter(0x701, 0x702, 0x703),
         ) as bus:
             seen: set[int] = set()
             end = time.monotonic() + 30
@@ -184,6 +190,7 @@ class Daemon:
         *args: str,
         name: str = "run",
         prefix: tuple[str, ...] = (),
+        channel: str | None = CHANNEL,  # None: the config's (its buses: list)
     ):
         self.out = tmp / f"{name}.mcap"
         self.err_path = tmp / f"{name}.stderr"
@@ -197,7 +204,8 @@ class Daemon:
                 "dedc_hil.cli",
                 "run",
                 *("--config", str(config), "--scenario", str(scenario)),
-                *("--interface", "socketcan", "--channel", CHANNEL, "--out", str(self.out)),
+                *(("--interface", "socketcan", "--channel", channel) if channel else ()),
+                *("--out", str(self.out)),
                 *args,
             ],
             cwd=REPO,
