@@ -281,11 +281,11 @@ def recover(
         with u.bringup.pump():
             words = u.bringup.enable()
         u.io.reset_after_reopen()
-        recording.event(
-            LogLevel.WARNING,
-            f"{u.label}drives re-enabled: "
-            + ", ".join(f"node {n} sw {w:#06x}" for n, w in words.items()),
+        msg = f"{u.label}drives re-enabled: " + ", ".join(
+            f"node {n} sw {w:#06x}" for n, w in words.items()
         )
+        log.warning("%s", msg)
+        recording.event(LogLevel.WARNING, msg)
 
     try:
         each_bus(up, enable)

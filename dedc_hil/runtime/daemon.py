@@ -289,7 +289,7 @@ class Daemon:
         f = self.cfg.faults
         limits = control_limits(
             self.scenario,
-            self.node_ids,
+            self.io.names,  # node ids; "CHANNEL:node" with several buses
             f.on_control_fault,
             f.max_following_error_rad,
             f.max_saturated_s,

@@ -120,8 +120,16 @@ def test_vcan1_down_stops_all_six_and_names_vcan1(tmp_path, two_sims, vcan1_back
     vcan1 reopens when it is back, every drive is enabled again and cycling goes on."""
     sims = two_sims()
     timeout = {"recover_timeout_s": 30.0 if recover else 0.0}
+    # After a recovery the reference goes on in time, and the links the stop let fall away
+    # from it are pulled back: the following-error and saturation checks would stop that (as
+    # they should on a bench), so they are off here; they are tested in test_faults_drives.
+    checks = {"max_following_error_rad": None, "max_saturated_s": None}
     config = daemon_config(
-        tmp_path, buses=_buses(**timeout), cycle=PATIENT_CYCLE, record={"can": False}
+        tmp_path,
+        buses=_buses(**timeout),
+        cycle=PATIENT_CYCLE,
+        record={"can": False},
+        faults=checks if recover else {},
     )
     daemon = Daemon(tmp_path, config, SIX, *("--mode", "lockstep", "--duration", "0"), channel=None)
     try:
@@ -130,10 +138,10 @@ def test_vcan1_down_stops_all_six_and_names_vcan1(tmp_path, two_sims, vcan1_back
         off = "bus vcan1: CAN bus off ("
         assert _wait_for_line(daemon, off, 60.0), daemon.stderr()
         if recover:
-            assert _wait_for_line(daemon, "stop: ramp done", 60.0), daemon.stderr()
+            assert _wait_for_line(daemon, "stop: ramping currents", 60.0), daemon.stderr()
             _ip_link("vcan1", "up")
             assert _wait_for_line(daemon, "bus vcan0: drives re-enabled", 60.0), daemon.stderr()
-            assert count_frames(0x181, 100) == 100  # cycling again (vcan0's listener)
+            assert count_frames(0x181, 100) == 100, daemon.stderr()  # cycling again on vcan0
             daemon.proc.send_signal(signal.SIGTERM)
             assert daemon.wait(120) == 0, daemon.stderr()
         else:
@@ -143,8 +151,9 @@ def test_vcan1_down_stops_all_six_and_names_vcan1(tmp_path, two_sims, vcan1_back
             daemon.proc.kill()
             daemon.wait(30)
     err = daemon.stderr()
-    lines = [ln for ln in err.splitlines() if off in ln and " FAULT: " not in ln]
-    assert len(lines) == 1, err  # one clear line naming the bus
+    # One clear line naming the bus (then the FAULT line, the lifecycle and the summary).
+    lines = [ln for ln in err.splitlines() if f"dedc_hil.daemon: {off}" in ln]
+    assert len(lines) == 1, err
     if not recover:
         assert "FAULT: bus vcan1: CAN bus off (" in daemon.fault_line()
     else:
