@@ -192,8 +192,9 @@ class Daemon:
             self._close_buses()
             self._fault_before_log(str(exc))
             return
-        for u in self.units:
-            presence_check(u.bus, u.cfg.drives, self.plan.config_where)
+        for i, u in enumerate(self.units):
+            key = "drives.node_ids" if self.cfg.buses is None else f"buses[{i}].node_ids"
+            presence_check(u.bus, u.cfg.drives, self.plan.config_where, key)
         units = self.units
         try:
             where = self.plan.config_where

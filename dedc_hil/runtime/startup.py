@@ -22,7 +22,9 @@ from dedc_hil.runtime.recording import Recording
 log = logging.getLogger("dedc_hil.daemon")
 
 
-def presence_check(bus: FieldBus, d: DrivesCfg, config_where: str) -> None:
+def presence_check(
+    bus: FieldBus, d: DrivesCfg, config_where: str, key: str = "drives.node_ids"
+) -> None:
     """Listen before talking: heartbeats (or any frame) tell which drives are there.
 
     A configured node that says nothing while others are heard is a wrong node id, a
@@ -49,7 +51,7 @@ def presence_check(bus: FieldBus, d: DrivesCfg, config_where: str) -> None:
         return
     bus.close()
     raise ConfigError(
-        f"{config_where}: drives.node_ids: node "
+        f"{config_where}: {key}: node "
         f"{', '.join(map(str, missing))} not on the bus (heard node "
         f"{', '.join(map(str, sorted(heard)))} within {listen_s} s); nothing was sent"
     )

@@ -18,6 +18,7 @@ import pytest
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
 from dedc_hil.recorder.reader import read_metadata
+from tests.vcan.test_faults_bus import _wait_for_line
 from tests.vcan.test_faults_support import (
     PATIENT_SYNC_TIMEOUT_S,
     SCENARIOS,
@@ -92,17 +93,6 @@ def test_six_links_on_two_buses_lockstep_bit_identical_to_simulate(tmp_path, two
 
 def _ip_link(channel: str, state: str) -> None:
     subprocess.run(["ip", "link", "set", channel, state], check=True)
-
-
-def _wait_for_line(daemon: Daemon, text: str, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if text in daemon.stderr():
-            return True
-        if daemon.proc.poll() is not None:
-            return text in daemon.stderr()
-        time.sleep(0.05)
-    return False
 
 
 @pytest.fixture
