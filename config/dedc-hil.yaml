@@ -15,6 +15,14 @@ bus:
   reopen_max_s: 2.0          # ... then doubling up to this
   recover_timeout_s: 10.0    # no working bus within this -> fault (exit 1); 0 = fault at once
 
+# Several buses in one cycle (README "Several buses in one cycle"; config/dedc-hil-2buses.yaml):
+# a list instead of bus: and drives.node_ids / drives.profile; the scenario's links map in order
+# onto (bus, node), node ids may repeat on different buses, a channel appears at most once.
+# buses:
+#   - {interface: socketcan, channel: can0, bitrate: null, node_ids: [1, 2, 3]}   # links 1-3
+#   - {interface: socketcan, channel: can1, bitrate: null, node_ids: [1, 2, 3],   # links 4-6
+#      profile: null, reopen_initial_s: 0.1, reopen_max_s: 2.0, recover_timeout_s: 10.0}
+
 drives:
   node_ids: [1, 2, 3]        # one drive per scenario link, in link order
   profile: null              # drive profile per node (config/drives/NAME.yaml): one name, a list
