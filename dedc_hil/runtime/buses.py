@@ -225,13 +225,18 @@ def merge_samples(samples: list[Sample]) -> Sample:
     )
 
 
-def check_all(units: list[BusUnit], seq: int) -> None:
-    """Every bus's drive checks; the first bus's Fault, in the machine's terms."""
-    for u in units:
-        try:
-            u.watch.check(seq)
-        except Fault as fault:
-            raise u.relabel(fault) from None
+class MachineWatch:
+    """DriveWatch's `check` over every bus: the first bus's Fault, in the machine's terms."""
+
+    def __init__(self, units: list[BusUnit]):
+        self.units = units
+
+    def check(self, seq: int) -> None:
+        for u in self.units:
+            try:
+                u.watch.check(seq)
+            except Fault as fault:
+                raise u.relabel(fault) from None
 
 
 def recover(

@@ -124,6 +124,7 @@ class Daemon:
             self.recording.on_frame if self.cfg.record.can else None,
         )
         self.io = buses.MultiIO(self.units)
+        self.watch = buses.MachineWatch(self.units)
         self.node_ids = self.io.node_ids
         self.stopper = SafeStop(
             self.cfg, self.io, self.petter, self.recording, self.period_s, self.realtime
@@ -345,7 +346,7 @@ class Daemon:
             else:
                 deadline_s = time.monotonic() + self.tpdo_wait_s
             sample = self.io.collect(deadline_s)
-            buses.check_all(self.units, seq)
+            self.watch.check(seq)
             if sample.counts is None:
                 # Nothing to hold yet (a drive never answered): keep the drives fed with 0.
                 self.io.command(enable_words, [0] * len(self.node_ids))

@@ -69,7 +69,7 @@ def test_drives_quick_stop_within_the_consumer_time_when_the_heartbeat_stops(ben
     runner = threading.Thread(target=d.run, daemon=True)
     runner.start()
     assert wait_for(lambda: d.lifecycle.state is Lifecycle.ACTIVE and d.report.cycles > 100)
-    d.heartbeat.stop()
+    d.units[0].heartbeat.stop()  # the one bus's master heartbeat
     assert wait_for(lambda: d.lifecycle.state is not Lifecycle.ACTIVE, timeout_s=5.0)
     runner.join(10)
     last_hb = _heartbeats(bench.frames)[-1]
