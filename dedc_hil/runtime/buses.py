@@ -282,20 +282,23 @@ def recover(
     if not up:
         return
 
-    def enable(u: BusUnit) -> None:
+    def enable(u: BusUnit) -> dict[int, int]:
         with u.bringup.pump():
-            words = u.bringup.enable()
+            return u.bringup.enable()
+
+    try:
+        # At once on every bus (the first bus's enabled drives must not wait for the last);
+        # the events from this, the control thread (the recorder's one producer).
+        enabled = each_bus(up, enable)
+    except BringupError as exc:
+        raise Fault(f"after bus-off: {exc}", "disable") from None
+    for u, words in zip(up, enabled, strict=True):
         u.io.reset_after_reopen()
         msg = f"{u.label}drives re-enabled: " + ", ".join(
             f"node {n} sw {w:#06x}" for n, w in words.items()
         )
         log.warning("%s", msg)
         recording.event(LogLevel.WARNING, msg)
-
-    try:
-        each_bus(up, enable)
-    except BringupError as exc:
-        raise Fault(f"after bus-off: {exc}", "disable") from None
     if clock is not None:
         clock.wait_next()  # the cycles spent recovering are overruns of the grid
 
