@@ -19,7 +19,8 @@ One cycle is ros2_control's read -> update -> write, then record and health:
 The other jobs have modules of their own: the run plan (`runplan`, everything checked before
 the bus is opened, so a bad config, exit 2, sends nothing), the report (`report`), the
 recording and its early events (`recording`), the drive checks' shell (`watch`), bus-off
-recovery (`recovery`), the safe stop (`safestop`) and SIGHUP reload (`reload`).
+recovery (`recovery`), the safe stop (`safestop`) and SIGHUP reload (`reload`); the buses
+(`buses`: one FieldBus, CyclicIO, bring-up, heartbeat and drive watch per bus, one cycle).
 """
 
 from __future__ import annotations
