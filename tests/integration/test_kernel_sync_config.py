@@ -17,5 +17,6 @@ def test_kernel_sync_on_a_virtual_bus_is_refused_before_any_frame(tmp_path, caps
     cfg = _config(tmp_path, cycle={"mode": "realtime", "sync": "kernel"})
     code, lines = _run(capsys, channel, "--config", cfg, "--out", str(tmp_path / "run.mcap"))
     assert code == 1, lines
-    assert any("cycle.sync kernel needs SocketCAN's broadcast manager" in ln for ln in lines)
+    expected = "cycle.sync kernel needs exactly one bus on SocketCAN's broadcast manager"
+    assert any(expected in ln for ln in lines)
     assert _master_frames(bus) == []
