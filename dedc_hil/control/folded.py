@@ -37,8 +37,15 @@ if TYPE_CHECKING:
     from dedc_hil.control.controller import ControllerParams
 
 # One run of more links than this steps as a batch of one (numpy arrays over the links): the
-# consensus sum is N^2 scalar operations, which Python floats do faster only for small N.
-FLOAT_LINKS_MAX = 8
+# consensus sum is N^2 scalar operations, which Python floats do faster only for small N
+# (a complete graph, measured: floats 24.5 / 32.6 / 52.5 µs at N = 12 / 16 / 24, the array
+# form a flat ~39 µs of per-call overhead from N = 12 to 32).
+# Beyond it the array form also takes that sum as one stacked product per member (B, N, N) @
+# (B, N, 1) instead of 2N - 1 array operations: numpy's stacked matmul computes each member's
+# product exactly as alone (one gemv per member, measured for B from 1 to 3333), so a member
+# still has the bits of its run alone; only not those of the float form, which no run of that
+# many links uses.
+FLOAT_LINKS_MAX = 16
 
 
 def basis(traj: TrajectoryParams, t_s: float) -> tuple[float, float, float, float, float]:
@@ -164,10 +171,13 @@ def laplacian_of(p: ControllerParams) -> np.ndarray:
 # ((a*b) + (c*d)) + (e*f), in floats as in arrays).
 
 
-def _law(sh: Shape, v, g, lap, clip, rint, zero: str) -> list[str]:
+def _law(
+    sh: Shape, v, g, lap, clip, rint, zero: str, consensus_sum: str | None = None
+) -> list[str]:
     """Statements of one link's cycle. ``v(name)``: the link's variable, ``g(name)``: its
     gain, ``lap(i)``: its Laplacian entry for link i (the consensus input ``s`` of link i is
-    ``v(f"s{i}")``), ``clip``/``rint``: expression makers."""
+    ``v(f"s{i}")``), ``clip``/``rint``: expression makers; ``consensus_sum``: the name of
+    the row's Laplacian sum where it is computed before (else term by term)."""
     out = [
         f"{v('q_ref')} = {g('c0')} * r0 + {g('c1')} * r1 + {g('c2')} * r2",
         f"{v('dq_ref')} = {g('d')} * rd / span",
@@ -181,7 +191,7 @@ def _law(sh: Shape, v, g, lap, clip, rint, zero: str) -> list[str]:
     else:
         out += [f"{v('u_pd')} = {zero}", f"{v('u_outer')} = {g('open_A')} + e"]
     if sh.consensus:
-        total = " + ".join(f"{lap(i)} * {v(f's{i}')}" for i in range(sh.n))
+        total = consensus_sum or " + ".join(f"{lap(i)} * {v(f's{i}')}" for i in range(sh.n))
         out += [
             f"{v('u_cons')} = {g('a2c')} * ({total})",
             f"{v('u_outer')} = {v('u_outer')} + {v('u_cons')}",
@@ -330,10 +340,14 @@ def _array_function(sh: Shape):
     body.append("g__lim = -g_lim")
     if sh.quantised:
         body.append("g__n_max = -g_n_max")
+    by_product = _sum_by_product(sh)
     if sh.consensus:
-        body.append(f"({', '.join(f'lap{i}' for i in range(n))},) = lap")
         body.append(f"s = {_lit(-sh.consensus_kp)} * y - {_lit(sh.consensus_kv)} * dq")
-        body += [f"s{i} = s[:, {i}:{i + 1}]" for i in range(n)]
+        if by_product:  # lap: (B, N, N)
+            body.append("lap_s = matmul(lap, s[:, :, None])[:, :, 0]")
+        else:  # lap: column i of every row, (B, N) each
+            body.append(f"({', '.join(f'lap{i}' for i in range(n))},) = lap")
+            body += [f"s{i} = s[:, {i}:{i + 1}]" for i in range(n)]
     if sh.de:
         body.append(f"{_de_names(sh, lambda s: s)} = z")
 
@@ -341,14 +355,29 @@ def _array_function(sh: Shape):
         return "g__" + name[1:] if name.startswith("-") else "g_" + name
 
     body += _law(
-        sh, lambda s: s, g, lambda i: f"lap{i}", _clip_array, lambda x: f"rint({x})", "zero"
+        sh,
+        lambda s: s,
+        g,
+        lambda i: f"lap{i}",
+        _clip_array,
+        lambda x: f"rint({x})",
+        "zero",
+        "lap_s" if by_product else None,
     )
     z_next = _de_next(sh, lambda s: s) if sh.de else "None"
     body.append(f"return {z_next}, (q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, sat, tt)")
     source = "def law(y, dq, z, r0, r1, r2, rd, span, e, gains, lap, zero):\n" + "".join(
         f"    {line}\n" for line in body
     )
-    return _compile(source, "law", {"rint": np.rint, "minimum": np.minimum, "maximum": np.maximum})
+    namespace = {
+        "rint": np.rint, "minimum": np.minimum, "maximum": np.maximum, "matmul": np.matmul
+    }  # fmt: skip
+    return _compile(source, "law", namespace)
+
+
+def _sum_by_product(sh: Shape) -> bool:
+    """Whether the array form takes the consensus sum as a stacked product (FLOAT_LINKS_MAX)."""
+    return sh.consensus and sh.n > FLOAT_LINKS_MAX
 
 
 # --- one run on floats ----------------------------------------------------------------------
@@ -406,7 +435,9 @@ class Batch:
 
     shape: Shape
     gains: tuple[np.ndarray, ...]  # GAINS order, (B, N) each
-    lap_cols: tuple[np.ndarray, ...]  # column i of every Laplacian row, (B, N) each
+    # The Laplacians as the law takes them: (B, N, N) where the sum is a stacked product, else
+    # column i of every row, (B, N) each (`_sum_by_product`).
+    lap: np.ndarray | tuple[np.ndarray, ...]
     b: int
     law: object  # `_array_function`'s
 
@@ -423,7 +454,9 @@ def fold_batch(ps, starts: np.ndarray) -> Batch:
     return Batch(
         shape=sh,
         gains=tuple(np.ascontiguousarray(t) for t in tables),
-        lap_cols=tuple(np.ascontiguousarray(laps[:, :, i]) for i in range(sh.n)),
+        lap=np.ascontiguousarray(laps)
+        if _sum_by_product(sh)
+        else tuple(np.ascontiguousarray(laps[:, :, i]) for i in range(sh.n)),
         b=len(ps),
         law=_array_function(sh),
     )
@@ -441,7 +474,7 @@ def step_batch(bt: Batch, k: int, z, y: np.ndarray, dq: np.ndarray):
     """One cycle of B members, y and dq (B, N): (z+, the outputs q_ref, dq_ref, u_pd, u_cons,
     u_outer, d_hat, u, saturated, target torques (int64 or None) as (B, N) arrays)."""
     z_next, out = bt.law(
-        y, dq, z, *_basis_at(bt.shape, k), bt.gains, bt.lap_cols, np.zeros(y.shape)
+        y, dq, z, *_basis_at(bt.shape, k), bt.gains, bt.lap, np.zeros(y.shape)
     )
     if out[8] is not None:
         out = (*out[:8], out[8].astype(np.int64))

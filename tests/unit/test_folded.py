@@ -6,7 +6,8 @@ measurements once as a single run (`controller.step`: floats, links unrolled), a
 1 of a batch of three whose other members have other gains, J and K (`folded.step_batch`):
 every output of every cycle must be equal, bit for bit; the reference must be
 `trajectory.reference_from`'s. And a run of more links than
-`folded.FLOAT_LINKS_MAX` (a batch of one) must equal the same run on floats.
+`folded.FLOAT_LINKS_MAX` (a batch of one, the consensus sum a stacked product) must give a
+member the same bits in a batch of any size.
 """
 
 from __future__ import annotations
@@ -94,11 +95,13 @@ def test_a_member_of_a_batch_is_the_single_run_bit_for_bit(name):
         assert np.array_equal(np.stack([c[1] for c in z[2]], axis=1), de.c_x)
 
 
-def test_many_links_step_as_a_batch_of_one_with_the_floats_bits():
-    # 12 links of fig9c (ring consensus): beyond FLOAT_LINKS_MAX the run is a batch of one.
+def test_many_links_step_as_a_batch_of_one_whose_members_keep_their_bits_in_any_batch():
+    # 20 links of fig9c (ring consensus): beyond FLOAT_LINKS_MAX the run is a batch of one and
+    # the consensus sum a stacked product; a member's numbers must not depend on the batch
+    # (its size, its place in it), so a sweep's row is still the run alone.
     scenario = load_scenario(shipped("scenarios/fig9c_consensus_de.yaml"))
     p3 = controller_params(scenario)
-    n = 12
+    n = 20
     assert n > folded.FLOAT_LINKS_MAX
     lap = np.diag(np.full(n, 2.0)) - np.roll(np.eye(n), 1, axis=1) - np.roll(np.eye(n), -1, axis=1)
     tile = lambda a: np.resize(a, n)  # noqa: E731
@@ -120,22 +123,26 @@ def test_many_links_step_as_a_batch_of_one_with_the_floats_bits():
         accel_to_current=tile(p3.accel_to_current),
         de=de,
     )
-    rng = np.random.default_rng(5)
-    ys = np.cumsum(rng.normal(0.0, 1e-3, (300, n)), axis=0)
-    dqs = rng.normal(0.0, 0.5, (300, n))
-    big, _ = _single(p, ys, dqs, False)
     assert ctl.initial_state(p).fold.batch is not None
-    # the same law on floats: force the float path by folding it as a small run would
-    state = ctl.initial_state(p, ys[0])
-    law = folded._float_function(
-        folded.shape_of(p), folded.gain_table(p, state.start_q_rad), folded.laplacian_of(p)
-    )
-    floats = dataclasses.replace(state.fold, law=law, batch=None)
-    state = state._replace(fold=floats, z=folded.initial_z(floats, ys[0]))
-    for k, (y, dq) in enumerate(zip(ys, dqs, strict=True)):
-        state, out = ctl.step(p, state, y, dq)
-        for field in FIELDS:
-            assert np.array_equal(getattr(out, field), getattr(big[k], field)), (k, field)
+    rng = np.random.default_rng(5)
+    cycles = 200
+    ys = np.cumsum(rng.normal(0.0, 1e-3, (cycles, n)), axis=0)
+    dqs = rng.normal(0.0, 0.5, (cycles, n))
+    alone, _ = _single(p, ys, dqs, False)
+    for size in (2, 5, 17):
+        scales = rng.uniform(0.5, 2.0, size)
+        place = int(rng.integers(size))
+        scales[place] = 1.0
+        members = [p if m == place else _other(p, scale) for m, scale in enumerate(scales)]
+        y_all = np.repeat(ys[:, None, :], size, axis=1)
+        dq_all = np.repeat(dqs[:, None, :], size, axis=1)
+        starts = np.stack([ctl.initial_state(m, ys[0]).start_q_rad for m in members])
+        batch = folded.fold_batch(members, starts)
+        z = folded.initial_batch_z(batch, y_all[0])
+        for k in range(cycles):
+            z, got = folded.step_batch(batch, k, z, y_all[k], dq_all[k])
+            for field, value in zip(FIELDS, got[:8], strict=True):
+                assert np.array_equal(value[place], getattr(alone[k], field)), (size, k, field)
 
 
 @pytest.mark.parametrize("rated", [None, 2.0])
