@@ -144,7 +144,8 @@ def can_row(f: CanFrame) -> list[Any]:
 
 
 def candump_line(f: CanFrame, interface: str) -> str:
-    """One frame in `candump -l` format: `(1700000000.123456) vcan0 123#DEADBEEF`."""
+    """One frame in `candump -l` format: `(1700000000.123456) vcan0 123#DEADBEEF`; the
+    frame's own bus where the log names it (several buses), else ``interface``."""
     if f.t_s > 0:
         sec, usec = divmod(round(f.t_s * 1e6), 1_000_000)
     else:
@@ -156,7 +157,7 @@ def candump_line(f: CanFrame, interface: str) -> str:
         can_id = f"{f.can_id:08X}" if f.ext else f"{f.can_id:03X}"
         # CAN FD: '##' and a flags nibble (0: no BRS/ESI, which the log does not record).
         frame = f"{can_id}##0{data}" if f.dlc > 8 else f"{can_id}#{data}"
-    return f"({sec:010d}.{usec:06d}) {interface} {frame}"
+    return f"({sec:010d}.{usec:06d}) {f.bus or interface} {frame}"
 
 
 # -- the shell --------------------------------------------------------------------------------

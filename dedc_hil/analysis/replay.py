@@ -18,10 +18,13 @@ that tripped is not in /cycle (its command was never sent), so its measurement i
 /cycle's last position and that cycle's TPDO1s on /can (a log recorded with `record.can:
 true`); the result says whether supervision trips at the same cycle for the same reason.
 Exact in lockstep; in realtime the cycle number of the fault is found from the log times.
+With several buses the drives are the log's `buses` metadata (links in order onto (bus,
+node)) and a /can record's `bus` tells the TPDO1s of equal node ids on different buses apart.
 """
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,9 +45,10 @@ COMMAND = "u"
 OTHER_OUTPUTS = ("q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "saturated")
 BATCH_ROWS = 16384
 # The daemon's FAULT event for a loss of control (control.supervision.check_control's texts).
+# With several buses the drive is named "CHANNEL:node" (node ids may repeat across buses).
 CONTROL_FAULT = re.compile(
-    r"FAULT: (drive node \d+: (?:following error|current at the limit|link \d+ left the position "
-    r"window) .*)"
+    r"FAULT: (drive node (?:\S+?:)?\d+: (?:following error|current at the limit|link \d+ left "
+    r"the position window) .*)"
 )
 
 
@@ -268,17 +272,31 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
         return None  # not a daemon log (simulate, demo without a daemon config)
     d = parse_yaml(text)
     f = d.get("faults") or {}
-    node_ids = (d.get("drives") or {}).get("node_ids")
-    if not node_ids:
+    drives = _logged_drives(metadata)
+    if not drives:
         return None
     limits = control_limits(
         scenario,
-        node_ids,
+        # The names the daemon gave its drives (runtime.buses.MultiIO.names).
+        [n if bus is None else f"{bus}:{n}" for bus, n in drives],
         f.get("on_control_fault", ""),
         f.get("max_following_error_rad"),
         f.get("max_saturated_s"),
     )
     return limits if limits.active else None
+
+
+def _logged_drives(metadata: dict[str, str]) -> list[tuple[str | None, int]] | None:
+    """Each link's drive as (bus channel, node id), in link order, from the daemon's log
+    metadata; the channel is None with one bus (its /can records name no bus)."""
+    rows = metadata.get("buses")
+    if rows:
+        buses = json.loads(rows)
+        several = len(buses) > 1
+        return [(b["channel"] if several else None, n) for b in buses for n in b["node_ids"]]
+    text = metadata.get("daemon_config")
+    node_ids = (parse_yaml(text).get("drives") or {}).get("node_ids") if text else None
+    return [(None, n) for n in node_ids] if node_ids else None
 
 
 class _FramesAfter:
@@ -315,15 +333,15 @@ def _check_fault(
     # The fault's cycle: the frames stamped with the first log time after the last cycle's
     # (the stop's cycles that follow carry their own).
     t_ns = min(f.log_time_ns for f in tail.frames)
-    node_ids = list(replayer.limits.node_ids)
-    if len(set(node_ids)) != len(node_ids):
-        # Several buses with the same node ids: a /can record does not say its bus.
-        check.note = "node ids repeat across buses: the fault's TPDO1s cannot be told apart"
+    drives = _logged_drives(metadata) or []
+    if any(bus is not None for bus, _ in drives) and all(f.bus is None for f in tail.frames):
+        # A log of several buses from before /can named the bus: equal node ids are ambiguous.
+        check.note = "the /can records do not say their bus: the fault's TPDO1s are ambiguous"
         return check
-    column = {cia402.tpdo1_id(n): j for j, n in enumerate(node_ids)}
-    raw: list[int | None] = [None] * len(node_ids)
+    column = {(bus, cia402.tpdo1_id(n)): j for j, (bus, n) in enumerate(drives)}
+    raw: list[int | None] = [None] * len(drives)
     for f in tail.frames:
-        j = column.get(f.can_id)
+        j = column.get((f.bus, f.can_id))
         if f.log_time_ns != t_ns or f.direction != "rx" or j is None:
             continue
         try:

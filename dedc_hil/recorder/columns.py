@@ -134,6 +134,7 @@ class CanFrame:
     ext: bool
     direction: str
     error: bool
+    bus: str | None = None  # the channel, in the log of a daemon with several buses
 
     @property
     def dlc(self) -> int:
@@ -205,4 +206,5 @@ def can_frame_from_json(log_time_ns: int, obj: dict[str, Any]) -> CanFrame:
         ext=obj["ext"],
         direction=obj["dir"],
         error=obj["error"],
+        bus=obj.get("bus"),
     )

@@ -149,6 +149,7 @@ def encode_can(
     ext: bool = False,
     direction: str = "rx",
     error: bool = False,
+    bus: str | None = None,
 ) -> bytes:
     max_id = schemas.CAN_EFF_MAX_ID if ext else schemas.CAN_SFF_MAX_ID
     if not 0 <= can_id <= max_id:
@@ -157,14 +158,15 @@ def encode_can(
         raise ValueError(f"CAN payload of {len(data)} bytes exceeds {schemas.CAN_MAX_DATA_BYTES}")
     if direction not in schemas.CAN_DIRECTIONS:
         raise ValueError(f"CAN direction must be one of {schemas.CAN_DIRECTIONS}: {direction!r}")
-    return encode_json(
-        {
-            "t": float(t_s),
-            "id": int(can_id),
-            "ext": bool(ext),
-            "dlc": len(data),
-            "data": bytes(data).hex(),
-            "dir": direction,
-            "error": bool(error),
-        }
-    )
+    record = {
+        "t": float(t_s),
+        "id": int(can_id),
+        "ext": bool(ext),
+        "dlc": len(data),
+        "data": bytes(data).hex(),
+        "dir": direction,
+        "error": bool(error),
+    }
+    if bus is not None:
+        record["bus"] = str(bus)
+    return encode_json(record)

@@ -58,7 +58,11 @@ TRUTH_REQUIRED = ("t", *TRUTH_LINK_FLOAT_FIELDS)
 # seq is optional so the emulator can tie a truth sample to the cycle that produced it.
 TRUTH_FIELDS = ("seq", *TRUTH_REQUIRED)
 
-CAN_FIELDS = ("t", "id", "ext", "dlc", "data", "dir", "error")
+CAN_REQUIRED = ("t", "id", "ext", "dlc", "data", "dir", "error")
+# bus: the channel the frame was on, only in the log of a daemon with several buses (a one-bus
+# log stays as it was, and readers that predate the field see the frames they always saw).
+CAN_OPTIONAL_FIELDS = ("bus",)
+CAN_FIELDS = (*CAN_REQUIRED, *CAN_OPTIONAL_FIELDS)
 CAN_DIRECTIONS = ("rx", "tx")
 CAN_MAX_DATA_BYTES = 64  # CAN FD; classic frames carry at most 8
 CAN_SFF_MAX_ID = 0x7FF
@@ -170,8 +174,12 @@ CAN_SCHEMA: dict[str, Any] = {
         },
         "dir": {"enum": list(CAN_DIRECTIONS), "description": "rx or tx, seen from the logger"},
         "error": {"type": "boolean", "description": "error frame"},
+        "bus": {
+            "type": "string",
+            "description": "channel of the bus the frame was on (a daemon with several buses)",
+        },
     },
-    "required": list(CAN_FIELDS),
+    "required": list(CAN_REQUIRED),
     "additionalProperties": False,
 }
 

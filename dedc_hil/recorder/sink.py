@@ -81,10 +81,13 @@ class RecordSink(ABC):
         ext: bool = False,
         direction: str = "rx",
         error: bool = False,
+        bus: str | None = None,
     ) -> bool:
+        """``bus``: the frame's channel, given only by a daemon with several buses."""
         # Positional: a tuple is the cheapest thing to build per frame (a run logs thousands
         # of frames a second).
-        return self._offer(CAN, encode_can, (t_s, can_id, data, ext, direction, error), log_time_ns)
+        args = (t_s, can_id, data, ext, direction, error, bus)
+        return self._offer(CAN, encode_can, args, log_time_ns)
 
     @abstractmethod
     def _offer(self, spec: ChannelSpec, encode: Encoder, args: tuple, log_time_ns: int) -> bool:

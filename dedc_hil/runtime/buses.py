@@ -25,6 +25,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import can
 import numpy as np
@@ -101,7 +102,8 @@ def make_units(
                 sync_rx=sync_rx,
             ),
             opener=opener,
-            on_frame=on_frame,
+            # With several buses a /can record says its bus (node ids may repeat).
+            on_frame=partial(on_frame, bus=b.bus.channel) if several and on_frame else on_frame,
         )
         io = CyclicIO(bus, nodes, profiles=prof)
         label = f"bus {b.bus.channel}: " if several else ""

@@ -102,7 +102,8 @@ class Recording:
             return
         self.recorder.write_event(int(level), text, self.log_time_ns)
 
-    def on_frame(self, msg: can.Message, direction: str) -> None:
+    def on_frame(self, msg: can.Message, direction: str, bus: str | None = None) -> None:
+        """FieldBus's frame hook; ``bus``: the channel, bound per bus with several buses."""
         if self.recorder is None:
             return
         ext = bool(msg.is_extended_id) or msg.arbitration_id > 0x7FF
@@ -114,6 +115,7 @@ class Recording:
             ext=ext,
             direction=direction,
             error=bool(msg.is_error_frame),
+            bus=bus,
         )
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dedc_hil import simulate
+from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ConfigError, ExitCode
 from dedc_hil.recorder.reader import read_log
 from dedc_hil.runtime.daemon import Daemon
@@ -25,6 +26,7 @@ from tests.integration.test_daemon_support import (
     event_texts,
     fresh_channel,
     hil_scenario,
+    run_hil,
     wait_for,
 )
 
@@ -214,3 +216,29 @@ def test_emulator_of_a_link_subset_has_those_links():
     assert sub.disturbances[0].value == (0.0, 0.0, 0.0)
     with pytest.raises(ConfigError, match="--links: 5-7 is not a range of links 1-6"):
         build_scenario(cfg, SIX, (5, 7))
+
+
+def test_replay_of_a_two_bus_log_matches_and_rebuilds_the_fault_cycle_from_can(tmp_path):
+    # Link 6 (node 3 of the second bus) jumps: a following error at once, so the cycle that
+    # tripped is not in /cycle and replay takes its measurement from /can, where node 3 is on
+    # both buses: only the records' `bus` tells which 0x183 jumped.
+    scenario = hil_scenario(duration_s=2.5, path=SIX)
+    jump = FaultSpec(kind="glitch_encoder", nodes=(3,), from_cycle=1800, counts=200_000)
+    checks = {"faults.max_following_error_rad": 0.25, "record.can": True}
+    report, log, d = _run(tmp_path, scenario, faults=((), (jump,)), **checks)
+    ch0, ch1 = (u.cfg.bus.channel for u in d.units)
+    assert report.exit_code == ExitCode.FAULT
+    assert report.fault.startswith(f"drive node {ch1}:3: following error "), report.fault
+    assert log.cycles.seq[-1] == 1799
+    assert {f.bus for f in log.can} == {ch0, ch1}
+    result = replay_log(report.log_paths)
+    assert result.matched and result.cycles == 1800
+    f = result.fault
+    assert f is not None and f.logged == report.fault
+    assert f.replayed == report.fault and f.seq == 1800, f.as_dict()
+    assert f.reproduced
+
+
+def test_a_one_bus_log_names_no_bus_on_can(tmp_path):
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.05), daemon={"record.can": True})
+    assert run.log.can and all(f.bus is None for f in run.log.can)

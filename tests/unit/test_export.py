@@ -158,6 +158,8 @@ def test_candump_line_formats_ids_by_width() -> None:
     assert candump_line(frame, "vcan0") == "(0000000005.000000) vcan0 007#01"
     ext = CanFrame(0, 2.5, 0x7, b"", ext=True, direction="tx", error=False)
     assert candump_line(ext, "x") == "(0000000002.500000) x 00000007#"
+    on_vcan1 = CanFrame(0, 2.5, 0x7, b"", False, "rx", False, bus="vcan1")  # several buses
+    assert candump_line(on_vcan1, "x") == "(0000000002.500000) vcan1 007#"
 
 
 def test_export_needs_exactly_one_target(log_path: Path, tmp_path: Path, capsys) -> None:

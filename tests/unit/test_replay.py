@@ -160,22 +160,33 @@ def test_many_links_replay_and_a_difference_names_its_link(tmp_path: Path, n_lin
     assert f"link {n_links}: logged u" in capsys.readouterr().out
 
 
-def test_a_fault_on_buses_sharing_node_ids_is_not_stepped_from_can(tmp_path: Path) -> None:
-    # Two buses, nodes 1-3 on each: /can does not say the bus, so the fault's cycle cannot be
-    # rebuilt from its TPDO1s; the check says why instead of mixing the links up.
+def test_a_fault_on_buses_sharing_node_ids_takes_each_tpdo1_from_its_bus() -> None:
+    # Two buses, nodes 1-3 on each: a /can record's `bus` says which bus's 0x181 it is; a
+    # log whose records do not (from before the field) is not stepped from /can: the check
+    # says why instead of mixing the links up.
+    import json
+
     from dedc_hil.analysis.replay import Replayer, _check_fault, _FramesAfter
     from dedc_hil.compose import control_limits
     from dedc_hil.config import load_scenario
     from dedc_hil.fieldbus import cia402
     from dedc_hil.recorder.reader import CanFrame
-    from tests.unit.many_links import scenario_file as many_links_file
 
-    scenario = load_scenario(many_links_file(tmp_path, 6))
-    limits = control_limits(scenario, [1, 2, 3, 1, 2, 3], "quick_stop", 0.5)
-    replayer = Replayer(scenario, 6, limits)
-    replayer.step(0, np.zeros(6), np.zeros(6))
-    tail = _FramesAfter()
-    tail.after(0, 0)
-    tail.add([CanFrame(1_000_000, 0.001, cia402.tpdo1_id(1), bytes(8), False, "rx", False)])
-    check = _check_fault(replayer, "following error", tail, {})
-    assert check.replayed is None and "node ids repeat across buses" in check.note
+    scenario = load_scenario(Path(__file__).parents[2] / "config/scenarios/hil_6arms_2buses.yaml")
+    names = [f"{ch}:{n}" for ch in ("a", "b") for n in (1, 2, 3)]
+    rows = [{"channel": ch, "node_ids": [1, 2, 3]} for ch in ("a", "b")]
+    metadata = {"buses": json.dumps(rows), "daemon_config": "faults: {}\n"}
+
+    def check(bus: str | None):
+        limits = control_limits(scenario, names, "quick_stop", 0.5)
+        replayer = Replayer(scenario, 6, limits)
+        replayer.step(0, np.zeros(6), np.zeros(6))
+        tail = _FramesAfter()
+        tail.after(0, 0)
+        jump = cia402.encode_tpdo1(0x27, 200_000, 0)  # node 1 of bus `bus` jumped
+        tail.add([CanFrame(1_000_000, 0.001, cia402.tpdo1_id(1), jump, False, "rx", False, bus)])
+        return _check_fault(replayer, "following error", tail, metadata)
+
+    assert "do not say their bus" in check(None).note
+    tripped = check("b")
+    assert tripped.replayed is not None and tripped.replayed.startswith("drive node b:1: ")

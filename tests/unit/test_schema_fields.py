@@ -111,3 +111,24 @@ def test_cycle_output_carries_every_per_link_field_of_the_schema():
     # simulate.Trace takes its columns (schemas' per-link fields) from CycleOutput by name.
     fields = [name for name in CycleOutput._fields if name != "target_torque"]
     assert fields == list(simulate.FIELDS)
+
+
+def test_can_records_validate_with_and_without_their_bus():
+    from dedc_hil.recorder.columns import CanFrame, can_frame_from_json
+    from dedc_hil.recorder.encoding import encode_can
+
+    validator = jsonschema.Draft202012Validator(schemas.CAN.schema)
+    one = json.loads(encode_can(0.5, 0x181, b"\x27\x00", direction="rx"))
+    several = json.loads(encode_can(0.5, 0x181, b"\x27\x00", direction="rx", bus="vcan1"))
+    for obj in (one, several):
+        validator.validate(obj)
+    # A one-bus record is the record it always was; the bus is the one optional field.
+    assert list(one) == list(schemas.CAN_REQUIRED) == schemas.CAN.schema["required"]
+    assert list(several) == list(schemas.CAN_FIELDS) == list(schemas.CAN.schema["properties"])
+    assert can_frame_from_json(0, one).bus is None
+    assert can_frame_from_json(0, several).bus == "vcan1"
+    assert sorted(f.name for f in dataclasses.fields(CanFrame)) == sorted(
+        {"log_time_ns", "t_s", "can_id", "data", "ext", "direction", "error", "bus"}
+    )
+    with pytest.raises(jsonschema.ValidationError):
+        validator.validate({**several, "bus": 1})
