@@ -307,13 +307,15 @@ def recover(
         clock.wait_next()  # the cycles spent recovering are overruns of the grid
 
 
-def counters(units: list[BusUnit]) -> dict[str, int]:
-    """The buses' counters added up (the report's `bus`)."""
+def counters(units: list[BusUnit]) -> tuple[dict[str, int], dict[str, dict[str, int]]]:
+    """The buses' counters added up (the report's `bus`) and, with several buses, each
+    bus's by channel (`bus_by_channel`; empty with one bus, whose report is as it was)."""
+    each = {u.cfg.bus.channel: u.bus.counters.as_dict() for u in units}
     total: dict[str, int] = {}
-    for u in units:
-        for key, value in u.bus.counters.as_dict().items():
+    for one in each.values():
+        for key, value in one.items():
             total[key] = total.get(key, 0) + value
-    return total
+    return total, each if len(units) > 1 else {}
 
 
 def metadata(cfg: DaemonConfig, units: list[BusUnit]) -> dict[str, str]:

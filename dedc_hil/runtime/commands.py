@@ -168,6 +168,10 @@ def _run_summary(report, plan) -> str:
             f"{late.get('max', 0):.0f} us, overruns {report.overruns}"
         )
     parts.append(f"TPDOs held {report.missed_tpdo}")
+    for channel, counts in report.bus_by_channel.items():  # several buses: the ones with news
+        news = [f"{key} {n}" for key, n in counts.items() if n]
+        if news:
+            parts.append(f"bus {channel}: " + ", ".join(news))
     if report.fault:
         parts.append(f"fault: {report.fault}")
     parts.append(f"log {', '.join(report.log_paths) or '(none)'}")

@@ -177,7 +177,7 @@ class Daemon:
                 signal.signal(sig, handler)
             self.report.wall_s = time.monotonic() - started
             self.report.lifecycle = [s.value for s in self.lifecycle.history]
-            self.report.bus = buses.counters(self.units)
+            self.report.bus, self.report.bus_by_channel = buses.counters(self.units)
             self.report.late_us = self._late.summary() if self.realtime else {}
             self.report.exec_us = self._exec.summary()
             self.report.missed_tpdo = sum(t.missed_total for t in self.io.tracks)

@@ -52,6 +52,8 @@ class Report:
     late_us: dict[str, float] = field(default_factory=dict)
     exec_us: dict[str, float] = field(default_factory=dict)
     bus: dict[str, int] = field(default_factory=dict)
+    # With several buses, each bus's counters by its channel (`bus` is their sum); else {}.
+    bus_by_channel: dict[str, dict[str, int]] = field(default_factory=dict)
     recorder_dropped: int = 0
     recorder_high_water: int = 0
     log_paths: list[str] = field(default_factory=list)

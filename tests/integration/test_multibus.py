@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from types import SimpleNamespace
 
 import can
 import numpy as np
@@ -14,6 +15,7 @@ from dedc_hil import simulate
 from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ConfigError, ExitCode
 from dedc_hil.recorder.reader import read_log
+from dedc_hil.runtime.commands import _run_summary
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import config_from_mapping, with_overrides
 from dedc_hil.runtime.runplan import check_setup, prepare
@@ -130,6 +132,14 @@ def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
     first = d.units[0].cfg.bus.channel
     assert all(report.final_statuswords[f"{first}:{n}"] is not None for n in (1, 2, 3))
     assert all(report.final_statuswords.get(f"{ch}:{n}") is None for n in (1, 2, 3))
+    # The counters per bus, and their sum as the report's `bus`.
+    per_bus = report.bus_by_channel
+    assert list(per_bus) == [first, ch]
+    assert (per_bus[ch]["bus_off"], per_bus[first]["bus_off"]) == (1, 0)
+    assert per_bus[first]["rx_frames"] > 0 and per_bus[ch]["rx_frames"] > 0
+    assert report.bus == {k: per_bus[first][k] + per_bus[ch][k] for k in per_bus[ch]}
+    summary = _run_summary(report, SimpleNamespace(scenario=scenario, cfg=d.cfg))
+    assert f"; bus {ch}: rx_frames " in summary and ", bus_off 1" in summary
 
 
 def test_a_bus_down_recovers_and_the_others_are_enabled_again(tmp_path):
@@ -242,3 +252,4 @@ def test_replay_of_a_two_bus_log_matches_and_rebuilds_the_fault_cycle_from_can(t
 def test_a_one_bus_log_names_no_bus_on_can(tmp_path):
     run = run_hil(tmp_path, hil_scenario(duration_s=0.05), daemon={"record.can": True})
     assert run.log.can and all(f.bus is None for f in run.log.can)
+    assert run.report.bus_by_channel == {} and run.report.bus["rx_frames"] > 0
