@@ -12,14 +12,16 @@ import numpy as np
 import pytest
 
 from dedc_hil import simulate
+from dedc_hil.analysis.inspect import inspect_log
 from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ConfigError, ExitCode
-from dedc_hil.recorder.reader import read_log
+from dedc_hil.recorder.reader import read_log, read_truth
 from dedc_hil.runtime.commands import _run_summary
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import config_from_mapping, with_overrides
 from dedc_hil.runtime.runplan import check_setup, prepare
 from dedc_hil.runtime.sdnotify import Notifier
+from sim_device.__main__ import _truth_sink
 from sim_device.config import FaultSpec, build_scenario, default_config, link_subset
 from sim_device.emulator import Emulator
 from tests.integration.test_daemon_support import (
@@ -49,28 +51,31 @@ def _two_bus_cfg(channels, bus=None, **overrides):
     return with_overrides(cfg, **{**PATIENT_MASTER, **overrides})
 
 
-def _run(tmp_path, scenario, during=None, bus=None, faults=((), ()), **overrides):
+def _run(tmp_path, scenario, during=None, bus=None, faults=((), ()), truth=False, **overrides):
     """``bus``: keys of every bus entry; ``overrides``: dotted keys of the rest; ``faults``:
-    each emulator's fault plan."""
+    each emulator's fault plan; ``truth``: each emulator records its truth_N.mcap as dedc-sim
+    does (``--links``: the `links` metadata)."""
     channels = [fresh_channel(), fresh_channel()]
     cfg = _two_bus_cfg(channels, bus, **overrides)
     plan = prepare(cfg, scenario=scenario, out=tmp_path / "r.mcap")
     raw = [can.Bus(interface="virtual", channel=ch) for ch in channels]
     base = default_config()
-    emus = [
-        Emulator(
-            dataclasses.replace(
-                base,
-                interface="virtual",
-                channel=ch,
-                faults=dataclasses.replace(base.faults, plan=tuple(faults[i])),
-            ),
-            link_subset(scenario, 1 + 3 * i, 3 + 3 * i),
-            bus,
+    emus = []
+    for i, (ch, bus) in enumerate(zip(channels, raw, strict=True)):
+        emu_cfg = dataclasses.replace(
+            base,
+            interface="virtual",
+            channel=ch,
             mode="lockstep",
+            faults=dataclasses.replace(base.faults, plan=tuple(faults[i])),
+            truth=dataclasses.replace(
+                base.truth, enabled=truth, path=str(tmp_path / f"truth_{i}.mcap")
+            ),
         )
-        for i, (ch, bus) in enumerate(zip(channels, raw, strict=True))
-    ]
+        links = f"{1 + 3 * i}-{3 + 3 * i}"
+        part = link_subset(scenario, 1 + 3 * i, 3 + 3 * i)
+        sink = _truth_sink(emu_cfg, part, SimpleNamespace(links=links))
+        emus.append(Emulator(emu_cfg, part, bus, mode="lockstep", truth=sink))
     try:
         for e in emus:
             e.start()
@@ -105,6 +110,28 @@ def test_six_links_on_two_buses_are_bit_identical_to_simulate(tmp_path):
         f"{ch}:{n}" for ch in {k.split(":")[0] for k in report.final_statuswords} for n in (1, 2, 3)
     )
     assert len(report.final_statuswords) == 6
+
+
+def test_inspect_merges_the_two_emulators_truth_logs_into_simulates_truth(tmp_path):
+    scenario = hil_scenario(duration_s=1.6, path=SIX)
+    report, log, _ = _run(tmp_path, scenario, truth=True)
+    assert report.exit_code == ExitCode.OK, report.fault
+    a, b = tmp_path / "truth_0.mcap", tmp_path / "truth_1.mcap"
+    expected = simulate.run(scenario, keep_trace=True).truth
+    n = scenario.n_cycles  # the emulators go on through the safe stop's cycles after these
+    for paths in ([a, b], [b, a]):  # merged by the links each emulator's metadata names
+        merged = read_truth(*paths)
+        assert merged.q.shape[1] == 6 and len(merged) > n
+        assert np.array_equal(merged.seq, np.arange(len(merged)))
+        for name in ("q", "dq", "i", "d_in", "d_out"):
+            assert np.array_equal(getattr(merged, name)[:n], expected[name]), name
+    # inspect reads the same merge: every sample of both logs, the links from their metadata.
+    section = inspect_log(report.log_paths, truth_paths=[b, a])["truth"]
+    assert section["count"] == len(merged) and section["n_links"] == 6
+    assert section["unmatched"] == 0
+    assert [s["links"] for s in section["sources"]] == [[4, 5, 6], [1, 2, 3]]
+    assert {s["links_from"] for s in section["sources"]} == {"metadata"}
+    assert section["q_final_rad"] == merged.q[-1].tolist()
 
 
 def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
