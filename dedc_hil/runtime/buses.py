@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import json
 import logging
+import select
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -188,13 +190,45 @@ class MultiIO:
         return sent
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
-        samples = [
-            u.io.collect(
-                deadline_s, None if wait_for is None else wait_for[u.first :][: len(u.node_ids)]
-            )
-            for u in self.units
+        units = self.units
+        wants = [
+            None if wait_for is None else wait_for[u.first : u.first + len(u.node_ids)]
+            for u in units
         ]
-        return samples[0] if len(samples) == 1 else merge_samples(samples)
+        if len(units) == 1:
+            return units[0].io.collect(deadline_s, wants[0])
+        if any(u.bus.fileno() < 0 for u in units):
+            # No descriptor to poll (python-can's virtual bus): bus after bus, one deadline.
+            samples = [u.io.collect(deadline_s, w) for u, w in zip(units, wants, strict=True)]
+        else:
+            samples = self._collect_polled(deadline_s, wants)
+        return merge_samples(samples)
+
+    def _collect_polled(self, deadline_s: float, wants: list) -> list[Sample]:
+        """One poll over the sockets of the buses still missing a drive: each frame is taken
+        when it comes, whichever bus it is on (an EMCY or heartbeat on bus 1 is not left
+        queued while bus 0 waits), until every bus is complete or the deadline passes."""
+        units = self.units
+        for u, want in zip(units, wants, strict=True):
+            u.io.begin_collect(want)
+        while True:
+            waiting = []
+            for u in units:
+                if u.io.outstanding > 0:
+                    u.io.take(None)  # what is queued, without a wait or a clock read
+                    if u.io.outstanding > 0:
+                        waiting.append(u)
+            if not waiting:
+                break
+            left_s = deadline_s - time.monotonic()  # the daemon's deadlines are monotonic
+            if left_s <= 0:
+                break
+            poller = select.poll()  # one per wait: it costs no syscall (rawcan.RawSocket.wait)
+            for u in waiting:
+                poller.register(u.bus.fileno(), select.POLLIN)
+            if not poller.poll(int(left_s * 1000.0 + 0.999)):
+                break
+        return [u.io.end_collect() for u in units]
 
     def command(self, controlwords, target_torques) -> int:
         sent = 0

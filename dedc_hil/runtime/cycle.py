@@ -178,21 +178,40 @@ class CyclicIO:
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
+        self.begin_collect(wait_for)
+        self.take(deadline_s)
+        return self.end_collect()
+
+    # collect in three steps, for a loop that waits on several buses at once (buses.MultiIO)
+
+    def begin_collect(self, wait_for: tuple[bool, ...] | None = None) -> None:
         tracks = self.tracks
         want = (True,) * len(tracks) if wait_for is None else tuple(wait_for)
         # Counted down by _dispatch as drives become fresh (and reset by a SYNC that opens a
         # cycle meanwhile): no scan of the tracks per frame.
         self._want = want
         self._outstanding = sum(1 for t, w in zip(tracks, want, strict=True) if w and not t.fresh)
+
+    @property
+    def outstanding(self) -> int:
+        """Drives collect still waits for (0 once the bus is down: nothing more will come)."""
+        return self._outstanding if self.bus.active else 0
+
+    def take(self, deadline_s: float | None) -> None:
+        """Frames until every wanted drive is in or none comes by the deadline; None: only
+        what is queued (no wait, no clock read)."""
         bus, dispatch = self.bus, self._dispatch
         while self._outstanding > 0 and bus.active:
             # Whatever is queued is taken first, also past the deadline (this process may itself
             # have been descheduled while the frames arrived); the bus waits, and reads the
             # clock, only when nothing is queued.
-            msg = bus.recv_until(deadline_s)
+            msg = bus.recv(0.0) if deadline_s is None else bus.recv_until(deadline_s)
             if msg is None:
                 break
             dispatch(msg)
+
+    def end_collect(self) -> Sample:
+        tracks = self.tracks
         self._in_cycle = False
         all_counts = True
         for t in tracks:
