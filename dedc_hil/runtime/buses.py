@@ -7,10 +7,11 @@ all buses) is how the daemon names a drive where node ids are ambiguous (the `lo
 
 One cycle over all buses (`MultiIO`, CyclicIO's interface): the SYNCs go out back to back in
 bus order, the TPDOs of every bus are collected in this one thread, one controller step runs
-over all links, the RPDOs of every bus go out. Collecting bus after bus against one deadline
-ends at the same moment as a poll over all sockets would: frames of a later bus wait in its
-socket's queue meanwhile, so the cycle is over when the last frame of any bus is in (or at
-the deadline), and each bus's own CyclicIO.collect stays the one place frames are read.
+over all links, the RPDOs of every bus go out. The TPDOs are waited for with one poll over
+the sockets of the buses still missing a drive, each frame dispatched when it comes (an EMCY
+or heartbeat on one bus is not left queued while another bus waits), each bus's CyclicIO the
+one place its frames are decoded; buses without a descriptor (python-can's virtual) are
+collected bus after bus against the same deadline, with the same frames and numbers.
 
 Faults per bus (a bus down, a drive lost on one bus) are faults of the whole machine (the
 links are coupled by consensus): the Fault carries the bus in its line ("bus vcan1: ...")
