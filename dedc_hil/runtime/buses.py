@@ -7,10 +7,11 @@ all buses) is how the daemon names a drive where node ids are ambiguous (the `lo
 
 One cycle over all buses (`MultiIO`, CyclicIO's interface): the SYNCs go out back to back in
 bus order, the TPDOs of every bus are collected in this one thread, one controller step runs
-over all links, the RPDOs of every bus go out. Collecting bus after bus against one deadline
-ends at the same moment as a poll over all sockets would: frames of a later bus wait in its
-socket's queue meanwhile, so the cycle is over when the last frame of any bus is in (or at
-the deadline), and each bus's own CyclicIO.collect stays the one place frames are read.
+over all links, the RPDOs of every bus go out. The TPDOs are waited for with one poll over
+the sockets of the buses still missing a drive, each frame dispatched when it comes (an EMCY
+or heartbeat on one bus is not left queued while another bus waits), each bus's CyclicIO the
+one place its frames are decoded; buses without a descriptor (python-can's virtual) are
+collected bus after bus against the same deadline, with the same frames and numbers.
 
 Faults per bus (a bus down, a drive lost on one bus) are faults of the whole machine (the
 links are coupled by consensus): the Fault carries the bus in its line ("bus vcan1: ...")
@@ -21,10 +22,13 @@ from __future__ import annotations
 
 import json
 import logging
+import select
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import can
 import numpy as np
@@ -101,7 +105,8 @@ def make_units(
                 sync_rx=sync_rx,
             ),
             opener=opener,
-            on_frame=on_frame,
+            # With several buses a /can record says its bus (node ids may repeat).
+            on_frame=partial(on_frame, bus=b.bus.channel) if several and on_frame else on_frame,
         )
         io = CyclicIO(bus, nodes, profiles=prof)
         label = f"bus {b.bus.channel}: " if several else ""
@@ -186,13 +191,45 @@ class MultiIO:
         return sent
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
-        samples = [
-            u.io.collect(
-                deadline_s, None if wait_for is None else wait_for[u.first :][: len(u.node_ids)]
-            )
-            for u in self.units
+        units = self.units
+        wants = [
+            None if wait_for is None else wait_for[u.first : u.first + len(u.node_ids)]
+            for u in units
         ]
-        return samples[0] if len(samples) == 1 else merge_samples(samples)
+        if len(units) == 1:
+            return units[0].io.collect(deadline_s, wants[0])
+        if any(u.bus.fileno() < 0 for u in units):
+            # No descriptor to poll (python-can's virtual bus): bus after bus, one deadline.
+            samples = [u.io.collect(deadline_s, w) for u, w in zip(units, wants, strict=True)]
+        else:
+            samples = self._collect_polled(deadline_s, wants)
+        return merge_samples(samples)
+
+    def _collect_polled(self, deadline_s: float, wants: list) -> list[Sample]:
+        """One poll over the sockets of the buses still missing a drive: each frame is taken
+        when it comes, whichever bus it is on (an EMCY or heartbeat on bus 1 is not left
+        queued while bus 0 waits), until every bus is complete or the deadline passes."""
+        units = self.units
+        for u, want in zip(units, wants, strict=True):
+            u.io.begin_collect(want)
+        while True:
+            waiting = []
+            for u in units:
+                if u.io.outstanding > 0:
+                    u.io.take(None)  # what is queued, without a wait or a clock read
+                    if u.io.outstanding > 0:
+                        waiting.append(u)
+            if not waiting:
+                break
+            left_s = deadline_s - time.monotonic()  # the daemon's deadlines are monotonic
+            if left_s <= 0:
+                break
+            poller = select.poll()  # one per wait: it costs no syscall (rawcan.RawSocket.wait)
+            for u in waiting:
+                poller.register(u.bus.fileno(), select.POLLIN)
+            if not poller.poll(int(left_s * 1000.0 + 0.999)):
+                break
+        return [u.io.end_collect() for u in units]
 
     def command(self, controlwords, target_torques) -> int:
         sent = 0
@@ -305,13 +342,15 @@ def recover(
         clock.wait_next()  # the cycles spent recovering are overruns of the grid
 
 
-def counters(units: list[BusUnit]) -> dict[str, int]:
-    """The buses' counters added up (the report's `bus`)."""
+def counters(units: list[BusUnit]) -> tuple[dict[str, int], dict[str, dict[str, int]]]:
+    """The buses' counters added up (the report's `bus`) and, with several buses, each
+    bus's by channel (`bus_by_channel`; empty with one bus, whose report is as it was)."""
+    each = {u.cfg.bus.channel: u.bus.counters.as_dict() for u in units}
     total: dict[str, int] = {}
-    for u in units:
-        for key, value in u.bus.counters.as_dict().items():
+    for one in each.values():
+        for key, value in one.items():
             total[key] = total.get(key, 0) + value
-    return total
+    return total, each if len(units) > 1 else {}
 
 
 def metadata(cfg: DaemonConfig, units: list[BusUnit]) -> dict[str, str]:

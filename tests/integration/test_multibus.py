@@ -5,18 +5,23 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from types import SimpleNamespace
 
 import can
 import numpy as np
 import pytest
 
 from dedc_hil import simulate
+from dedc_hil.analysis.inspect import inspect_log
+from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ConfigError, ExitCode
-from dedc_hil.recorder.reader import read_log
+from dedc_hil.recorder.reader import read_log, read_truth
+from dedc_hil.runtime.commands import _run_summary
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import config_from_mapping, with_overrides
 from dedc_hil.runtime.runplan import check_setup, prepare
 from dedc_hil.runtime.sdnotify import Notifier
+from sim_device.__main__ import _truth_sink
 from sim_device.config import FaultSpec, build_scenario, default_config, link_subset
 from sim_device.emulator import Emulator
 from tests.integration.test_daemon_support import (
@@ -25,6 +30,7 @@ from tests.integration.test_daemon_support import (
     event_texts,
     fresh_channel,
     hil_scenario,
+    run_hil,
     wait_for,
 )
 
@@ -45,28 +51,31 @@ def _two_bus_cfg(channels, bus=None, **overrides):
     return with_overrides(cfg, **{**PATIENT_MASTER, **overrides})
 
 
-def _run(tmp_path, scenario, during=None, bus=None, faults=((), ()), **overrides):
+def _run(tmp_path, scenario, during=None, bus=None, faults=((), ()), truth=False, **overrides):
     """``bus``: keys of every bus entry; ``overrides``: dotted keys of the rest; ``faults``:
-    each emulator's fault plan."""
+    each emulator's fault plan; ``truth``: each emulator records its truth_N.mcap as dedc-sim
+    does (``--links``: the `links` metadata)."""
     channels = [fresh_channel(), fresh_channel()]
     cfg = _two_bus_cfg(channels, bus, **overrides)
     plan = prepare(cfg, scenario=scenario, out=tmp_path / "r.mcap")
     raw = [can.Bus(interface="virtual", channel=ch) for ch in channels]
     base = default_config()
-    emus = [
-        Emulator(
-            dataclasses.replace(
-                base,
-                interface="virtual",
-                channel=ch,
-                faults=dataclasses.replace(base.faults, plan=tuple(faults[i])),
-            ),
-            link_subset(scenario, 1 + 3 * i, 3 + 3 * i),
-            bus,
+    emus = []
+    for i, (ch, bus) in enumerate(zip(channels, raw, strict=True)):
+        emu_cfg = dataclasses.replace(
+            base,
+            interface="virtual",
+            channel=ch,
             mode="lockstep",
+            faults=dataclasses.replace(base.faults, plan=tuple(faults[i])),
+            truth=dataclasses.replace(
+                base.truth, enabled=truth, path=str(tmp_path / f"truth_{i}.mcap")
+            ),
         )
-        for i, (ch, bus) in enumerate(zip(channels, raw, strict=True))
-    ]
+        links = f"{1 + 3 * i}-{3 + 3 * i}"
+        part = link_subset(scenario, 1 + 3 * i, 3 + 3 * i)
+        sink = _truth_sink(emu_cfg, part, SimpleNamespace(links=links))
+        emus.append(Emulator(emu_cfg, part, bus, mode="lockstep", truth=sink))
     try:
         for e in emus:
             e.start()
@@ -103,6 +112,28 @@ def test_six_links_on_two_buses_are_bit_identical_to_simulate(tmp_path):
     assert len(report.final_statuswords) == 6
 
 
+def test_inspect_merges_the_two_emulators_truth_logs_into_simulates_truth(tmp_path):
+    scenario = hil_scenario(duration_s=1.6, path=SIX)
+    report, log, _ = _run(tmp_path, scenario, truth=True)
+    assert report.exit_code == ExitCode.OK, report.fault
+    a, b = tmp_path / "truth_0.mcap", tmp_path / "truth_1.mcap"
+    expected = simulate.run(scenario, keep_trace=True).truth
+    n = scenario.n_cycles  # the emulators go on through the safe stop's cycles after these
+    for paths in ([a, b], [b, a]):  # merged by the links each emulator's metadata names
+        merged = read_truth(*paths)
+        assert merged.q.shape[1] == 6 and len(merged) > n
+        assert np.array_equal(merged.seq, np.arange(len(merged)))
+        for name in ("q", "dq", "i", "d_in", "d_out"):
+            assert np.array_equal(getattr(merged, name)[:n], expected[name]), name
+    # inspect reads the same merge: every sample of both logs, the links from their metadata.
+    section = inspect_log(report.log_paths, truth_paths=[b, a])["truth"]
+    assert section["count"] == len(merged) and section["n_links"] == 6
+    assert section["unmatched"] == 0
+    assert [s["links"] for s in section["sources"]] == [[4, 5, 6], [1, 2, 3]]
+    assert {s["links_from"] for s in section["sources"]} == {"metadata"}
+    assert section["q_final_rad"] == merged.q[-1].tolist()
+
+
 def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
     scenario = hil_scenario(duration_s=3.0, path=SIX)
 
@@ -128,6 +159,14 @@ def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
     first = d.units[0].cfg.bus.channel
     assert all(report.final_statuswords[f"{first}:{n}"] is not None for n in (1, 2, 3))
     assert all(report.final_statuswords.get(f"{ch}:{n}") is None for n in (1, 2, 3))
+    # The counters per bus, and their sum as the report's `bus`.
+    per_bus = report.bus_by_channel
+    assert list(per_bus) == [first, ch]
+    assert (per_bus[ch]["bus_off"], per_bus[first]["bus_off"]) == (1, 0)
+    assert per_bus[first]["rx_frames"] > 0 and per_bus[ch]["rx_frames"] > 0
+    assert report.bus == {k: per_bus[first][k] + per_bus[ch][k] for k in per_bus[ch]}
+    summary = _run_summary(report, SimpleNamespace(scenario=scenario, cfg=d.cfg))
+    assert f"; bus {ch}: rx_frames " in summary and ", bus_off 1" in summary
 
 
 def test_a_bus_down_recovers_and_the_others_are_enabled_again(tmp_path):
@@ -214,3 +253,30 @@ def test_emulator_of_a_link_subset_has_those_links():
     assert sub.disturbances[0].value == (0.0, 0.0, 0.0)
     with pytest.raises(ConfigError, match="--links: 5-7 is not a range of links 1-6"):
         build_scenario(cfg, SIX, (5, 7))
+
+
+def test_replay_of_a_two_bus_log_matches_and_rebuilds_the_fault_cycle_from_can(tmp_path):
+    # Link 6 (node 3 of the second bus) jumps: a following error at once, so the cycle that
+    # tripped is not in /cycle and replay takes its measurement from /can, where node 3 is on
+    # both buses: only the records' `bus` tells which 0x183 jumped.
+    scenario = hil_scenario(duration_s=2.5, path=SIX)
+    jump = FaultSpec(kind="glitch_encoder", nodes=(3,), from_cycle=1800, counts=200_000)
+    checks = {"faults.max_following_error_rad": 0.25, "record.can": True}
+    report, log, d = _run(tmp_path, scenario, faults=((), (jump,)), **checks)
+    ch0, ch1 = (u.cfg.bus.channel for u in d.units)
+    assert report.exit_code == ExitCode.FAULT
+    assert report.fault.startswith(f"drive node {ch1}:3: following error "), report.fault
+    assert log.cycles.seq[-1] == 1799
+    assert {f.bus for f in log.can} == {ch0, ch1}
+    result = replay_log(report.log_paths)
+    assert result.matched and result.cycles == 1800
+    f = result.fault
+    assert f is not None and f.logged == report.fault
+    assert f.replayed == report.fault and f.seq == 1800, f.as_dict()
+    assert f.reproduced
+
+
+def test_a_one_bus_log_names_no_bus_on_can(tmp_path):
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.05), daemon={"record.can": True})
+    assert run.log.can and all(f.bus is None for f in run.log.can)
+    assert run.report.bus_by_channel == {} and run.report.bus["rx_frames"] > 0
