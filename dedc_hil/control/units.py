@@ -20,7 +20,12 @@ I16_MIN, I16_MAX = -(1 << 15), (1 << 15) - 1
 
 def wrap_i32(counts: np.ndarray) -> np.ndarray:
     """Wrap integer counts to the signed 32-bit range, as a drive's position register does."""
-    c = np.asarray(counts, dtype=np.int64)
+    return _wrap(np.asarray(counts, dtype=np.int64))
+
+
+def _wrap(c):
+    """`wrap_i32` on an int64 array or a Python int (the same result: no int64 overflow within
+    the differences of two int32 readings)."""
     return (c - I32_MIN) % I32_SPAN + I32_MIN
 
 
@@ -57,6 +62,20 @@ def unwrap(prev: Unwrapped | None, raw_counts: np.ndarray) -> Unwrapped:
     if prev is None:
         return Unwrapped(raw, raw.copy())
     return Unwrapped(raw, prev.total + wrap_i32(raw - prev.raw))
+
+
+def unwrap_ints(prev: Unwrapped | None, raw: list[int]) -> Unwrapped:
+    """`unwrap` of one run's few links on Python ints (fields lists): numpy's per-call cost is
+    most of a cycle's conversion for three values, and the arithmetic is the same."""
+    if prev is None:
+        return Unwrapped(raw, raw)
+    pairs = zip(prev.total, raw, prev.raw, strict=True)
+    return Unwrapped(raw, [t + _wrap(r - q) for t, r, q in pairs])
+
+
+def counts_to_rad_floats(counts: list[int], counts_per_rev: np.ndarray) -> list[float]:
+    """`counts_to_rad` on Python numbers, bit for bit: the same IEEE quotient and product."""
+    return [c * (TWO_PI / k) for c, k in zip(counts, counts_per_rev.tolist(), strict=True)]
 
 
 class PositionUnwrapper:

@@ -8,8 +8,8 @@ same calls it makes in the same order, on a real `Daemon` (real `FieldBus`, `Cyc
 
     read     io.drain(); io.sync(); io.collect()   (SYNC out, 3 TPDO1 in and decoded)
     checks   daemon.watch.check(); petter.cycle_ok(); petter.poll()
-    convert  unwrap.update(); units.counts_to_rad()
-    step     controller.step()                       (the pure core)
+    update   stepper.step_counts(); supervision.check_control()
+                                             (counts -> rad, the core's step, the control checks)
     write    io.command()                            (3 RPDO1 encoded and sent)
     record   daemon._record()   (the numbers handed to the recorder's thread: one deque append)
 
@@ -42,10 +42,10 @@ import yaml
 from stats import Section, Spread, ratio_text, verdict
 
 from dedc_hil import simulate
-from dedc_hil.compose import controller_params
+from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import Scenario, from_mapping
 from dedc_hil.control import controller as ctl
-from dedc_hil.control import units
+from dedc_hil.control import stepper, supervision, units
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.cia402 import Controlword
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
@@ -58,7 +58,7 @@ from dedc_hil.runtime.watch import Fault
 
 ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
-STAGES = ("read", "checks", "convert", "step", "write", "record")
+STAGES = ("read", "checks", "update", "write", "record")
 WARMUP_CYCLES = 100  # first calls fill caches and numpy's dispatch tables: not steady state
 STATUSWORD_ENABLED = 0x0237  # operation enabled, voltage enabled, remote
 HEARTBEAT_EVERY_CYCLES = 100  # 100 ms at 1 kHz, as config/dedc-hil.yaml sets 0x1017
@@ -159,14 +159,23 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
         daemon.params = p = controller_params(scenario)
         daemon._start_recorder()
         io, recorder, petter = daemon.io, daemon.recorder, daemon.petter
-        cpr = scenario.drive.encoder_counts_per_rev
-        unwrap = units.PositionUnwrapper(n)
+        # as Daemon._loop has them
+        cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
+        f = cfg.faults
+        limits = control_limits(
+            scenario,
+            io.names,
+            f.on_control_fault,
+            f.max_following_error_rad,
+            f.max_saturated_s,
+        )
+        sat_run = supervision.no_saturation(n)
+        along = stepper.Along()
         enable_words = [int(Controlword.ENABLE_OPERATION)] * n
         period_ns = round(scenario.period_s * 1e9)
         clock = rt.CycleClock(period_ns) if paced else None
         now = time.perf_counter_ns
         marks = np.zeros((n_cycles, len(STAGES) + 1), dtype=np.int64)
-        state = None
         faulted = ""
         try:
             for seq in range(n_cycles):
@@ -181,18 +190,17 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
                 petter.cycle_ok()
                 petter.poll()
                 t2 = now()
-                y = units.counts_to_rad(unwrap.update(sample.counts), cpr)
+                along, out = stepper.step_counts(p, along, seq, sample.counts, cpr, sample.velocity)
+                sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
+                if trip is not None:
+                    raise Fault.of(trip)
                 t3 = now()
-                if state is None:
-                    state = ctl.initial_state(p, y)
-                state, out = ctl.step(p, state, y)
-                t4 = now()
                 io.command(enable_words, out.target_torque)
-                t5 = now()
+                t4 = now()
                 daemon.recording.log_time_ns = seq * period_ns
                 daemon._record(seq, sample, out, None)
-                t6 = now()
-                marks[seq] = (t0, t1, t2, t3, t4, t5, t6)
+                t5 = now()
+                marks[seq] = (t0, t1, t2, t3, t4, t5)
         except Fault as exc:  # a broken stub would fault the drives: say so, keep figures
             faulted = exc.reason
             marks = marks[: max(1, seq)]
@@ -331,7 +339,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
 
 
 def bench_scaling(links=(1, 3, 8, 32), n_cycles: int = 5000, paced: bool = False) -> Section:
-    """Benchmark 7: cost per cycle for N links, whole cycle and core step."""
+    """Benchmark 7: cost per cycle for N links, whole cycle and update (core step)."""
     s = Section("7", "Scaling with the number of links (µs per cycle)")
     results = {}
     for n in links:
@@ -339,15 +347,15 @@ def bench_scaling(links=(1, 3, 8, 32), n_cycles: int = 5000, paced: bool = False
         results[n] = time_daemon_cycles(scenario, n_cycles, paced)
     base_n = links[0]
     base_total = np.median(results[base_n].total_us)
-    base_step = np.median(results[base_n].stages_us["step"])
+    base_step = np.median(results[base_n].stages_us["update"])
     for n in links:
         t = results[n]
-        total, step = Spread.of(t.total_us), Spread.of(t.stages_us["step"])
+        total, step = Spread.of(t.total_us), Spread.of(t.stages_us["update"])
         io_us = sum(np.median(t.stages_us[k]) for k in ("read", "checks", "write"))
         grew = total.median / base_total
         s.add(
             f"N = {n} links",
-            f"cycle median {total.median:.1f} / p99 {total.p99:.1f} µs; core step median "
+            f"cycle median {total.median:.1f} / p99 {total.p99:.1f} µs; update median "
             f"{step.median:.1f} µs; bus I/O + checks {io_us:.1f} µs",
             f"N = {base_n}: cycle {base_total:.1f} µs, step {base_step:.1f} µs",
             f"cycle {grew:.2f}x, step {step.median / base_step:.2f}x for {n / base_n:g}x links",
