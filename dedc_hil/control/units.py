@@ -75,7 +75,10 @@ def unwrap_ints(prev: Unwrapped | None, raw: list[int]) -> Unwrapped:
 
 def counts_to_rad_floats(counts: list[int], counts_per_rev: np.ndarray) -> list[float]:
     """`counts_to_rad` on Python numbers, bit for bit: the same IEEE quotient and product."""
-    return [c * (TWO_PI / k) for c, k in zip(counts, counts_per_rev.tolist(), strict=True)]
+    per_link = np.asarray(counts_per_rev).tolist()
+    if not isinstance(per_link, list):  # one for all links, as numpy would broadcast it
+        per_link = [per_link] * len(counts)
+    return [c * (TWO_PI / k) for c, k in zip(counts, per_link, strict=True)]
 
 
 class PositionUnwrapper:

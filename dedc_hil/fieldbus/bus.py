@@ -111,6 +111,10 @@ def drive_filters(
     ]
 
 
+def _data_frame(can_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+
+
 def _is_tx_full(exc: can.CanError) -> bool:
     code = getattr(exc, "error_code", None)
     return code in (errno.ENOBUFS, errno.EAGAIN) or "buffer full" in str(exc).lower()
@@ -216,14 +220,27 @@ class FieldBus:
 
     def send(self, msg: can.Message) -> bool:
         """True if the frame went out; False (counted) when the queue was full or the bus gone."""
+        return self._send(msg, msg.arbitration_id, msg.data)
+
+    def send_data(self, can_id: int, data: bytes) -> bool:
+        """`send` of a standard (11-bit) data frame of at most 8 bytes given as id and payload
+        (a PDO): on SocketCAN it is packed straight into the socket's frame, and a can.Message
+        is made only for the /can hook."""
+        return self._send(None, can_id, data)
+
+    def _send(self, msg: can.Message | None, can_id: int, data: bytes) -> bool:
         if self.state is not BusState.ACTIVE or self.raw is None:
             self.counters.tx_failed += 1
             return False
         try:
-            if self._sock is not None:
-                self._sock.send(msg)
-            else:
+            if self._sock is None:
+                if msg is None:
+                    msg = _data_frame(can_id, data)
                 self.raw.send(msg)
+            elif msg is None:
+                self._sock.send_data(can_id, data)
+            else:
+                self._sock.send(msg)
         except (can.CanError, OSError) as exc:  # OSError: the raw socket, or a backend's
             full = _is_tx_full(exc) if isinstance(exc, can.CanError) else rawcan.is_tx_full(exc)
             if full:
@@ -234,7 +251,7 @@ class FieldBus:
             return False
         self.counters.tx_frames += 1
         if self.on_frame is not None:
-            self.on_frame(msg, "tx")
+            self.on_frame(_data_frame(can_id, data) if msg is None else msg, "tx")
         return True
 
     def recv(self, timeout_s: float | None) -> can.Message | None:
@@ -246,11 +263,27 @@ class FieldBus:
         """
         if self._sock is not None:
             return self._recv_socket(timeout_s)
-        deadline = None if not timeout_s else self._clock() + timeout_s
+        if not timeout_s:  # 0: a poll; None: wait for ever
+            return self._recv_backend(None, timeout_s)
+        return self._recv_backend(self._clock() + timeout_s, timeout_s)
+
+    def recv_until(self, deadline_s: float) -> can.Message | None:
+        """As `recv`, up to an absolute deadline on the bus's clock. On SocketCAN the clock is
+        read only when nothing is queued (one read per wait, none per frame); elsewhere once
+        per frame."""
+        if self._sock is not None:
+            return self._recv_socket(None, deadline_s)
+        left = deadline_s - self._clock()
+        if left <= 0:  # past it: what is queued only, as recv(0)
+            return self._recv_backend(None, 0.0)
+        return self._recv_backend(deadline_s, left)
+
+    def _recv_backend(self, deadline: float | None, wait_s: float | None) -> can.Message | None:
+        """`recv` on python-can's recv: the first wait ``wait_s``, then up to ``deadline`` (or
+        ``wait_s`` again each time, without one)."""
         while self.state is BusState.ACTIVE and self.raw is not None:
-            left = None if deadline is None else max(0.0, deadline - self._clock())
             try:
-                msg = self.raw.recv(0.0 if timeout_s == 0 else left)
+                msg = self.raw.recv(wait_s)
             except (can.CanError, OSError, ValueError) as exc:
                 self.mark_bus_off(f"receive failed: {exc}")
                 return None
@@ -260,16 +293,12 @@ class FieldBus:
                 return msg
             # A poll (timeout 0) goes on past a skipped frame to what is queued behind it:
             # drain() must not leave a late TPDO behind an error frame for the next cycle.
-            if deadline is not None and self._clock() >= deadline:
-                return None
+            if deadline is not None:
+                now = self._clock()
+                if now >= deadline:
+                    return None
+                wait_s = deadline - now
         return None
-
-    def recv_until(self, deadline_s: float) -> can.Message | None:
-        """As `recv`, up to an absolute deadline on the bus's clock. On SocketCAN the clock is
-        read only when nothing is queued (one read per wait, none per frame)."""
-        if self._sock is not None:
-            return self._recv_socket(None, deadline_s)
-        return self.recv(max(0.0, deadline_s - self._clock()))
 
     def _recv_socket(
         self, timeout_s: float | None, deadline_s: float | None = None

@@ -141,8 +141,12 @@ class Codec:
         return self.struct.unpack(data)
 
     def pack(self, values: dict[int, int]) -> bytes:
+        return self.pack_values([values[k] for k in self.keys])
+
+    def pack_values(self, values: list[int] | tuple[int, ...]) -> bytes:
+        """`pack` of the values in frame order (as `keys`)."""
         try:
-            return self.struct.pack(*(values[k] for k in self.keys))
+            return self.struct.pack(*values)
         except struct.error as exc:
             raise FrameError(f"PDO {self.cob_id:#05x}: {exc}") from None
 

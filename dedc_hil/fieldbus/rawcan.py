@@ -115,6 +115,10 @@ class RawSocket:
             frame = _FRAME.pack(msg.arbitration_id, len(msg.data), bytes(msg.data))
         self.sock.send(frame)
 
+    def send_data(self, can_id: int, data: bytes) -> None:
+        """`send` of a standard (11-bit) data frame of at most 8 bytes, from id and payload."""
+        self.sock.send(_FRAME.pack(can_id, len(data), data))
+
 
 def is_tx_full(exc: OSError) -> bool:
     return exc.errno in (errno.ENOBUFS, errno.EAGAIN)

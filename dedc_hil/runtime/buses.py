@@ -195,6 +195,8 @@ class MultiIO:
         return samples[0] if len(samples) == 1 else merge_samples(samples)
 
     def command(self, controlwords, target_torques) -> int:
+        if len(self.units) == 1:  # no slices per cycle
+            return self.units[0].io.command(controlwords, target_torques)
         sent = 0
         for u in self.units:
             cols = slice(u.first, u.first + len(u.node_ids))

@@ -24,11 +24,10 @@ from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import FrameError, NmtState
 from dedc_hil.fieldbus.pdo import Codec
 from dedc_hil.fieldbus.profile import (
-    CONTROLWORD,
     DEFAULT_PROFILE,
     POSITION,
+    RX_KNOWN,
     STATUSWORD,
-    TARGET_TORQUE,
     TORQUE,
     VELOCITY,
     DriveProfile,
@@ -118,7 +117,8 @@ class CyclicIO:
         profiles = self.profiles or (load_profile(DEFAULT_PROFILE),) * len(self.node_ids)
         # COB-ID -> (column, bit, codec, the track's field of each value, in frame order)
         self._tpdo: dict[int, tuple[int, int, Codec, tuple[str | None, ...]]] = {}
-        self._rpdo: list[tuple[Codec, ...]] = []
+        # per drive: each RPDO's codec and where its objects are in (controlword, torque)
+        self._rpdo: list[tuple[tuple[Codec, tuple[int, ...]], ...]] = []
         self.velocity_measured = any(p.velocity_measured for p in profiles)
         for j, (n, prof) in enumerate(zip(self.node_ids, profiles, strict=True)):
             tx = codecs(prof, "tx", n)
@@ -126,7 +126,8 @@ class CyclicIO:
                 names = tuple(_FIELD.get(k) for k in codec.keys)
                 self._tpdo[codec.cob_id] = (j, 1 << bit, codec, names)
             self.tracks[j].all_tpdos = (1 << len(tx)) - 1
-            self._rpdo.append(codecs(prof, "rx", n))
+            rx = codecs(prof, "rx", n)
+            self._rpdo.append(tuple((c, tuple(RX_KNOWN.index(k) for k in c.keys)) for c in rx))
         self._emcy = {cia402.emcy_id(n): j for j, n in enumerate(self.node_ids)}
         self._heartbeat = {cia402.heartbeat_id(n): j for j, n in enumerate(self.node_ids)}
         self._in_cycle = False
@@ -281,13 +282,13 @@ class CyclicIO:
 
     def command(self, controlwords: list[int] | tuple[int, ...], target_torques) -> int:
         """One RPDO1 per drive; returns how many went out (a full queue loses frames)."""
-        sent = 0
-        for j, rpdos in enumerate(self._rpdo):
-            values = {CONTROLWORD: int(controlwords[j]), TARGET_TORQUE: int(target_torques[j])}
-            for codec in rpdos:
-                data = codec.pack(values)
-                msg = can.Message(arbitration_id=codec.cob_id, data=data, is_extended_id=False)
-                sent += self.bus.send(msg)
+        sent, send = 0, self.bus.send_data
+        if isinstance(target_torques, np.ndarray):
+            target_torques = target_torques.tolist()  # Python ints at once, not one by one
+        for rpdos, word, torque in zip(self._rpdo, controlwords, target_torques, strict=True):
+            values = (int(word), int(torque))  # RX_KNOWN order
+            for codec, picks in rpdos:
+                sent += send(codec.cob_id, codec.pack_values([values[i] for i in picks]))
         return sent
 
     def take_events(self) -> list[DriveEvent]:
