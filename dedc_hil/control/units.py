@@ -70,7 +70,8 @@ def unwrap_ints(prev: Unwrapped | None, raw: list[int]) -> Unwrapped:
     if prev is None:
         return Unwrapped(raw, raw)
     pairs = zip(prev.total, raw, prev.raw, strict=True)
-    return Unwrapped(raw, [t + _wrap(r - q) for t, r, q in pairs])
+    # `_wrap` written out: a call per link costs as much as the arithmetic
+    return Unwrapped(raw, [t + ((r - q - I32_MIN) % I32_SPAN + I32_MIN) for t, r, q in pairs])
 
 
 def counts_to_rad_floats(counts: list[int], counts_per_rev: np.ndarray) -> list[float]:

@@ -186,6 +186,8 @@ class MultiIO:
         return sent
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
+        if len(self.units) == 1:
+            return self.units[0].io.collect(deadline_s, wait_for)
         samples = [
             u.io.collect(
                 deadline_s, None if wait_for is None else wait_for[u.first :][: len(u.node_ids)]

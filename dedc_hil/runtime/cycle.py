@@ -47,7 +47,8 @@ def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> t
     )
 
 
-_SYNC = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
+_SYNC_ID = cia402.SYNC_ID
+_SYNC = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
 
 
 @dataclass(frozen=True)
@@ -115,16 +116,16 @@ class CyclicIO:
         self.tracks = [DriveTrack(n) for n in self.node_ids]
         self._column = {n: j for j, n in enumerate(self.node_ids)}
         profiles = self.profiles or (load_profile(DEFAULT_PROFILE),) * len(self.node_ids)
-        # COB-ID -> (column, bit, codec, the track's field of each value, in frame order)
-        self._tpdo: dict[int, tuple[int, int, Codec, tuple[str | None, ...]]] = {}
+        # COB-ID -> (column, bit, codec, (value's place in the frame, the track's field) kept)
+        self._tpdo: dict[int, tuple[int, int, Codec, tuple[tuple[int, str], ...]]] = {}
         # per drive: each RPDO's codec and where its objects are in (controlword, torque)
         self._rpdo: list[tuple[tuple[Codec, tuple[int, ...]], ...]] = []
         self.velocity_measured = any(p.velocity_measured for p in profiles)
         for j, (n, prof) in enumerate(zip(self.node_ids, profiles, strict=True)):
             tx = codecs(prof, "tx", n)
             for bit, codec in enumerate(tx):
-                names = tuple(_FIELD.get(k) for k in codec.keys)
-                self._tpdo[codec.cob_id] = (j, 1 << bit, codec, names)
+                kept = tuple((i, _FIELD[k]) for i, k in enumerate(codec.keys) if k in _FIELD)
+                self._tpdo[codec.cob_id] = (j, 1 << bit, codec, kept)
             self.tracks[j].all_tpdos = (1 << len(tx)) - 1
             rx = codecs(prof, "rx", n)
             self._rpdo.append(tuple((c, tuple(RX_KNOWN.index(k) for k in c.keys)) for c in rx))
@@ -220,14 +221,14 @@ class CyclicIO:
 
     def _dispatch(self, msg: can.Message) -> None:
         can_id = msg.arbitration_id
-        if can_id == cia402.SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
+        if can_id == _SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
             self._start_cycle(round(msg.timestamp * 1e9))
             self.syncs_seen += 1
             return
         data = msg.data  # bytes or bytearray: struct and the decoders take either
         tpdo = self._tpdo.get(can_id)
         if tpdo is not None:
-            j, bit, codec, names = tpdo
+            j, bit, codec, kept = tpdo
             track = self.tracks[j]
             try:
                 values = codec.unpack(data)
@@ -236,9 +237,8 @@ class CyclicIO:
                 return
             # Late for its cycle, but newer than what is held: hold this one instead, so a
             # drive that lags keeps the controller a period behind rather than blind.
-            for name, value in zip(names, values, strict=True):
-                if name is not None:
-                    setattr(track, name, value)
+            for i, name in kept:
+                setattr(track, name, values[i])
             if not self._in_cycle:
                 track.stale_tpdo += 1
                 return

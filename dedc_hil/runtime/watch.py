@@ -91,16 +91,20 @@ class DriveWatch:
         sw = t.statusword
         # the checks look at fresh words only
         fault, enabled, state = _decoded(sw) if sw is not None and t.fresh else _UNDECODED
-        return supervision.DriveStatus(
-            t.node_id,
-            t.fresh,
-            t.missed_run,
-            sw,
-            fault,
-            enabled,
-            state,
-            heartbeat_age_s,
-            self._emcy_seen.get(t.node_id) or 0,
+        # tuple.__new__: the NamedTuple's own __new__ is a Python function (per drive per cycle)
+        return _new(
+            supervision.DriveStatus,
+            (
+                t.node_id,
+                t.fresh,
+                t.missed_run,
+                sw,
+                fault,
+                enabled,
+                state,
+                heartbeat_age_s,
+                self._emcy_seen.get(t.node_id) or 0,
+            ),
         )
 
     def _drive_event(self, event: DriveEvent) -> None:
@@ -129,6 +133,7 @@ class DriveWatch:
 
 
 _UNDECODED = (False, False, None)
+_new = tuple.__new__
 
 
 @functools.lru_cache(maxsize=256)
