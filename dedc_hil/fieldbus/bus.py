@@ -220,15 +220,12 @@ class FieldBus:
 
     def send(self, msg: can.Message) -> bool:
         """True if the frame went out; False (counted) when the queue was full or the bus gone."""
-        return self._send(msg, msg.arbitration_id, msg.data)
+        return self.send_data(msg.arbitration_id, msg.data, msg)
 
-    def send_data(self, can_id: int, data: bytes) -> bool:
+    def send_data(self, can_id: int, data: bytes, msg: can.Message | None = None) -> bool:
         """`send` of a standard (11-bit) data frame of at most 8 bytes given as id and payload
-        (a PDO): on SocketCAN it is packed straight into the socket's frame, and a can.Message
-        is made only for the /can hook."""
-        return self._send(None, can_id, data)
-
-    def _send(self, msg: can.Message | None, can_id: int, data: bytes) -> bool:
+        (a PDO; or ``msg``, any frame): on SocketCAN a PDO is packed straight into the
+        socket's frame, and a can.Message is made only for the /can hook."""
         if self.state is not BusState.ACTIVE or self.raw is None:
             self.counters.tx_failed += 1
             return False

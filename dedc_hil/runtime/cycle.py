@@ -47,6 +47,7 @@ def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> t
     )
 
 
+_new = tuple.__new__
 _SYNC_ID = cia402.SYNC_ID
 _SYNC = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
 
@@ -185,7 +186,7 @@ class CyclicIO:
         # Counted down by _dispatch as drives become fresh (and reset by a SYNC that opens a
         # cycle meanwhile): no scan of the tracks per frame.
         self._want = want
-        self._outstanding = sum(1 for t, w in zip(tracks, want, strict=True) if w and not t.fresh)
+        self._outstanding = sum([w and not t.fresh for t, w in zip(tracks, want, strict=True)])
         bus, dispatch = self.bus, self._dispatch
         while self._outstanding > 0 and bus.active:
             # Whatever is queued is taken first, also past the deadline (this process may itself
@@ -196,27 +197,27 @@ class CyclicIO:
                 break
             dispatch(msg)
         self._in_cycle = False
-        all_counts = True
         for t in tracks:
             if t.fresh:
                 t.missed_run = 0
             else:
                 t.missed_run += 1
                 t.missed_total += 1
-            if t.counts is None:
-                all_counts = False
-        counts = None
-        if all_counts:
-            counts = np.array([t.counts for t in tracks], dtype=np.int64)
+        held = [t.counts for t in tracks]
+        counts = None if None in held else np.array(held, dtype=np.int64)
         velocity = None
         if self.velocity_measured:
             velocity = np.array([t.velocity for t in tracks], dtype=np.int64)
-        return Sample(
-            tuple([t.statusword for t in tracks]),
-            counts,
-            tuple([t.torque for t in tracks]),
-            tuple([t.fresh for t in tracks]),
-            velocity,
+        # tuple.__new__: the NamedTuple's own __new__ is a Python function
+        return _new(
+            Sample,
+            (
+                tuple([t.statusword for t in tracks]),
+                counts,
+                tuple([t.torque for t in tracks]),
+                tuple([t.fresh for t in tracks]),
+                velocity,
+            ),
         )
 
     def _dispatch(self, msg: can.Message) -> None:
