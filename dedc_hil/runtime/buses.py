@@ -164,8 +164,11 @@ class MultiIO:
 
     @property
     def active(self) -> bool:
-        """Every bus up (else the cycle recovers first)."""
-        return all(u.bus.active for u in self.units)
+        """Every bus up (else the cycle recovers first). Read every cycle: no generator."""
+        for u in self.units:
+            if not u.bus.active:
+                return False
+        return True
 
     @property
     def any_active(self) -> bool:
