@@ -169,8 +169,11 @@ class MultiIO:
 
     @property
     def active(self) -> bool:
-        """Every bus up (else the cycle recovers first)."""
-        return all(u.bus.active for u in self.units)
+        """Every bus up (else the cycle recovers first). Read every cycle: no generator."""
+        for u in self.units:
+            if not u.bus.active:
+                return False
+        return True
 
     @property
     def any_active(self) -> bool:
@@ -192,12 +195,12 @@ class MultiIO:
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         units = self.units
+        if len(units) == 1:
+            return units[0].io.collect(deadline_s, wait_for)
         wants = [
             None if wait_for is None else wait_for[u.first : u.first + len(u.node_ids)]
             for u in units
         ]
-        if len(units) == 1:
-            return units[0].io.collect(deadline_s, wants[0])
         if any(u.bus.fileno() < 0 for u in units):
             # No descriptor to poll (python-can's virtual bus): bus after bus, one deadline.
             samples = [u.io.collect(deadline_s, w) for u, w in zip(units, wants, strict=True)]
@@ -232,6 +235,8 @@ class MultiIO:
         return [u.io.end_collect() for u in units]
 
     def command(self, controlwords, target_torques) -> int:
+        if len(self.units) == 1:  # no slices per cycle
+            return self.units[0].io.command(controlwords, target_torques)
         sent = 0
         for u in self.units:
             cols = slice(u.first, u.first + len(u.node_ids))

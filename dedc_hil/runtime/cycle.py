@@ -24,11 +24,10 @@ from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import FrameError, NmtState
 from dedc_hil.fieldbus.pdo import Codec
 from dedc_hil.fieldbus.profile import (
-    CONTROLWORD,
     DEFAULT_PROFILE,
     POSITION,
+    RX_KNOWN,
     STATUSWORD,
-    TARGET_TORQUE,
     TORQUE,
     VELOCITY,
     DriveProfile,
@@ -48,7 +47,9 @@ def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> t
     )
 
 
-_SYNC = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
+_new = tuple.__new__
+_SYNC_ID = cia402.SYNC_ID
+_SYNC = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
 
 
 @dataclass(frozen=True)
@@ -116,17 +117,19 @@ class CyclicIO:
         self.tracks = [DriveTrack(n) for n in self.node_ids]
         self._column = {n: j for j, n in enumerate(self.node_ids)}
         profiles = self.profiles or (load_profile(DEFAULT_PROFILE),) * len(self.node_ids)
-        # COB-ID -> (column, bit, codec, the track's field of each value, in frame order)
-        self._tpdo: dict[int, tuple[int, int, Codec, tuple[str | None, ...]]] = {}
-        self._rpdo: list[tuple[Codec, ...]] = []
+        # COB-ID -> (column, bit, codec, (value's place in the frame, the track's field) kept)
+        self._tpdo: dict[int, tuple[int, int, Codec, tuple[tuple[int, str], ...]]] = {}
+        # per drive: each RPDO's codec and where its objects are in (controlword, torque)
+        self._rpdo: list[tuple[tuple[Codec, tuple[int, ...]], ...]] = []
         self.velocity_measured = any(p.velocity_measured for p in profiles)
         for j, (n, prof) in enumerate(zip(self.node_ids, profiles, strict=True)):
             tx = codecs(prof, "tx", n)
             for bit, codec in enumerate(tx):
-                names = tuple(_FIELD.get(k) for k in codec.keys)
-                self._tpdo[codec.cob_id] = (j, 1 << bit, codec, names)
+                kept = tuple((i, _FIELD[k]) for i, k in enumerate(codec.keys) if k in _FIELD)
+                self._tpdo[codec.cob_id] = (j, 1 << bit, codec, kept)
             self.tracks[j].all_tpdos = (1 << len(tx)) - 1
-            self._rpdo.append(codecs(prof, "rx", n))
+            rx = codecs(prof, "rx", n)
+            self._rpdo.append(tuple((c, tuple(RX_KNOWN.index(k) for k in c.keys)) for c in rx))
         self._emcy = {cia402.emcy_id(n): j for j, n in enumerate(self.node_ids)}
         self._heartbeat = {cia402.heartbeat_id(n): j for j, n in enumerate(self.node_ids)}
         self._in_cycle = False
@@ -190,7 +193,7 @@ class CyclicIO:
         # Counted down by _dispatch as drives become fresh (and reset by a SYNC that opens a
         # cycle meanwhile): no scan of the tracks per frame.
         self._want = want
-        self._outstanding = sum(1 for t, w in zip(tracks, want, strict=True) if w and not t.fresh)
+        self._outstanding = sum([w and not t.fresh for t, w in zip(tracks, want, strict=True)])
 
     @property
     def outstanding(self) -> int:
@@ -213,39 +216,39 @@ class CyclicIO:
     def end_collect(self) -> Sample:
         tracks = self.tracks
         self._in_cycle = False
-        all_counts = True
         for t in tracks:
             if t.fresh:
                 t.missed_run = 0
             else:
                 t.missed_run += 1
                 t.missed_total += 1
-            if t.counts is None:
-                all_counts = False
-        counts = None
-        if all_counts:
-            counts = np.array([t.counts for t in tracks], dtype=np.int64)
+        held = [t.counts for t in tracks]
+        counts = None if None in held else np.array(held, dtype=np.int64)
         velocity = None
         if self.velocity_measured:
             velocity = np.array([t.velocity for t in tracks], dtype=np.int64)
-        return Sample(
-            tuple([t.statusword for t in tracks]),
-            counts,
-            tuple([t.torque for t in tracks]),
-            tuple([t.fresh for t in tracks]),
-            velocity,
+        # tuple.__new__: the NamedTuple's own __new__ is a Python function
+        return _new(
+            Sample,
+            (
+                tuple([t.statusword for t in tracks]),
+                counts,
+                tuple([t.torque for t in tracks]),
+                tuple([t.fresh for t in tracks]),
+                velocity,
+            ),
         )
 
     def _dispatch(self, msg: can.Message) -> None:
         can_id = msg.arbitration_id
-        if can_id == cia402.SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
+        if can_id == _SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
             self._start_cycle(round(msg.timestamp * 1e9))
             self.syncs_seen += 1
             return
         data = msg.data  # bytes or bytearray: struct and the decoders take either
         tpdo = self._tpdo.get(can_id)
         if tpdo is not None:
-            j, bit, codec, names = tpdo
+            j, bit, codec, kept = tpdo
             track = self.tracks[j]
             try:
                 values = codec.unpack(data)
@@ -254,9 +257,8 @@ class CyclicIO:
                 return
             # Late for its cycle, but newer than what is held: hold this one instead, so a
             # drive that lags keeps the controller a period behind rather than blind.
-            for name, value in zip(names, values, strict=True):
-                if name is not None:
-                    setattr(track, name, value)
+            for i, name in kept:
+                setattr(track, name, values[i])
             if not self._in_cycle:
                 track.stale_tpdo += 1
                 return
@@ -300,13 +302,13 @@ class CyclicIO:
 
     def command(self, controlwords: list[int] | tuple[int, ...], target_torques) -> int:
         """One RPDO1 per drive; returns how many went out (a full queue loses frames)."""
-        sent = 0
-        for j, rpdos in enumerate(self._rpdo):
-            values = {CONTROLWORD: int(controlwords[j]), TARGET_TORQUE: int(target_torques[j])}
-            for codec in rpdos:
-                data = codec.pack(values)
-                msg = can.Message(arbitration_id=codec.cob_id, data=data, is_extended_id=False)
-                sent += self.bus.send(msg)
+        sent, send = 0, self.bus.send_data
+        if isinstance(target_torques, np.ndarray):
+            target_torques = target_torques.tolist()  # Python ints at once, not one by one
+        for rpdos, word, torque in zip(self._rpdo, controlwords, target_torques, strict=True):
+            values = (int(word), int(torque))  # RX_KNOWN order
+            for codec, picks in rpdos:
+                sent += send(codec.cob_id, codec.pack_values([values[i] for i in picks]))
         return sent
 
     def take_events(self) -> list[DriveEvent]:
