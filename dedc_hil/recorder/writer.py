@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import errno
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from enum import Enum
@@ -39,6 +40,10 @@ DEFAULT_QUEUE_SIZE = 4096
 # BENCHMARKS.md, issue 14).
 DEFAULT_BATCH = 8
 DEFAULT_FLUSH_S = 0.05  # the longest a record waits for the writer thread to wake
+# With a timed loop to yield to (`ThreadedRecorder.yield_to`): no record is started this close
+# to its next deadline. One record (encode + MCAP) holds the GIL ~40-50 µs on this machine, so
+# the loop wakes to a free GIL instead of waiting for the rest of a batch.
+DEFAULT_YIELD_MARGIN_NS = 100_000
 _NS_PER_S = 1_000_000_000
 _U32 = 1 << 32
 
@@ -337,7 +342,10 @@ class ThreadedRecorder(RecordSink):
         self._finished = False
         self._stopping = False
         self.wakeups = 0  # times the writer thread woke (a full batch, the timer, finish)
+        self.yields = 0  # batches cut short because the timed loop's deadline was near
         self.failed: BaseException | None = None
+        self._next_deadline_ns: Callable[[], int] | None = None
+        self._yield_margin_ns = DEFAULT_YIELD_MARGIN_NS
 
     @property
     def dropped(self) -> int:
@@ -352,6 +360,32 @@ class ThreadedRecorder(RecordSink):
     @property
     def queue_size(self) -> int:
         return self._queue_size
+
+    def yield_to(
+        self,
+        next_deadline_ns: Callable[[], int] | None,
+        margin_ns: int = DEFAULT_YIELD_MARGIN_NS,
+    ) -> None:
+        """Write only while a timed loop sleeps; None: write as soon as woken (the default).
+
+        `next_deadline_ns()` is the loop's next wake-up on CLOCK_MONOTONIC (`rt.CycleClock`).
+        The writer holds the GIL for as long as it encodes (nothing in a batch blocks), and in
+        one process a loop woken meanwhile waits for the rest of the batch (or the 5 ms switch
+        interval): so the writer starts no record within `margin_ns` of that deadline and
+        waits for its next wake-up, which comes from the loop's record stage at the end of
+        the cycle. A backlog of half the queue is written regardless: no drops for the sake
+        of jitter. finish() writes everything.
+        """
+        self._yield_margin_ns = margin_ns
+        self._next_deadline_ns = next_deadline_ns
+
+    def _must_yield(self, depth: int) -> bool:
+        next_deadline_ns = self._next_deadline_ns
+        if next_deadline_ns is None or depth >= self._queue_size // 2:
+            return False
+        return time.clock_gettime_ns(time.CLOCK_MONOTONIC) + self._yield_margin_ns >= (
+            next_deadline_ns()
+        )
 
     def start(self) -> None:
         if self._thread is not None:
@@ -425,6 +459,9 @@ class ThreadedRecorder(RecordSink):
             # everything.
             left = len(pending)
             while pending and (stopping or left > 0):
+                if not stopping and self._must_yield(len(pending)):
+                    self.yields += 1
+                    break
                 left -= 1
                 spec, encode, args, log_time_ns = pending.popleft()
                 if self.failed is not None:

@@ -292,6 +292,8 @@ class Daemon:
                 self._loop()
             finally:  # before any safe stop: its SYNCs are the loop's again
                 self._stop_kernel_sync()
+                if self.recording.writer is not None:  # its records no longer wait for a sleep
+                    self.recording.writer.yield_to(None)
         except Fault as fault:
             self.report.cycling_s = time.monotonic() - loop_started
             self._fault_now(fault.reason, reaction=fault.reaction, lost=fault.lost)
@@ -321,6 +323,10 @@ class Daemon:
         )
         sat_run = supervision.no_saturation(len(self.node_ids))
         clock = self._cycle_clock()
+        writer = self.recording.writer
+        if isinstance(clock, rt.CycleClock) and writer is not None:
+            # One process, one GIL: the writer thread encodes while this thread sleeps (rt).
+            writer.yield_to(lambda: clock.next_deadline_ns)  # until the loop ends (run)
         n_cycles = self.plan.n_cycles
         status_every_s = self.cfg.cycle.status_interval_s
         next_status_s = time.monotonic() + status_every_s

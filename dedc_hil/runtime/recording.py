@@ -32,6 +32,7 @@ class Recording:
         self.out_path = out_path
         self._live = live  # a recorder.live.LiveView (started), fed from the same write_* calls
         self.recorder: ThreadedRecorder | None = None
+        self.writer: ThreadedRecorder | None = None
         self.log_time_ns = 0  # the time stamp of what is recorded now
         self._early_events: list[tuple[int, str]] = []
 
@@ -49,6 +50,7 @@ class Recording:
         )
         self.recorder = ThreadedRecorder(mcap_log, r.queue_size, on_failure=_log_failed)
         self.recorder.start()
+        self.writer = self.recorder  # the file's own writer thread, also behind a live tee
         if self._live is not None:
             self.recorder = self._live.tee(self.recorder)  # same records, also to Foxglove
         for level, text in self._early_events:

@@ -179,3 +179,53 @@ def test_records_that_came_during_a_stalled_write_are_not_stranded(tmp_path: Pat
     assert log.wait_cycles(7)  # all of it, without finish()
     assert rec.finish(timeout_s=20)
     assert list(read_log(tmp_path / "backlog.mcap").cycles.seq) == list(range(7))
+
+
+class Deadline:
+    """A timed loop's next deadline for `yield_to`, settable; says when the writer asked."""
+
+    def __init__(self, ns: int) -> None:
+        self.ns = ns
+        self.asked = threading.Event()
+
+    def __call__(self) -> int:
+        ns = self.ns  # read before saying so: the test may move it once asked
+        self.asked.set()
+        return ns
+
+
+FAR_NS = 1 << 62  # a deadline no writer comes near
+
+
+def test_the_writer_starts_no_record_near_the_loops_deadline(tmp_path: Path) -> None:
+    log = CountingLog(tmp_path / "yield.mcap")
+    rec = ThreadedRecorder(log, queue_size=100, batch=2, flush_s=None)
+    deadline = Deadline(0)  # passed: the loop is in its cycle
+    rec.yield_to(deadline)
+    rec.start()
+    outs = outputs(4)
+    assert write(rec, 0, outs[0]) and write(rec, 1, outs[1])  # a full batch wakes the writer
+    assert deadline.asked.wait(20)
+    deadline.ns = FAR_NS  # the loop sleeps: its next record stage wakes the writer again
+    assert write(rec, 2, outs[2])
+    assert log.wait_cycles(3)
+    assert rec.yields == 1 and rec.dropped == 0
+    assert write(rec, 3, outs[3])
+    assert rec.finish(timeout_s=20)
+    assert list(read_log(tmp_path / "yield.mcap").cycles.seq) == list(range(4))
+
+
+def test_a_backlog_of_half_the_queue_is_written_whatever_the_deadline(tmp_path: Path) -> None:
+    log = CountingLog(tmp_path / "backlog-yield.mcap")
+    rec = ThreadedRecorder(log, queue_size=8, batch=1, flush_s=None)
+    rec.yield_to(Deadline(0))  # the deadline never leaves the writer room
+    rec.start()
+    outs = outputs(6)
+    for k in range(4):
+        assert write(rec, k, outs[k])
+    assert log.wait_cycles(1)  # four waiting, half the queue: written, not dropped
+    for k in range(4, 6):
+        assert write(rec, k, outs[k])
+    assert rec.finish(timeout_s=20)  # finish() writes all, deadline or not
+    assert rec.dropped == 0
+    assert list(read_log(tmp_path / "backlog-yield.mcap").cycles.seq) == list(range(6))
