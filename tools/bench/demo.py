@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from gilwait import gil_wait_probe
 from stats import Section, ratio_text, verdict
 
 from dedc_hil import simulate
@@ -143,7 +144,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     s = Section("5", "Realtime jitter at 1 kHz (demo, virtual bus) vs cyclictest")
     scenario, _ = demo_scenario(None)
     period_us = round(scenario.period_s * 1e6)
-    with tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp, gil_wait_probe() as waits:
         report, _ = run_demo(None, Path(tmp) / "realtime.mcap", "realtime", duration_s=seconds)
         unskipped = lateness_before_skips_us(report.log_paths, period_us)
     late, ex = report.late_us, report.exec_us
@@ -189,6 +190,18 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "",
         "",
     )
+    gil = _gil_wait_us(waits)
+    s.add(
+        "control thread's GIL wait after its timer woke it",
+        "no C compiler: not measured"
+        if not gil
+        else f"p50 {gil['p50']:.1f} / p99 {gil['p99']:.0f} / max {gil['max']:.0f} µs; "
+        f"{gil['over_100']} of {gil['n']} wake-ups waited more than 100 µs",
+        "",
+        "",
+        "",
+        "",
+    )
     s.add(
         "cycles run / TPDOs held / recorder",
         f"{report.cycles} cycles, {report.missed_tpdo} TPDOs held, recorder high water "
@@ -202,7 +215,8 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         f"{seconds:g} s of `dedc-hil demo --mode realtime` (daemon defaults: SCHED_OTHER, no "
         "mlockall; the emulator is a thread of the same process, so the control thread also "
         "waits for the GIL; the loop runs with rt.interpreter_for_cycling: the start-up heap "
-        "frozen; the demo's virtual bus is QuickVirtualBus, "
+        "frozen, the recorder's writer yields to the loop's deadline; the demo's virtual bus is "
+        "QuickVirtualBus, "
         "python-can's without the deepcopy per frame), then cyclictest for as many wake-ups; "
         "the two run one after the "
         f"other, never together. Exit {int(report.exit_code)}"
@@ -219,8 +233,22 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "missed_tpdo": report.missed_tpdo,
         "recorder_high_water": report.recorder_high_water,
         "cyclictest": ct,
+        "gil_wait_us": gil,
     }
     return s
+
+
+def _gil_wait_us(waits_ns: list[int] | None) -> dict[str, float]:
+    if not waits_ns:
+        return {}
+    w = np.asarray(waits_ns, dtype=np.float64) / 1e3
+    return {
+        "p50": float(np.percentile(w, 50)),
+        "p99": float(np.percentile(w, 99)),
+        "max": float(w.max()),
+        "over_100": int((w > 100).sum()),
+        "n": int(w.size),
+    }
 
 
 def main(argv=None) -> int:
