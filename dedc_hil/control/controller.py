@@ -186,7 +186,7 @@ _new = tuple.__new__
 
 def _step_as_batch(p, s, f, y, dq_rad_s) -> tuple[ControllerState, CycleOutput]:
     prev = None if s.prev_y_rad is None else s.prev_y_rad[None, :]
-    dq = folded.velocity(f.shape, prev, y[None, :], None if dq_rad_s is None else dq_rad_s)
+    dq = folded.velocity(f.shape, prev, y[None, :], dq_rad_s)
     dq = dq.reshape(1, -1)
     z, o = folded.step_batch(f.batch, s.k, s.z, y[None, :], dq)
     out = CycleOutput(y, dq[0], *(None if v is None else v[0] for v in o))

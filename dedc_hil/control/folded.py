@@ -419,11 +419,7 @@ def _basis_at(sh: Shape, k: int) -> tuple[float, ...]:
 def step_floats(f: Folded, k: int, z, y: list, dq: list | None):
     """One cycle of one run on floats: `_float_function`'s result. ``dq``: the measured
     velocity, or the previous position where it is taken by difference (None: the first)."""
-    sh = f.shape
-    t_s = k * sh.period_s
-    r0, r1, r2, rd, span = basis(sh.trajectory, t_s)
-    e = 0.0 if sh.pd else excitation_current(sh.trajectory, t_s)
-    return f.law(y, dq, z, r0, r1, r2, rd, span, e)
+    return f.law(y, dq, z, *_basis_at(f.shape, k))
 
 
 # --- B members on arrays --------------------------------------------------------------------

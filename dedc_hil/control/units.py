@@ -20,12 +20,7 @@ I16_MIN, I16_MAX = -(1 << 15), (1 << 15) - 1
 
 def wrap_i32(counts: np.ndarray) -> np.ndarray:
     """Wrap integer counts to the signed 32-bit range, as a drive's position register does."""
-    return _wrap(np.asarray(counts, dtype=np.int64))
-
-
-def _wrap(c):
-    """`wrap_i32` on an int64 array or a Python int (the same result: no int64 overflow within
-    the differences of two int32 readings)."""
+    c = np.asarray(counts, dtype=np.int64)
     return (c - I32_MIN) % I32_SPAN + I32_MIN
 
 
@@ -70,7 +65,7 @@ def unwrap_ints(prev: Unwrapped | None, raw: list[int]) -> Unwrapped:
     if prev is None:
         return Unwrapped(raw, raw)
     pairs = zip(prev.total, raw, prev.raw, strict=True)
-    # `_wrap` written out: a call per link costs as much as the arithmetic
+    # `wrap_i32`'s expression written out: a call per link costs as much as the arithmetic
     return Unwrapped(raw, [t + ((r - q - I32_MIN) % I32_SPAN + I32_MIN) for t, r, q in pairs])
 
 
