@@ -36,7 +36,6 @@ import numpy as np
 from dedc_hil.fieldbus.bringup import Bringup, BringupError, DriveInfo
 from dedc_hil.fieldbus.bus import BusSettings, FieldBus
 from dedc_hil.fieldbus.profile import DriveProfile
-from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO, DriveEvent, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import DaemonConfig
@@ -341,8 +340,7 @@ def recover(
         msg = f"{u.label}drives re-enabled: " + ", ".join(
             f"node {n} sw {w:#06x}" for n, w in words.items()
         )
-        log.warning("%s", msg)
-        recording.event(LogLevel.WARNING, msg)
+        recording.warn(msg)
     if clock is not None:
         clock.wait_next()  # the cycles spent recovering are overruns of the grid
 

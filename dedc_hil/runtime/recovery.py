@@ -77,8 +77,7 @@ def recover_bus(
     msg = f"{label}CAN bus reopened, drives re-enabled: " + ", ".join(
         f"node {n} sw {w:#06x}" for n, w in words.items()
     )
-    log.warning("%s", msg)
-    recording.event(LogLevel.WARNING, msg)
+    recording.warn(msg)
     if clock is not None:
         # The cycles spent recovering are overruns of the grid, counted as such.
         clock.wait_next()
