@@ -43,6 +43,7 @@ from dedc_hil.fieldbus.profile import (
     load_profile,
     resolve_scenario,
 )
+from dedc_hil.fieldbus.virtual import InlineVirtualBus
 from dedc_hil.plant.links import LinkBank
 from sim_device import requests
 from sim_device.config import SimConfig
@@ -171,6 +172,7 @@ class Emulator:
         self._wake = 0.0
         self.requests = requests.ControlRequests(self)
         self._stop = threading.Event()
+        self._kick: threading.Event | None = None  # wakes the inline loop's thread early
         self._thread: threading.Thread | None = None
         self.loop_thread_id: int | None = None
         self.state = EmulatorState.NEW
@@ -196,13 +198,15 @@ class Emulator:
         booted.wait(5.0)
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        self._stop.set()
+        self.request_stop()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
 
     def request_stop(self) -> None:
         """Async-signal-safe: the loop ends within one housekeeping tick."""
         self._stop.set()
+        if self._kick is not None:
+            self._kick.set()
 
     def run(self, booted: threading.Event | None = None) -> None:
         """The bus loop; returns on stop(), raises nothing (a bus failure sets `failure`)."""
@@ -246,6 +250,9 @@ class Emulator:
                 self._log_summary()
 
     def _loop(self) -> None:
+        if isinstance(self.bus, InlineVirtualBus):
+            self._loop_inline(self.bus)
+            return
         receiver = make_receiver(self.bus)
         try:
             self._loop_with(receiver.recv)
@@ -300,6 +307,42 @@ class Emulator:
                 now = self._now = clock()
                 offset = now - time.time()
                 self._wake = self._housekeeping(now, heard)
+
+    def _loop_inline(self, bus: InlineVirtualBus) -> None:
+        """Frames are handled in the sender's thread (`_on_frame_inline`, under the channel's
+        lock); this thread only keeps time: housekeeping when due, and control requests."""
+        kick = self._kick = threading.Event()
+        stop, clock = self._stop, self.clock
+        with bus.lock:
+            self._wake = self._now = clock()
+            bus.attach(self._on_frame_inline)
+        try:
+            while not stop.is_set():
+                with bus.lock:
+                    now = max(clock(), self._now)
+                    self._now = now
+                    if now >= self._wake:
+                        self._wake = self._housekeeping(now, now)
+                    kick.clear()
+                    timeout = self._wake - now
+                kick.wait(timeout)
+        finally:
+            bus.detach()
+            self._kick = None
+        if self.failure is not None:
+            raise self.failure
+
+    def _on_frame_inline(self, msg: can.Message) -> None:
+        """A frame, in the sending thread: what `_loop_with` does per frame. Every frame sent
+        so far has been handled, so the bus is heard up to now."""
+        if self.failure is not None:
+            return
+        try:
+            now = self._now = max(self.clock(), self._now)
+            self.frames_in.on_message(msg, now)
+        except Exception as exc:  # the emulator's bug, not the sender's: run() reports it
+            self.failure = exc
+            self.request_stop()
 
     # -- frames in: sim_device.frames_in -------------------------------------------------------
 
@@ -443,7 +486,10 @@ class Emulator:
 
     def wake_by(self, t: float) -> None:
         """Run housekeeping no later than ``t`` (a delayed frame falls due)."""
-        self._wake = min(self._wake, t)
+        if t < self._wake:
+            self._wake = t
+            if self._kick is not None:  # inline: the time-keeping thread may be asleep
+                self._kick.set()
 
     def _housekeeping(self, now: float, heard: float | None = None) -> float:
         self.timing.on_tick(now)

@@ -16,18 +16,16 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import queue
-import time
 from pathlib import Path
 
 import can
 import numpy as np
 import yaml
-from can.interfaces.virtual import VirtualBus
 
 from dedc_hil.analysis.metrics import ControlMetrics
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus.bus import BusOpenError
+from dedc_hil.fieldbus.virtual import InlineVirtualBus, QuickVirtualBus
 from dedc_hil.recorder.reader import read_log
 from dedc_hil.resources import shipped
 from dedc_hil.runtime.daemon import Daemon
@@ -118,50 +116,12 @@ def demo_config(
     return with_overrides(cfg, **overrides)
 
 
-class QuickVirtualBus(VirtualBus):
-    """python-can's virtual bus, with a cheap copy of each frame for each receiver.
-
-    `VirtualBus.send` gives every receiver a `copy.deepcopy` of the frame: ~20 µs here, of
-    which the bytearray's generic deepcopy is most; a demo cycle sends eight frames between
-    the daemon's and the emulator's threads, so that was a sixth of the cycle. The copy here
-    is a new Message with a new bytearray: the same fields, the same isolation (the emulator
-    reuses its frames), a fifth of the time. Same channels (`can.interfaces.virtual`), so it
-    shares a channel with plain virtual buses.
-    """
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._check_if_open()
-        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
-        all_sent = True
-        for bus_queue in self.channel:
-            if bus_queue is self.queue and not self.receive_own_messages:
-                continue
-            copied = can.Message(
-                timestamp=timestamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                channel=self.channel_id,
-                dlc=msg.dlc,
-                data=bytearray(msg.data),
-                is_fd=msg.is_fd,
-                is_rx=bus_queue is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-            )
-            try:
-                bus_queue.put(copied, block=True, timeout=timeout)
-            except queue.Full:
-                all_sent = False
-        if not all_sent:
-            raise can.CanOperationError("Could not send message to one or more recipients")
-
-
-def open_bus(interface: str, channel: str, **kwargs) -> can.BusABC:
-    """`can.Bus`, but `QuickVirtualBus` for the virtual interface (the demo's default)."""
+def open_bus(interface: str, channel: str, *, inline: bool = False, **kwargs) -> can.BusABC:
+    """`can.Bus`, but `QuickVirtualBus` for the virtual interface (the demo's default), and
+    for the emulator there (``inline``) an endpoint that answers in the sender's thread."""
     if interface == "virtual":
-        return QuickVirtualBus(channel=channel, **kwargs)
+        cls = InlineVirtualBus if inline else QuickVirtualBus
+        return cls(channel=channel, **kwargs)
     return can.Bus(interface=interface, channel=channel, **kwargs)
 
 
@@ -195,7 +155,7 @@ def run_demo(
         mode=mode,
     )
     try:
-        emulator_bus = open_bus(interface, channel)
+        emulator_bus = open_bus(interface, channel, inline=True)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         why = f"cannot open CAN interface {interface} channel {channel}: {exc}"
         raise BusOpenError(why) from None

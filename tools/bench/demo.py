@@ -213,11 +213,11 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     )
     s.notes.append(
         f"{seconds:g} s of `dedc-hil demo --mode realtime` (daemon defaults: SCHED_OTHER, no "
-        "mlockall; the emulator is a thread of the same process, so the control thread also "
-        "waits for the GIL; the loop runs with rt.interpreter_for_cycling: the start-up heap "
-        "frozen, the recorder's writer yields to the loop's deadline; the demo's virtual bus is "
-        "QuickVirtualBus, "
-        "python-can's without the deepcopy per frame), then cyclictest for as many wake-ups; "
+        "mlockall; the emulator is in the same process: its drives answer each frame in the "
+        "sending thread (fieldbus.virtual.InlineVirtualBus), so its work is in the cycle's "
+        "execution time, and its own thread only keeps time (heartbeats, requests) every 10 ms; "
+        "the loop runs with rt.interpreter_for_cycling: the start-up heap frozen, the recorder's "
+        "writer yields to the loop's deadline), then cyclictest for as many wake-ups; "
         "the two run one after the "
         f"other, never together. Exit {int(report.exit_code)}"
         + (f", fault: {report.fault}" if report.fault else "")
