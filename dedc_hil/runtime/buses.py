@@ -274,10 +274,10 @@ class MachineWatch:
     def __init__(self, units: list[BusUnit]):
         self.units = units
 
-    def check(self, seq: int) -> None:
+    def check(self, seq: int, now_s: float | None = None) -> None:
         for u in self.units:
             try:
-                u.watch.check(seq)
+                u.watch.check(seq, now_s)
             except Fault as fault:
                 raise u.relabel(fault) from None
 

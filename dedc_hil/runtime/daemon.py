@@ -372,12 +372,16 @@ class Daemon:
             if self.sync_clock is None:
                 self.io.drain()
                 self.io.sync()
+            # The cycle's one clock read on this thread, for every check of its time below
+            # (heartbeat ages, the watchdog's health, the status timer): the wake-up's.
             if self.realtime:
+                now_s = tick.woke_ns / _NS_PER_S
                 deadline_s = tick.deadline_ns / _NS_PER_S + self.tpdo_wait_s
             else:
-                deadline_s = time.monotonic() + self.tpdo_wait_s
+                now_s = time.monotonic()
+                deadline_s = now_s + self.tpdo_wait_s
             sample = self.io.collect(deadline_s)
-            self.watch.check(seq)
+            self.watch.check(seq, now_s)
             if sample.counts is None:
                 # Nothing to hold yet (a drive never answered): keep the drives fed with 0.
                 self.io.command(enable_words, [0] * len(self.node_ids))
@@ -406,13 +410,12 @@ class Daemon:
 
             # health
             if sample.complete:
-                self.petter.cycle_ok()
+                self.petter.cycle_ok(now_s)
                 if not self._ready_sent:
                     self._ready_sent = True
                     self.notifier.ready(self._status_text())
                     log.info("first good cycle: READY")
-            self.petter.poll()
-            now_s = time.monotonic()
+            self.petter.poll(now_s)
             if now_s >= next_status_s:
                 next_status_s = now_s + status_every_s
                 self._status()

@@ -167,15 +167,17 @@ class WatchdogPetter:
         self._last_pet_s: float | None = None
         self.pets = 0
 
-    def cycle_ok(self) -> None:
-        """The control loop calls this after every good cycle."""
-        self._last_ok_s = self._now_s()
+    def cycle_ok(self, now_s: float | None = None) -> None:
+        """The control loop calls this after every good cycle (``now_s``: the cycle's time,
+        on the petter's clock; default: read it)."""
+        self._last_ok_s = self._now_s() if now_s is None else now_s
 
-    def poll(self) -> bool:
+    def poll(self, now_s: float | None = None) -> bool:
         """Send WATCHDOG=1 when due and healthy; return whether it sent. Call every cycle."""
         if self.interval_s is None:
             return False
-        now_s = self._now_s()
+        if now_s is None:
+            now_s = self._now_s()
         due = self._last_pet_s is None or now_s - self._last_pet_s >= self.interval_s
         healthy = self._last_ok_s is not None and now_s - self._last_ok_s <= self.interval_s
         if not (due and healthy):

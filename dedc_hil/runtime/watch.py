@@ -55,13 +55,22 @@ class DriveWatch:
                 d.heartbeat_timeout_ms if d.heartbeat_timeout_ms and d.heartbeat_ms else None
             ),
         )
+        self._heartbeat_timeout_s = (self.limits.heartbeat_timeout_ms or 0) / 1000.0
         self._miss_throttle = rt.Throttle(1.0)
         self._emcy_seen: dict[int, int] = {}
 
-    def check(self, seq: int) -> None:
-        """Raise Fault for what the config says must stop the run; count and log the rest."""
-        for event in self.io.take_events():
+    def check(self, seq: int, now_s: float | None = None) -> None:
+        """Raise Fault for what the config says must stop the run; count and log the rest.
+        ``now_s``: the cycle's time on CLOCK_MONOTONIC for the heartbeat ages (default: read
+        the clock)."""
+        events = self.io.take_events()
+        for event in events:
             self._drive_event(event)
+        now = None
+        if self.limits.heartbeat_timeout_ms:
+            now = time.monotonic() if now_s is None else now_s
+        if not events and self._all_well(now):
+            return
         max_missed = self.limits.max_missed_tpdo
         for t in self.io.tracks:
             if not t.fresh and t.counts is not None and t.missed_run <= max_missed:
@@ -74,7 +83,6 @@ class DriveWatch:
                         f"{t.missed_total} in total){more}"
                     )
                     self.recording.warn(msg)
-        now = time.monotonic() if self.limits.heartbeat_timeout_ms else None
         drives = []
         for t in self.io.tracks:
             age = None
@@ -86,6 +94,20 @@ class DriveWatch:
         trip = supervision.check_drives(self.limits, seq, drives)
         if trip is not None:
             raise Fault(self.label + trip.reason, trip.reaction, trip.lost)
+
+    def _all_well(self, now: float | None) -> bool:
+        """The steady state, in which the checks below find nothing to say: every drive's
+        TPDO1 in, its statusword OPERATION ENABLED and no FAULT, its heartbeat within the
+        timeout. One look per drive instead of a DriveStatus each (issue 14)."""
+        good, timeout_s = _GOOD_WORDS, self._heartbeat_timeout_s
+        for t in self.io.tracks:
+            if not t.fresh or t.statusword not in good:
+                return False
+            if now is not None and (
+                t.last_heartbeat_s is None or now - t.last_heartbeat_s > timeout_s
+            ):
+                return False
+        return True
 
     def _status(self, t, heartbeat_age_s: float | None) -> supervision.DriveStatus:
         sw = t.statusword
@@ -133,6 +155,11 @@ class DriveWatch:
 
 
 _UNDECODED = (False, False, None)
+# Every statusword that reads OPERATION ENABLED without FAULT (CiA 402 masks 0x6F/0x27 and the
+# fault bit 0x08; the other nine bits are free): check_drives lets these through.
+_GOOD_WORDS = frozenset(
+    w for w in range(1 << 16) if cia402.is_operation_enabled(w) and not cia402.is_fault(w)
+)
 _new = tuple.__new__
 
 

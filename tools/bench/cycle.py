@@ -44,7 +44,6 @@ from stats import Section, Spread, ratio_text, verdict
 from dedc_hil import simulate
 from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import Scenario, from_mapping
-from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.cia402 import Controlword
@@ -184,11 +183,12 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
                 t0 = now()
                 io.drain()
                 io.sync()
-                sample = io.collect(time.monotonic() + cfg.cycle.lockstep_timeout_s)
+                now_s = time.monotonic()
+                sample = io.collect(now_s + cfg.cycle.lockstep_timeout_s)
                 t1 = now()
-                daemon.watch.check(seq)
-                petter.cycle_ok()
-                petter.poll()
+                daemon.watch.check(seq, now_s)
+                petter.cycle_ok(now_s)
+                petter.poll(now_s)
                 t2 = now()
                 along, out = stepper.step_counts(p, along, seq, sample.counts, cpr, sample.velocity)
                 sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
@@ -219,44 +219,97 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
 
 
 def time_bare_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> np.ndarray:
-    """Reference: the same frames, codecs, core step and enqueue, no daemon shell."""
+    """Reference: the daemon's work per cycle as a hand-written loop, without its shell.
+
+    The same stub bus and its calls (SYNC out, frames in until every drive's TPDO1 is there,
+    a heartbeat's time kept, three RPDO1s out as can.Messages), the same codecs, the same
+    checks in their plainest form (every statusword OPERATION ENABLED, heartbeat ages, the
+    following error, the saturation run), the same unwrap and conversion to radians, the same
+    core step, and the same recorder call; no FieldBus, CyclicIO, DriveTrack, Sample, watch or
+    supervision objects."""
     n = scenario.n_links
     counts = _measured_counts(scenario)
-    payloads = [
-        [cia402.TPDO1_STRUCT.pack(STATUSWORD_ENABLED, int(c), 0) for c in row] for row in counts
-    ]
-    rpdo_ids = [cia402.rpdo1_id(j + 1) for j in range(n)]
+    node_ids = tuple(range(1, n + 1))
+    drives = InstantDrives(node_ids, counts)
+    tpdo_column = {cia402.tpdo1_id(nid): j for j, nid in enumerate(node_ids)}
+    heartbeat_column = {cia402.heartbeat_id(nid): j for j, nid in enumerate(node_ids)}
+    rpdo_ids = [cia402.rpdo1_id(nid) for nid in node_ids]
     p = controller_params(scenario)
-    cpr = scenario.drive.encoder_counts_per_rev
+    cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
     unpack, pack = cia402.TPDO1_STRUCT.unpack, cia402.RPDO1_STRUCT.pack
     enable = int(Controlword.ENABLE_OPERATION)
+    sync = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
+    cfg = demo_config("lockstep", "virtual", "bench")
+    limits = control_limits(
+        scenario,
+        node_ids,
+        cfg.faults.on_control_fault,
+        cfg.faults.max_following_error_rad,
+        cfg.faults.max_saturated_s,
+    )
+    e_max = limits.max_following_error_rad
+    if e_max is None:
+        e_max = limits.window_rad if limits.window_rad is not None else float("inf")
+    sat_max = limits.max_saturated_cycles
+    heartbeat_timeout_s = 2.0  # a plain loop's own constant: its value does not change the cost
     period_ns = round(scenario.period_s * 1e9)
     clock = rt.CycleClock(period_ns) if paced else None
     now = time.perf_counter_ns
+    monotonic = time.monotonic
     out_us = np.zeros(n_cycles)
-    sink: list[can.Message] = []
     with tempfile.TemporaryDirectory(prefix="dedc-bench-") as tmp:
         meta = {"version": "bench", "config": "", "scenario": scenario.name, "mode": "bench"}
         recorder = ThreadedRecorder(McapLog(Path(tmp) / "bare.mcap", meta))
         recorder.start()
-        state = None
+        along = stepper.Along()
+        last_heartbeat_s = [monotonic()] * n
+        sat_run = [0] * n
+        status = [0] * n
+        raw = [0] * n
         for k in range(n_cycles):
             if clock is not None:
                 clock.wait_next()
             t0 = now()
-            frames = payloads[k % len(payloads)]
-            c = np.array([unpack(f)[1] for f in frames], dtype=np.int64)
-            y = units.counts_to_rad(c, cpr)
-            if state is None:
-                state = ctl.initial_state(p, y)
-            state, out = ctl.step(p, state, y)
+            # read
+            drives.send(sync)
+            got = 0
+            while got < n:
+                msg = drives.recv(0.0)
+                if msg is None:
+                    raise RuntimeError("stub: a TPDO1 missing")
+                j = tpdo_column.get(msg.arbitration_id)
+                if j is None:
+                    h = heartbeat_column.get(msg.arbitration_id)
+                    if h is not None:
+                        last_heartbeat_s[h] = monotonic()
+                    continue
+                status[j], raw[j], _ = unpack(msg.data)
+                got += 1
+            # checks
+            if any(sw & 0x6F != 0x27 for sw in status):
+                raise RuntimeError("a drive left OPERATION ENABLED")
+            t_s = monotonic()
+            if any(t_s - t > heartbeat_timeout_s for t in last_heartbeat_s):
+                raise RuntimeError("a heartbeat is missing")
+            # update
+            along, out = stepper.step_counts(p, along, k, np.array(raw), cpr)
+            q, q_ref = out.q.tolist(), out.q_ref.tolist()
+            if max(abs(a - b) for a, b in zip(q, q_ref, strict=True)) > e_max:
+                raise RuntimeError("following error")
+            if sat_max is not None:
+                sat_run = [
+                    r + 1 if s else 0 for r, s in zip(sat_run, out.saturated.tolist(), strict=True)
+                ]
+                if max(sat_run) > sat_max:
+                    raise RuntimeError("saturated")
+            # write
             for cob, t in zip(rpdo_ids, out.target_torque.tolist(), strict=True):
-                sink.append(
+                drives.send(
                     can.Message(arbitration_id=cob, data=pack(enable, t), is_extended_id=False)
                 )
+            # record
             recorder.write_cycle_of(k, k * scenario.period_s, out, k * period_ns)
             out_us[k] = (now() - t0) / 1000.0
-            sink.clear()
         recorder.finish(timeout_s=30.0)
     return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
 
@@ -279,9 +332,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     for label, (t, bare) in runs.items():
         total = Spread.of(t.total_us)
         if label == "back to back":
-            target = (
-                f"median < {TARGET_MEDIAN_US:g} µs and <= {TARGET_BARE_RATIO:g}x the bare loop"
-            )
+            target = f"median < {TARGET_MEDIAN_US:g} µs and <= {TARGET_BARE_RATIO:g}x the bare loop"
             ok = total.median < TARGET_MEDIAN_US and total.median <= TARGET_BARE_RATIO * bare.median
         else:
             target = f"median <= {TARGET_PACED_RATIO:g}x back to back ({b2b.median:.1f} µs)"
