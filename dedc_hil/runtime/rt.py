@@ -75,8 +75,8 @@ def sleep_until_ns(deadline_ns: int) -> None:
     EINTR (a signal, e.g. SIGTERM being handled) retries to the same absolute deadline, so a
     signal never shifts the grid; the Python handler itself runs between the retries.
     """
-    if deadline_ns <= monotonic_ns():
-        return
+    # No clock read first: an absolute sleep to a deadline already past returns at once,
+    # for the cost of the read it saves (a syscall inside some VMs).
     if _LIBC is None:
         _sleep_until_fallback(deadline_ns)
         return
@@ -144,9 +144,8 @@ class CycleClock:
         """Sleep to the next deadline (if still ahead) and return that cycle's Tick."""
         seq = self._next_seq
         deadline_ns = self.deadline_of(seq)
-        if self._now_ns() < deadline_ns:
-            self._sleep_until(deadline_ns)
-        woke_ns = self._now_ns()
+        self._sleep_until(deadline_ns)  # returns at once when the deadline has passed
+        woke_ns = self._now_ns()  # the cycle's one clock read on this thread
         skipped = max(0, (woke_ns - deadline_ns) // self.period_ns)
         if skipped:
             seq += skipped

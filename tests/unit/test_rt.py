@@ -37,8 +37,10 @@ class FakeTime:
         return self.t_ns
 
     def sleep_until(self, deadline_ns: int) -> None:
+        """As clock_nanosleep(TIMER_ABSTIME): a deadline not ahead returns at once."""
         self.sleeps.append(deadline_ns)
-        self.t_ns = max(self.t_ns, deadline_ns + self.wake_delay_ns)
+        if deadline_ns > self.t_ns:
+            self.t_ns = deadline_ns + self.wake_delay_ns
 
 
 def _clock(fake: FakeTime) -> CycleClock:
@@ -52,12 +54,12 @@ def test_no_overrun_runs_on_the_grid_and_measures_lateness():
     fake.wake_delay_ns = 20_000
     ticks = [clock.wait_next() for _ in range(3)]
     assert [t.seq for t in ticks] == [0, 1, 2]
-    # cycle 0 is due at start, which is "now": no sleep, not late
+    # cycle 0 is due at start, which is "now": its sleep returns at once, not late
     assert ticks[0] == Tick(0, start_ns, start_ns, 0, 0)
     assert ticks[1] == Tick(1, start_ns + PERIOD_NS, start_ns + PERIOD_NS + 20_000, 20_000, 0)
     assert ticks[2].deadline_ns == start_ns + 2 * PERIOD_NS
     assert ticks[2].late_ns == 20_000
-    assert fake.sleeps == [start_ns + PERIOD_NS, start_ns + 2 * PERIOD_NS]
+    assert fake.sleeps == [start_ns, start_ns + PERIOD_NS, start_ns + 2 * PERIOD_NS]
     assert (clock.overruns, clock.overrun_events) == (0, 0)
 
 
