@@ -20,9 +20,10 @@ Cycles are paced at the scenario's period by `rt.CycleClock` (the daemon's realt
 the recorder's writer thread runs between cycles as it does in the daemon; the time asleep is
 not counted.
 
-Reference, in the same run: the same work written as straight-line code (struct codecs, the
-same `controller.step`, the same `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO,
-drive tracking, checks) - the floor a hand-written loop in Python would reach.
+Reference, in the same run: the same work written as a hand-written loop (`time_bare_cycles`:
+the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plainest form and
+`write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO, drive tracking, watch,
+supervision) - the floor a hand-written loop in Python would reach.
 
     .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
 """
@@ -370,8 +371,11 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "real ThreadedRecorder writing MCAP to /tmp."
     )
     s.notes.append(
-        "Reference = the same work as straight-line code (struct codecs, same controller.step, "
-        "same ThreadedRecorder.write_cycle_of), without FieldBus/CyclicIO/checks."
+        "Reference = the daemon's work as a hand-written loop: the same stub bus and its calls "
+        "(SYNC, TPDO1s until all are in, heartbeat times, RPDO1s as can.Messages), the same "
+        "codecs, stepper.step_counts and recorder call, the checks in their plainest form "
+        "(statuswords, heartbeat ages, following error, saturation run); no FieldBus, "
+        "CyclicIO, tracks, Sample, watch or supervision objects."
     )
     for t, _ in runs.values():
         if t.daemon_faulted:
