@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 
 import can
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import FieldBus
@@ -48,12 +49,23 @@ class MasterHeartbeat:
             is_extended_id=False,
         )
         try:
-            self._task = self.bus.raw.send_periodic(msg, self.period_ms / 1000.0)
+            task = self.bus.raw.send_periodic(msg, self.period_ms / 1000.0, autostart=False)
+            if isinstance(task, ThreadBasedCyclicSendTask):
+                # python-can's thread would end with the exception unhandled (a traceback on
+                # stderr); the bus's own failure is handled where it is noticed: the cycle's
+                # next frame marks it down, and ensure() restarts this task on the reopened bus.
+                task.on_error = self._send_failed
+            task.start()
+            self._task = task
         except (can.CanError, OSError, NotImplementedError) as exc:
             # Once per bus: the next attempt is on the next reopened bus, not every cycle.
             log.error("master heartbeat 0x%03X not started: %s", msg.arbitration_id, exc)
             self._task = None
         self._on = self.bus.raw
+
+    def _send_failed(self, exc: Exception) -> bool:
+        log.warning("master heartbeat stopped: %s", exc)
+        return False  # python-can ends the task's thread
 
     def ensure(self) -> None:
         """Restart on a reopened bus (a bus-off reopen replaces the python-can bus, and the

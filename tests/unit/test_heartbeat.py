@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import threading
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from dedc_hil.runtime.heartbeat import MasterHeartbeat
 
@@ -17,7 +19,7 @@ class _Raw:
         self.started_in: list[str] = []
         self.started = threading.Event()
 
-    def send_periodic(self, msg, period_s):
+    def send_periodic(self, msg, period_s, autostart=True):
         self.started_in.append(threading.current_thread().name)
         self.started.set()
         if self.fail:
@@ -26,6 +28,9 @@ class _Raw:
 
 
 class _Task:
+    def start(self):
+        pass
+
     def stop(self):
         pass
 
@@ -73,3 +78,38 @@ def test_a_heartbeat_that_cannot_start_is_tried_once_per_bus_not_every_cycle():
     for _ in range(100):
         hb.ensure()
     assert failing.started_in == ["master-heartbeat"]
+
+
+class _FailingVirtualBus(VirtualBus):
+    """python-can's virtual bus whose link goes down: send raises ENETDOWN once ``down``."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.down = threading.Event()
+        self.sent = threading.Event()
+
+    def send(self, msg, timeout=None):
+        if self.down.is_set():
+            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+        super().send(msg, timeout)
+        self.sent.set()
+
+
+def test_a_send_error_ends_pythoncans_heartbeat_thread_quietly(caplog, monkeypatch):
+    """Off SocketCAN the task is python-can's thread, which without on_error ends with the
+    exception unhandled; the daemon notices the bus itself and restarts the task on reopen."""
+    unhandled = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: unhandled.append(args.exc_value))
+    raw = _FailingVirtualBus(channel="test-heartbeat-down")
+    try:
+        hb = MasterHeartbeat(_Bus(raw), node_id=0x7F, period_ms=5)
+        hb.start()
+        assert raw.sent.wait(5.0)
+        thread = hb._task.thread
+        raw.down.set()
+        thread.join(5.0)
+        assert not thread.is_alive()
+        assert unhandled == []
+        assert "master heartbeat stopped: Failed to transmit: Network is down" in caplog.text
+    finally:
+        raw.shutdown()
