@@ -95,27 +95,8 @@ def test_canopen_master_brings_every_drive_up_and_moves_it(rig):
     node.tpdo.read()
     assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x6064, 0x6078]
 
-    for n in nodes.values():
-        n.nmt.state = "OPERATIONAL"
-    for n in nodes.values():
-        n.setup_402_state_machine()
-    net.sync.start(SYNC_S)
-    for n in nodes.values():
-        n.rpdo[1].start(SYNC_S)
-    for n in nodes.values():
-        n.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
-        assert n.op_mode == "CYCLIC SYNCHRONOUS TORQUE"
-        n.state = "OPERATION ENABLED"
-        assert n.state == "OPERATION ENABLED"
-        assert n.statusword & 0x6F == 0x27
-    start = {i: n.tpdo[1]["Position actual value"].raw for i, n in nodes.items()}
-    for i, n in nodes.items():
-        n.rpdo[1]["Target torque"].raw = 50 * i  # 5 % .. 15 % of rated
-    assert _wait(
-        lambda: all(
-            n.tpdo[1]["Position actual value"].raw - start[i] > 20 for i, n in nodes.items()
-        )
-    )
+    enable_cst(net, nodes, SYNC_S)
+    torque_moves_them(nodes, 50, _wait)  # 5 % .. 15 % of rated
     assert _wait(lambda: nodes[1].tpdo[1]["Current actual value"].raw == 50)
     assert nodes[2].tpdo[1]["Torque actual value"].raw == 100  # default mapping on node 2
     # quick stop: current 0 at once
@@ -252,23 +233,8 @@ def bring_up_profile(net, nodes, profile: str, sync_s: float, wait=_wait) -> Non
         assert (nodes[1].sdo[0x6091][1].raw, nodes[1].sdo[0x6091][2].raw) == (5, 1)
     if profile == "rated_torque_mismatch":
         assert nodes[1].sdo[0x6076].raw == 120  # mN·m, not K_t x 0x6075
-    for node in nodes.values():
-        node.nmt.state = "OPERATIONAL"
-        node.setup_402_state_machine()
-    net.sync.start(sync_s)
-    for node in nodes.values():
-        node.rpdo[1].start(sync_s)
-        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
-        node.state = "OPERATION ENABLED"
-        assert node.state == "OPERATION ENABLED"
-    start = {n: node.tpdo[1]["Position actual value"].raw for n, node in nodes.items()}
-    for n, node in nodes.items():
-        node.rpdo[1]["Target torque"].raw = 50 * n
-    assert wait(
-        lambda: all(
-            node.tpdo[1]["Position actual value"].raw - start[n] > 20 for n, node in nodes.items()
-        )
-    )
+    enable_cst(net, nodes, sync_s)
+    torque_moves_them(nodes, 50, wait)
     if prof.velocity_measured:
         assert wait(lambda: nodes[3].tpdo[2]["Velocity actual value"].raw > 100)
 
@@ -295,3 +261,33 @@ def test_canopen_master_brings_up_each_emulated_profile(profile):
         emu.stop()
         net.disconnect()
         emu_bus.shutdown()
+
+
+def enable_cst(net, nodes, sync_s: float) -> None:
+    """canopen's own way through CiA 402 to OPERATION ENABLED in cyclic synchronous torque:
+    NMT OPERATIONAL, its 402 state machine, SYNC and RPDO1 every ``sync_s``. Shared with
+    tests/vcan/test_sim_interop.py."""
+    for node in nodes.values():
+        node.nmt.state = "OPERATIONAL"
+        node.setup_402_state_machine()
+    net.sync.start(sync_s)
+    for node in nodes.values():
+        node.rpdo[1].start(sync_s)
+    for node in nodes.values():
+        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
+        assert node.op_mode == "CYCLIC SYNCHRONOUS TORQUE"
+        node.state = "OPERATION ENABLED"
+        assert node.state == "OPERATION ENABLED"
+        assert node.statusword & 0x6F == 0x27
+
+
+def torque_moves_them(nodes, per_mille_per_node: int, wait) -> None:
+    """Node n commanded ``n * per_mille_per_node`` of rated torque: every link turns."""
+    start = {n: node.tpdo[1]["Position actual value"].raw for n, node in nodes.items()}
+    for n, node in nodes.items():
+        node.rpdo[1]["Target torque"].raw = per_mille_per_node * n
+    assert wait(
+        lambda: all(
+            node.tpdo[1]["Position actual value"].raw - start[n] > 20 for n, node in nodes.items()
+        )
+    )

@@ -19,7 +19,7 @@ from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
 
 from dedc_hil.fieldbus.profile import load_profile
-from tests.integration.test_sim_interop import bring_up_profile
+from tests.integration.test_sim_interop import bring_up_profile, enable_cst, torque_moves_them
 
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "config" / "drive.eds"
@@ -125,25 +125,8 @@ def test_canopen_master_brings_the_drives_up_across_processes(rig):
     node.tpdo.read()
     assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x6064, 0x6078]
 
-    for n in nodes.values():
-        n.nmt.state = "OPERATIONAL"
-        n.setup_402_state_machine()
-    net.sync.start(SYNC_S)
-    for n in nodes.values():
-        n.rpdo[1].start(SYNC_S)
-    for n in nodes.values():
-        n.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
-        assert n.op_mode == "CYCLIC SYNCHRONOUS TORQUE"
-        n.state = "OPERATION ENABLED"
-        assert n.state == "OPERATION ENABLED"
-    start = {i: n.tpdo[1]["Position actual value"].raw for i, n in nodes.items()}
-    for i, n in nodes.items():
-        n.rpdo[1]["Target torque"].raw = 100 * i
-    assert wait(
-        lambda: all(
-            n.tpdo[1]["Position actual value"].raw - start[i] > 20 for i, n in nodes.items()
-        )
-    )
+    enable_cst(net, nodes, SYNC_S)
+    torque_moves_them(nodes, 100, wait)
     assert wait(lambda: nodes[1].tpdo[1]["Current actual value"].raw == 100)
     assert nodes[3].tpdo[1]["Torque actual value"].raw == 300
 
