@@ -99,9 +99,13 @@ class DriveWatch:
         """The steady state, in which the checks below find nothing to say: every drive's
         TPDO1 in, its statusword OPERATION ENABLED and no FAULT, its heartbeat within the
         timeout. One look per drive instead of a DriveStatus each (issue 14)."""
-        good, timeout_s = _GOOD_WORDS, self._heartbeat_timeout_s
+        timeout_s = self._heartbeat_timeout_s
         for t in self.io.tracks:
-            if not t.fresh or t.statusword not in good:
+            sw = t.statusword
+            if not t.fresh or sw is None:
+                return False
+            fault, enabled, _ = _decoded(sw)  # the words _status gives check_drives
+            if fault or not enabled:
                 return False
             if now is not None and (
                 t.last_heartbeat_s is None or now - t.last_heartbeat_s > timeout_s
@@ -155,11 +159,6 @@ class DriveWatch:
 
 
 _UNDECODED = (False, False, None)
-# Every statusword that reads OPERATION ENABLED without FAULT (CiA 402 masks 0x6F/0x27 and the
-# fault bit 0x08; the other nine bits are free): check_drives lets these through.
-_GOOD_WORDS = frozenset(
-    w for w in range(1 << 16) if cia402.is_operation_enabled(w) and not cia402.is_fault(w)
-)
 _new = tuple.__new__
 
 
