@@ -372,15 +372,16 @@ class Daemon:
             if self.sync_clock is None:
                 self.io.drain()
                 self.io.sync()
-            # The cycle's one clock read on this thread, for every check of its time below
-            # (heartbeat ages, the watchdog's health, the status timer): the wake-up's.
             if self.realtime:
-                now_s = tick.woke_ns / _NS_PER_S
                 deadline_s = tick.deadline_ns / _NS_PER_S + self.tpdo_wait_s
             else:
-                now_s = time.monotonic()
-                deadline_s = now_s + self.tpdo_wait_s
+                deadline_s = time.monotonic() + self.tpdo_wait_s
             sample = self.io.collect(deadline_s)
+            # One clock read after the wait for the TPDOs, for every check of the cycle's time
+            # below (heartbeat ages, the watchdog's health, the status timer). Not the
+            # wake-up's: a lockstep cycle may wait lockstep_timeout_s here, and a watchdog
+            # judged by the time before that wait would be petted through a stall.
+            now_s = time.monotonic()
             self.watch.check(seq, now_s)
             if sample.counts is None:
                 # Nothing to hold yet (a drive never answered): keep the drives fed with 0.
