@@ -145,7 +145,7 @@ class CycleClock:
         seq = self._next_seq
         deadline_ns = self.deadline_of(seq)
         self._sleep_until(deadline_ns)  # returns at once when the deadline has passed
-        woke_ns = self._now_ns()  # the cycle's one clock read on this thread
+        woke_ns = self._now_ns()  # the wake-up's one clock read
         skipped = max(0, (woke_ns - deadline_ns) // self.period_ns)
         if skipped:
             seq += skipped
