@@ -5,10 +5,12 @@ counted, bus-off detected and the bus reopened with backoff, ENOBUFS on send cou
 `send()` live here once and do the bookkeeping (filtering, counters, the /can hook, bus-off),
 the backend only moves frames. On SocketCAN the frames move straight on python-can's socket
 (`rawcan.RawSocket`: non-blocking, one syscall per frame, a poll only when nothing is queued);
-any other interface goes through python-can's `send`/`recv`. A send never raises: a full
-transmit queue (ENOBUFS on SocketCAN, "Transmit buffer full" from python-can) is counted and
-the frame is lost, because in a control cycle a late frame is worth nothing and a crash is
-worth less; any other send or receive error means the bus is gone and puts it in BUS_OFF.
+any other interface goes through python-can's `send`/`recv`. The control cycle reads with
+`pump`, which routes each frame by id to a handler of the caller's (`runtime.cycle`) and makes
+no can.Message on SocketCAN. A send never raises: a full transmit queue (ENOBUFS on
+SocketCAN, "Transmit buffer full" from python-can) is counted and the frame is lost, because
+in a control cycle a late frame is worth nothing and a crash is worth less; any other send or
+receive error means the bus is gone and puts it in BUS_OFF.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import errno
 import logging
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -121,6 +123,9 @@ def _is_tx_full(exc: can.CanError) -> bool:
 
 
 FrameHook = Callable[[can.Message, str], None]  # (frame, "rx" | "tx"), error frames included
+# What `pump` calls for a frame of its id: (payload, kernel receive time s or 0.0) -> whether
+# the caller has what it waited for (pump returns at once).
+FrameHandler = Callable[[bytes, float], bool]
 Opener = Callable[..., can.BusABC]
 
 
@@ -226,18 +231,19 @@ class FieldBus:
         """`send` of a standard (11-bit) data frame of at most 8 bytes given as id and payload
         (a PDO; or ``msg``, any frame): on SocketCAN a PDO is packed straight into the
         socket's frame, and a can.Message is made only for the /can hook."""
-        if self.state is not BusState.ACTIVE or self.raw is None:
+        if self.state is not BusState.ACTIVE:  # ACTIVE: raw is open (and _sock, on SocketCAN)
             self.counters.tx_failed += 1
             return False
+        sock = self._sock
         try:
-            if self._sock is None:
+            if sock is None:
                 if msg is None:
-                    msg = _data_frame(can_id, data)
+                    msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
                 self.raw.send(msg)
             elif msg is None:
-                self._sock.send_data(can_id, data)
+                sock.send_data(can_id, data)
             else:
-                self._sock.send(msg)
+                sock.send(msg)
         except (can.CanError, OSError) as exc:  # OSError: the raw socket, or a backend's
             full = _is_tx_full(exc) if isinstance(exc, can.CanError) else rawcan.is_tx_full(exc)
             if full:
@@ -331,6 +337,88 @@ class FieldBus:
             if not ready:
                 return None
         return None
+
+    def pump(self, handlers: Mapping[int, FrameHandler], deadline_s: float | None) -> bool:
+        """Route frames to ``handlers`` by id, until one returns True (then True) or, with
+        ``deadline_s`` None, nothing more is queued, or the deadline (on the bus's clock)
+        passes (then False). Frames of our drives with no handler are counted and dropped.
+
+        The cycle's way to read: no can.Message per frame on SocketCAN (one is made for the
+        /can hook only), one call per frame into the handler instead of a Message handed up
+        through `recv`. Queued frames are taken first, also past the deadline; the clock is
+        read only when nothing is queued. Bookkeeping as `recv`'s."""
+        if self._sock is not None:
+            return self._pump_socket(handlers, deadline_s)
+        return self._pump_backend(handlers, deadline_s)
+
+    def _pump_socket(self, handlers: Mapping[int, FrameHandler], deadline_s: float | None) -> bool:
+        sock, accept, counters = self._sock, self._accept, self.counters
+        recv_raw = sock.recv_raw
+        while self.state is BusState.ACTIVE:
+            try:
+                frame = recv_raw()
+            except OSError as exc:
+                self.mark_bus_off(f"receive failed: {exc}")
+                return False
+            if frame is None:
+                if deadline_s is None:
+                    return False
+                left = deadline_s - self._clock()
+                if left <= 0:
+                    return False
+                try:
+                    ready = sock.wait(left)
+                except OSError as exc:
+                    self.mark_bus_off(f"receive failed: {exc}")
+                    return False
+                if not ready:
+                    return False
+                continue
+            can_id, _dlc, data, timestamp, fd = frame
+            if fd or can_id & rawcan.NOT_STANDARD_DATA:
+                msg = rawcan.message_of(frame)  # error, remote, extended or FD: as recv has it
+                if not self._take(msg):
+                    continue
+            elif can_id in accept:
+                counters.rx_frames += 1
+                if self.on_frame is not None:
+                    self.on_frame(rawcan.message_of(frame), "rx")
+            else:
+                counters.rx_ignored += 1
+                continue
+            handler = handlers.get(can_id)
+            if handler is not None and handler(data, timestamp):
+                return True
+        return False
+
+    def _pump_backend(self, handlers: Mapping[int, FrameHandler], deadline_s: float | None) -> bool:
+        raw, accept, counters = self.raw, self._accept, self.counters
+        wait_s = 0.0  # what is queued first; a wait only when nothing is
+        while self.state is BusState.ACTIVE:
+            try:
+                msg = raw.recv(wait_s)
+            except (can.CanError, OSError, ValueError) as exc:
+                self.mark_bus_off(f"receive failed: {exc}")
+                return False
+            if msg is None:
+                if deadline_s is None or wait_s:
+                    return False
+                wait_s = deadline_s - self._clock()
+                if wait_s <= 0:
+                    return False
+                continue
+            wait_s = 0.0
+            can_id = msg.arbitration_id
+            if msg.is_error_frame or msg.is_extended_id or can_id not in accept:
+                self._take(msg)  # counted as skipped
+                continue
+            counters.rx_frames += 1
+            if self.on_frame is not None:
+                self.on_frame(msg, "rx")
+            handler = handlers.get(can_id)
+            if handler is not None and handler(msg.data, msg.timestamp):
+                return True
+        return False
 
     def _take(self, msg: can.Message) -> bool:
         """Count a received frame; True if it is a data frame of ours for the caller."""

@@ -65,8 +65,10 @@ class RawSocket:
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def recv(self) -> can.Message | None:
-        """The next queued frame (error frames included), None if nothing is queued."""
+    def recv_raw(self) -> Frame | None:
+        """The next queued frame (error frames included) as it came: (id with its EFF, RTR and
+        ERR flags, DLC, payload, kernel receive time in s or 0.0, CAN FD); None if nothing is
+        queued. No can.Message: the cycle's frames are routed on id and payload alone."""
         try:
             if self.timestamps:
                 cf, anc, _flags, _addr = self.sock.recvmsg(constants.CANFD_MTU, _ANC_SIZE)
@@ -74,29 +76,20 @@ class RawSocket:
                 cf, anc = self.sock.recv(constants.CANFD_MTU), None
         except BlockingIOError:
             return None
-        if len(cf) == _CAN_MTU:
-            can_id, dlc, data = _FRAME.unpack(cf)
-            data = data[:dlc] if dlc <= 8 else data
-            fd = False
-        else:
-            can_id, dlc, _fl, data = dissect_can_frame(cf)
-            fd = True
         timestamp = 0.0
         if anc:
             sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
             timestamp = sec + nsec * 1e-9
-        ext = bool(can_id & constants.CAN_EFF_FLAG)
-        return can.Message(
-            timestamp=timestamp,
-            arbitration_id=can_id & (_EFF_MASK if ext else _SFF_MASK),
-            is_extended_id=ext,
-            is_remote_frame=bool(can_id & constants.CAN_RTR_FLAG),
-            is_error_frame=bool(can_id & constants.CAN_ERR_FLAG),
-            is_fd=fd,
-            dlc=dlc,
-            data=data,
-            check=False,
-        )
+        if len(cf) == _CAN_MTU:
+            can_id, dlc, data = _FRAME.unpack(cf)
+            return can_id, dlc, data[:dlc] if dlc <= 8 else data, timestamp, False
+        can_id, dlc, _fl, data = dissect_can_frame(cf)
+        return can_id, dlc, data, timestamp, True
+
+    def recv(self) -> can.Message | None:
+        """The next queued frame (error frames included), None if nothing is queued."""
+        frame = self.recv_raw()
+        return None if frame is None else message_of(frame)
 
     def wait(self, timeout_s: float | None) -> bool:
         """Block until a frame (or an error) is queued or the timeout passes; True if ready."""
@@ -118,6 +111,28 @@ class RawSocket:
     def send_data(self, can_id: int, data: bytes) -> None:
         """`send` of a standard (11-bit) data frame of at most 8 bytes, from id and payload."""
         self.sock.send(_FRAME.pack(can_id, len(data), data))
+
+
+# (id with flags, DLC, payload, kernel receive time s, CAN FD), as RawSocket.recv_raw gives it
+Frame = tuple[int, int, bytes, float, bool]
+# A frame whose id carries one of these is not a standard data frame of a drive.
+NOT_STANDARD_DATA = constants.CAN_EFF_FLAG | constants.CAN_RTR_FLAG | constants.CAN_ERR_FLAG
+
+
+def message_of(frame: Frame) -> can.Message:
+    can_id, dlc, data, timestamp, fd = frame
+    ext = bool(can_id & constants.CAN_EFF_FLAG)
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=can_id & (_EFF_MASK if ext else _SFF_MASK),
+        is_extended_id=ext,
+        is_remote_frame=bool(can_id & constants.CAN_RTR_FLAG),
+        is_error_frame=bool(can_id & constants.CAN_ERR_FLAG),
+        is_fd=fd,
+        dlc=dlc,
+        data=data,
+        check=False,
+    )
 
 
 def is_tx_full(exc: OSError) -> bool:

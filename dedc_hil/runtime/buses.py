@@ -165,6 +165,15 @@ class MultiIO:
         self.names = tuple(
             f"{u.cfg.bus.channel}:{n}" if several else n for u in units for n in u.node_ids
         )
+        if not several:
+            # One bus: its CyclicIO's own methods, without a call more per cycle each.
+            io = units[0].io
+            self.drain, self.sync, self.collect, self.command = (
+                io.drain,
+                io.sync,
+                io.collect,
+                io.command,
+            )
 
     @property
     def active(self) -> bool:
@@ -194,8 +203,6 @@ class MultiIO:
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         units = self.units
-        if len(units) == 1:
-            return units[0].io.collect(deadline_s, wait_for)
         wants = [
             None if wait_for is None else wait_for[u.first : u.first + len(u.node_ids)]
             for u in units
@@ -234,8 +241,6 @@ class MultiIO:
         return [u.io.end_collect() for u in units]
 
     def command(self, controlwords, target_torques) -> int:
-        if len(self.units) == 1:  # no slices per cycle
-            return self.units[0].io.command(controlwords, target_torques)
         sent = 0
         for u in self.units:
             cols = slice(u.first, u.first + len(u.node_ids))

@@ -7,10 +7,15 @@ back a controlword and a target torque per drive. Each drive's PDOs are decoded 
 with its profile's precompiled codecs (`fieldbus.profile.codecs`); a drive is fresh once every
 TPDO of its profile arrived in the cycle. Missing TPDOs are held here, counted per drive,
 and reported; EMCYs and heartbeats seen on the way are queued as `DriveEvent`s.
+
+The frames are read with `FieldBus.pump`, routed by COB-ID to a handler each; the per-cycle
+work (each TPDO taken, the SYNC's reset, the Sample, the RPDOs) is compiled for this
+configuration by `runtime.frameplan`.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,7 +25,7 @@ import can
 import numpy as np
 
 from dedc_hil.fieldbus import cia402
-from dedc_hil.fieldbus.bus import FieldBus
+from dedc_hil.fieldbus.bus import FieldBus, FrameHandler
 from dedc_hil.fieldbus.cia402 import FrameError, NmtState
 from dedc_hil.fieldbus.pdo import Codec
 from dedc_hil.fieldbus.profile import (
@@ -34,6 +39,7 @@ from dedc_hil.fieldbus.profile import (
     codecs,
     load_profile,
 )
+from dedc_hil.runtime.frameplan import compile_plan
 
 # The track's field each object of a TPDO goes to (others are decoded and not kept).
 _FIELD = {STATUSWORD: "statusword", POSITION: "counts", TORQUE: "torque", VELOCITY: "velocity"}
@@ -47,7 +53,6 @@ def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> t
     )
 
 
-_new = tuple.__new__
 _SYNC_ID = cia402.SYNC_ID
 _SYNC = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
 
@@ -63,7 +68,7 @@ class DriveEvent:
     detail: str = ""
 
 
-@dataclass
+@dataclass(slots=True)
 class DriveTrack:
     """Per-drive state across cycles: the last good sample, what is missing, the NMT state."""
 
@@ -130,23 +135,37 @@ class CyclicIO:
             self.tracks[j].all_tpdos = (1 << len(tx)) - 1
             rx = codecs(prof, "rx", n)
             self._rpdo.append(tuple((c, tuple(RX_KNOWN.index(k) for k in c.keys)) for c in rx))
-        self._emcy = {cia402.emcy_id(n): j for j, n in enumerate(self.node_ids)}
-        self._heartbeat = {cia402.heartbeat_id(n): j for j, n in enumerate(self.node_ids)}
         self._in_cycle = False
-        self._want = (True,) * len(self.tracks)  # the drives collect() waits for
+        self._all = (True,) * len(self.tracks)
+        self._want = self._all  # the drives collect() waits for
+        self._n_want = len(self.tracks)
         self._outstanding = 0
+        self._stop_at_sync = False  # wait_sync: the SYNC ends the pump
+        self._plan = plan = compile_plan(self, Sample)
+        self._start_cycle = plan.start_cycle
+        self.end_collect = plan.end_collect
+        self._command = plan.command
+        # COB-ID -> handler of every frame the cycle reads (FieldBus.pump); SDO responses and
+        # anything else of our drives: nothing to do in the cycle. Where ids collide, the SYNC
+        # comes first, then a TPDO, then an EMCY or heartbeat.
+        handlers: dict[int, FrameHandler] = {}
+        for j, n in enumerate(self.node_ids):
+            handlers[cia402.heartbeat_id(n)] = functools.partial(self._on_heartbeat, j)
+            handlers[cia402.emcy_id(n)] = functools.partial(self._on_emcy, j)
+        handlers.update(plan.tpdo)
+        handlers[_SYNC_ID] = self._on_sync
+        self._handlers = handlers
 
     # read
 
     def drain(self) -> None:
         """Before a SYNC: whatever is waiting belongs to no cycle (late TPDOs, EMCYs, HBs)."""
         self._in_cycle = False
-        for msg in self.bus.drain():
-            self._dispatch(msg)
+        self.bus.pump(self._handlers, None)
 
     def sync(self) -> bool:
         self._start_cycle()
-        sent = self.bus.send(_SYNC)
+        sent = self.bus.send_data(_SYNC_ID, b"", _SYNC)
         if sent:
             self.syncs_sent += 1
         return sent
@@ -157,42 +176,41 @@ class CyclicIO:
         receive time (CLOCK_REALTIME, ns), None if none came by the deadline (monotonic s)."""
         self._in_cycle = False
         self.sync_time_ns = None
-        while self.bus.active and self.sync_time_ns is None:
-            msg = self.bus.recv_until(deadline_s)
-            if msg is None:
-                break
-            self._dispatch(msg)
+        self._stop_at_sync = True
+        try:
+            self.bus.pump(self._handlers, deadline_s)
+        finally:
+            self._stop_at_sync = False
         return self.sync_time_ns
 
     def catch_up(self) -> int | None:
         """Behind by a period or more: take everything queued; the latest SYNC in it opens
         the cycle, those before it are skipped. Returns that SYNC's time."""
-        for msg in self.bus.drain():
-            self._dispatch(msg)
+        self.bus.pump(self._handlers, None)
         return self.sync_time_ns
-
-    def _start_cycle(self, sync_time_ns: int | None = None) -> None:
-        for t in self.tracks:
-            t.fresh = False
-            t.got = 0
-        self._in_cycle = True
-        self._outstanding = sum(self._want)
-        self.sync_time_ns = sync_time_ns
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
-        self.begin_collect(wait_for)
-        self.take(deadline_s)
+        if wait_for is None:  # begin_collect(), without a call more per cycle
+            self._want, self._n_want = self._all, len(self._all)
+            self._plan.begin_collect()
+        else:
+            self.begin_collect(wait_for)
+        if self._outstanding > 0:  # take(), without a call more per cycle
+            self.bus.pump(self._handlers, deadline_s)
         return self.end_collect()
 
     # collect in three steps, for a loop that waits on several buses at once (buses.MultiIO)
 
     def begin_collect(self, wait_for: tuple[bool, ...] | None = None) -> None:
-        tracks = self.tracks
-        want = (True,) * len(tracks) if wait_for is None else tuple(wait_for)
-        # Counted down by _dispatch as drives become fresh (and reset by a SYNC that opens a
-        # cycle meanwhile): no scan of the tracks per frame.
-        self._want = want
+        # Counted down by the TPDO handlers as drives become fresh (and reset by a SYNC that
+        # opens a cycle meanwhile): no scan of the tracks per frame.
+        if wait_for is None:
+            self._want, self._n_want = self._all, len(self._all)
+            self._plan.begin_collect()
+            return
+        tracks, want = self.tracks, tuple(wait_for)
+        self._want, self._n_want = want, sum(want)
         self._outstanding = sum([w and not t.fresh for t, w in zip(tracks, want, strict=True)])
 
     @property
@@ -203,105 +221,68 @@ class CyclicIO:
     def take(self, deadline_s: float | None) -> None:
         """Frames until every wanted drive is in or none comes by the deadline; None: only
         what is queued (no wait, no clock read)."""
-        bus, dispatch = self.bus, self._dispatch
-        while self._outstanding > 0 and bus.active:
-            # Whatever is queued is taken first, also past the deadline (this process may itself
-            # have been descheduled while the frames arrived); the bus waits, and reads the
-            # clock, only when nothing is queued.
-            msg = bus.recv(0.0) if deadline_s is None else bus.recv_until(deadline_s)
-            if msg is None:
-                break
-            dispatch(msg)
+        # Whatever is queued is taken first, also past the deadline (this process may itself
+        # have been descheduled while the frames arrived); the bus waits, and reads the
+        # clock, only when nothing is queued.
+        if self._outstanding > 0:
+            self.bus.pump(self._handlers, deadline_s)
 
-    def end_collect(self) -> Sample:
-        tracks = self.tracks
-        self._in_cycle = False
-        for t in tracks:
-            if t.fresh:
-                t.missed_run = 0
-            else:
-                t.missed_run += 1
-                t.missed_total += 1
-        held = [t.counts for t in tracks]
-        counts = None if None in held else np.array(held, dtype=np.int64)
-        velocity = None
-        if self.velocity_measured:
-            velocity = np.array([t.velocity for t in tracks], dtype=np.int64)
-        # tuple.__new__: the NamedTuple's own __new__ is a Python function
-        return _new(
-            Sample,
-            (
-                tuple([t.statusword for t in tracks]),
-                counts,
-                tuple([t.torque for t in tracks]),
-                tuple([t.fresh for t in tracks]),
-                velocity,
-            ),
-        )
+    # end_collect() -> Sample is the frame plan's: held values, missed TPDOs counted
 
-    def _dispatch(self, msg: can.Message) -> None:
-        can_id = msg.arbitration_id
-        if can_id == _SYNC_ID:  # a kernel-timed SYNC: it opens the next cycle
-            self._start_cycle(round(msg.timestamp * 1e9))
-            self.syncs_seen += 1
-            return
-        data = msg.data  # bytes or bytearray: struct and the decoders take either
-        tpdo = self._tpdo.get(can_id)
-        if tpdo is not None:
-            j, bit, codec, kept = tpdo
-            track = self.tracks[j]
-            try:
-                values = codec.unpack(data)
-            except FrameError as exc:
-                self.events.append(DriveEvent(track.node_id, "bad_frame", detail=str(exc)))
-                return
-            # Late for its cycle, but newer than what is held: hold this one instead, so a
-            # drive that lags keeps the controller a period behind rather than blind.
-            for i, name in kept:
-                setattr(track, name, values[i])
-            if not self._in_cycle:
-                track.stale_tpdo += 1
-                return
-            if track.got & bit:
-                track.duplicates += 1
-            track.got |= bit
-            if not track.fresh and track.got == track.all_tpdos:
-                track.fresh = True
-                if self._want[j]:
-                    self._outstanding -= 1
-            return
-        j = self._emcy.get(can_id)
-        if j is not None:
-            track = self.tracks[j]
-            try:
-                code, register, vendor = cia402.decode_emcy(data)
-            except FrameError as exc:
-                self.events.append(DriveEvent(track.node_id, "bad_frame", detail=str(exc)))
-                return
-            track.emcy_total += 1
-            self.events.append(
-                DriveEvent(track.node_id, "emcy", code, register, detail=vendor.hex())
-            )
-            return
-        j = self._heartbeat.get(can_id)
-        if j is not None:
-            track = self.tracks[j]
-            try:
-                state = cia402.decode_heartbeat(data)
-            except FrameError as exc:
-                self.events.append(DriveEvent(track.node_id, "bad_frame", detail=str(exc)))
-                return
-            track.last_heartbeat_s = self.clock()
-            if state != track.nmt_state:
-                if track.nmt_state is not None or state != NmtState.OPERATIONAL:
-                    self.events.append(DriveEvent(track.node_id, "nmt", state))
-                track.nmt_state = state
-        # SDO responses and anything else of our drives: nothing to do in the cycle.
+    # the frames that are not TPDOs
+
+    def _on_sync(self, data: bytes, timestamp_s: float) -> bool:
+        """A kernel-timed SYNC: it opens the next cycle."""
+        self._start_cycle(round(timestamp_s * 1e9))
+        self.syncs_seen += 1
+        return self._stop_at_sync
+
+    def _bad_tpdo(self, column: int, codec: Codec, data: bytes) -> None:
+        try:
+            codec.unpack(data)  # raises the FrameError that names the PDO and its size
+        except FrameError as exc:
+            self._bad_frame(column, exc)
+
+    def _bad_frame(self, column: int, exc: FrameError) -> None:
+        self.events.append(DriveEvent(self.tracks[column].node_id, "bad_frame", detail=str(exc)))
+
+    def _on_emcy(self, column: int, data: bytes, timestamp_s: float) -> bool:
+        try:
+            code, register, vendor = cia402.decode_emcy(data)
+        except FrameError as exc:
+            self._bad_frame(column, exc)
+            return False
+        track = self.tracks[column]
+        track.emcy_total += 1
+        self.events.append(DriveEvent(track.node_id, "emcy", code, register, detail=vendor.hex()))
+        return False
+
+    def _on_heartbeat(self, column: int, data: bytes, timestamp_s: float) -> bool:
+        try:
+            state = cia402.decode_heartbeat(data)
+        except FrameError as exc:
+            self._bad_frame(column, exc)
+            return False
+        track = self.tracks[column]
+        track.last_heartbeat_s = self.clock()
+        if state != track.nmt_state:
+            if track.nmt_state is not None or state != NmtState.OPERATIONAL:
+                self.events.append(DriveEvent(track.node_id, "nmt", state))
+            track.nmt_state = state
+        return False
 
     # write
 
     def command(self, controlwords: list[int] | tuple[int, ...], target_torques) -> int:
-        """One RPDO1 per drive; returns how many went out (a full queue loses frames)."""
+        """Every RPDO of every drive (a controlword and a target torque per drive, ints);
+        returns how many went out (a full queue loses frames). Values out of an object's
+        range raise FrameError."""
+        return self._command(controlwords, target_torques)
+
+    def _command_checked(self, controlwords, target_torques) -> int:
+        """`command` one value at a time: the frame plan's path for what it cannot pack (a
+        float is truncated to an int as before; out of range raises the FrameError naming
+        the PDO)."""
         sent, send = 0, self.bus.send_data
         if isinstance(target_torques, np.ndarray):
             target_torques = target_torques.tolist()  # Python ints at once, not one by one

@@ -23,7 +23,9 @@ not counted.
 Reference, in the same run: the same work written as a hand-written loop (`time_bare_cycles`:
 the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plainest form and
 `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO, drive tracking, watch,
-supervision) - the floor a hand-written loop in Python would reach.
+supervision) - the floor a hand-written loop in Python would reach. The two loops run in
+alternating blocks of 500 cycles (`time_side_by_side`), so a drift of the machine's speed
+falls on both.
 
     .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
 """
@@ -35,7 +37,9 @@ import dataclasses
 import tempfile
 import time
 from collections import deque
+from collections.abc import Generator
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -60,6 +64,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 STAGES = ("read", "checks", "update", "write", "record")
 WARMUP_CYCLES = 100  # first calls fill caches and numpy's dispatch tables: not steady state
+BLOCK_CYCLES = 500  # the daemon's and the bare loop's cycles alternate in blocks of this many
 STATUSWORD_ENABLED = 0x0237  # operation enabled, voltage enabled, remote
 HEARTBEAT_EVERY_CYCLES = 100  # 100 ms at 1 kHz, as config/dedc-hil.yaml sets 0x1017
 # Issue 14 goal 2: back to back under 45 µs median and at most 1.3x the straight-line loop;
@@ -143,6 +148,45 @@ class CycleTimes:
 
 def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> CycleTimes:
     """The daemon's lockstep cycle body, each stage timed (see the module docstring)."""
+    return _to_end(_daemon_cycles(scenario, n_cycles, paced))
+
+
+def time_side_by_side(
+    scenario: Scenario, n_cycles: int, paced: bool, block: int = BLOCK_CYCLES
+) -> tuple[CycleTimes, np.ndarray]:
+    """The daemon's cycles and the hand-written loop's, in alternating blocks of ``block``
+    cycles: this machine's speed drifts by half within a minute (2026-12-23: the bare loop's
+    median 72 to 123 µs in consecutive runs), and two runs one after the other would put that
+    drift into the ratio."""
+    runs = [
+        _daemon_cycles(scenario, n_cycles, paced, block),
+        _bare_cycles(scenario, n_cycles, paced, block),
+    ]
+    results: list = [None, None]
+    while any(r is None for r in results):
+        for i, run in enumerate(runs):
+            if results[i] is None:
+                try:
+                    next(run)
+                except StopIteration as done:
+                    results[i] = done.value
+    daemon, bare = results
+    return daemon, bare
+
+
+def _to_end(run: Generator[None, None, Any]) -> Any:
+    """A timed run's result (its generator's return value), without pauses."""
+    while True:
+        try:
+            next(run)
+        except StopIteration as done:
+            return done.value
+
+
+def _daemon_cycles(
+    scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
+) -> Generator[None, None, CycleTimes]:
+    """`time_daemon_cycles`, pausing (a yield) every ``block`` cycles (0: never)."""
     n = scenario.n_links
     counts = _measured_counts(scenario)
     node_ids = tuple(range(1, n + 1))
@@ -179,6 +223,9 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
         faulted = ""
         try:
             for seq in range(n_cycles):
+                if block and seq and seq % block == 0:
+                    yield
+                    clock = rt.CycleClock(period_ns) if paced else None  # a new phase
                 if clock is not None:
                     clock.wait_next()
                 t0 = now()
@@ -220,7 +267,14 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
 
 
 def time_bare_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> np.ndarray:
-    """Reference: the daemon's work per cycle as a hand-written loop, without its shell.
+    """Reference: the daemon's work per cycle as a hand-written loop, without its shell."""
+    return _to_end(_bare_cycles(scenario, n_cycles, paced))
+
+
+def _bare_cycles(
+    scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
+) -> Generator[None, None, np.ndarray]:
+    """`time_bare_cycles`, pausing every ``block`` cycles.
 
     The same stub bus and its calls (SYNC out, frames in until every drive's TPDO1 is there,
     a heartbeat's time kept, three RPDO1s out as can.Messages), the same codecs, the same
@@ -268,6 +322,9 @@ def time_bare_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> n
         status = [0] * n
         raw = [0] * n
         for k in range(n_cycles):
+            if block and k and k % block == 0:
+                yield
+                clock = rt.CycleClock(period_ns) if paced else None
             if clock is not None:
                 clock.wait_next()
             t0 = now()
@@ -327,8 +384,8 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     scenario = scenario_with_links(3, duration_s=n_cycles * 0.001)
     runs = {}
     for label, paced in (("paced at 1 kHz", True), ("back to back", False)):
-        t = time_daemon_cycles(scenario, n_cycles, paced)
-        runs[label] = (t, Spread.of(time_bare_cycles(scenario, n_cycles, paced)))
+        t, bare = time_side_by_side(scenario, n_cycles, paced)
+        runs[label] = (t, Spread.of(bare))
     b2b = Spread.of(runs["back to back"][0].total_us)
     for label, (t, bare) in runs.items():
         total = Spread.of(t.total_us)
@@ -375,7 +432,8 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "(SYNC, TPDO1s until all are in, heartbeat times, RPDO1s as can.Messages), the same "
         "codecs, stepper.step_counts and recorder call, the checks in their plainest form "
         "(statuswords, heartbeat ages, following error, saturation run); no FieldBus, "
-        "CyclicIO, tracks, Sample, watch or supervision objects."
+        "CyclicIO, tracks, Sample, watch or supervision objects. The two loops alternate in "
+        f"blocks of {BLOCK_CYCLES} cycles (paced: each block starts a new 1 kHz phase)."
     )
     for t, _ in runs.values():
         if t.daemon_faulted:

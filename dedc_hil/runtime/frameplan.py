@@ -1,0 +1,180 @@
+"""The cycle's frames compiled per configuration: the bus side of the control core's method
+(`control.folded`).
+
+`CyclicIO` knows its drives, their profiles and the objects each PDO maps once, at start; what
+is left to do per frame is a handful of stores. The generic code paid for that generality on
+every frame (a dict per TPDO, a loop of `setattr` over the kept objects, a loop over the
+tracks at every SYNC and at the end of every collect, a list per RPDO). Here it is written
+out once for this configuration as straight-line Python, every drive unrolled, every
+COB-ID, size and bit a literal, and compiled:
+
+    tpdo_<cob>(data, timestamp)   one TPDO taken: its values held, the drive's freshness;
+                                  True when it was the last drive the cycle waited for
+    start_cycle(sync_time_ns)     a SYNC opens the cycle
+    begin_collect()               the collect of every drive starts (outstanding counted)
+    end_collect()                 the cycle's Sample, missed TPDOs counted
+    command(words, torques)       every RPDO packed and sent; the count sent
+
+The state stays in `CyclicIO` and its `DriveTrack`s, which the watch and the status read as
+before. The rules (what is stale, a duplicate, fresh, held) are `CyclicIO`'s docstring's;
+`tests/unit/test_frameplan.py` holds them to the letter, frame by frame.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from dedc_hil.fieldbus.bus import FrameHandler
+from dedc_hil.fieldbus.pdo import Codec
+
+if TYPE_CHECKING:
+    from dedc_hil.runtime.cycle import CyclicIO, Sample
+
+
+def _compile(source: str, namespace: dict[str, Any]) -> dict[str, Any]:
+    exec(compile(source, "<frame plan>", "exec"), namespace)  # noqa: S102
+    return namespace
+
+
+def _tpdo_source(name: str, j: int, bit: int, all_bits: int, codec: Codec, kept) -> list[str]:
+    """One TPDO's handler: ``kept`` = ((value's place in the frame, the track's field), ...)."""
+    t = f"t{j}"
+    if [i for i, _ in kept] == list(range(len(codec.keys))):  # every value kept, in order
+        store = [f"    {', '.join(f'{t}.{f}' for _, f in kept)}, = unpack_{name}(data)"]
+    else:
+        store = [f"    v = unpack_{name}(data)"] + [f"    {t}.{f} = v[{i}]" for i, f in kept]
+    return [
+        f"def tpdo_{name}(data, timestamp):",
+        f"    if len(data) != {codec.size}:",
+        f"        io._bad_tpdo({j}, codec_{name}, data)",
+        "        return False",
+        # Late for its cycle, but newer than what is held: hold this one instead, so a drive
+        # that lags keeps the controller a period behind rather than blind.
+        *store,
+        "    if not io._in_cycle:",
+        f"        {t}.stale_tpdo += 1",
+        "        return False",
+        f"    got = {t}.got",
+        f"    if got & {bit}:",
+        f"        {t}.duplicates += 1",
+        f"    got |= {bit}",
+        f"    {t}.got = got",
+        f"    if got == {all_bits} and not {t}.fresh:",
+        f"        {t}.fresh = True",
+        f"        if io._want[{j}]:",
+        "            io._outstanding -= 1",
+        "            return io._outstanding <= 0",
+        "    return False",
+    ]
+
+
+@dataclass(frozen=True)
+class FramePlan:
+    tpdo: dict[int, FrameHandler]  # COB-ID -> its handler, for FieldBus.pump
+    start_cycle: Callable[..., None]
+    begin_collect: Callable[[], None]
+    end_collect: Callable[[], Sample]
+    command: Callable[..., int]
+
+
+def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
+    """The functions above for ``io``'s drives and profiles (its `_tpdo` and `_rpdo` maps);
+    ``sample``: the class end_collect builds (cycle.Sample, which imports this module)."""
+    n = len(io.tracks)
+    ts = [f"t{j}" for j in range(n)]
+    namespace: dict[str, Any] = {"io": io, "_new": tuple.__new__, "array": np.array}
+    namespace["int64"] = np.int64
+    namespace["ndarray"] = np.ndarray
+    namespace["struct_error"] = struct.error
+    namespace.update({t: track for t, track in zip(ts, io.tracks, strict=True)})
+    namespace["Sample"] = sample
+    lines: list[str] = []
+    handlers = {}
+    for cob, (j, bit, codec, kept) in io._tpdo.items():
+        name = f"{cob:03x}"
+        namespace[f"codec_{name}"] = codec
+        namespace[f"unpack_{name}"] = codec.struct.unpack
+        lines += _tpdo_source(name, j, bit, io.tracks[j].all_tpdos, codec, kept)
+        handlers[cob] = f"tpdo_{name}"
+
+    lines.append("def start_cycle(sync_time_ns=None):")
+    for t in ts:
+        lines += [f"    {t}.fresh = False", f"    {t}.got = 0"]
+    lines += [
+        "    io._in_cycle = True",
+        "    io._outstanding = io._n_want",
+        "    io.sync_time_ns = sync_time_ns",
+    ]
+
+    lines.append("def begin_collect():")
+    lines.append(f"    io._outstanding = {' + '.join(f'(not {t}.fresh)' for t in ts)}")
+
+    fresh = [f"f{j}" for j in range(n)]
+    lines.append("def end_collect():")
+    lines.append("    io._in_cycle = False")
+    for t, f in zip(ts, fresh, strict=True):
+        lines += [
+            f"    {f} = {t}.fresh",
+            f"    if {f}:",
+            f"        {t}.missed_run = 0",
+            "    else:",
+            f"        {t}.missed_run += 1",
+            f"        {t}.missed_total += 1",
+        ]
+    held = ", ".join(f"{t}.counts" for t in ts)
+    lines += [
+        f"    held = ({held},)",
+        "    counts = None if None in held else array(held, int64)",
+    ]
+    if io.velocity_measured:
+        lines.append(f"    velocity = array(({', '.join(f'{t}.velocity' for t in ts)},), int64)")
+    else:
+        lines.append("    velocity = None")
+    lines.append(
+        "    return _new(Sample, (("
+        + ", ".join(f"{t}.statusword" for t in ts)
+        + ",), counts, ("
+        + ", ".join(f"{t}.torque" for t in ts)
+        + f",), ({', '.join(fresh)},), velocity))"
+    )
+
+    # RPDOs: each codec's values picked from its drive's (controlword, torque) (RX_KNOWN)
+    lines += [
+        "def command(words, torques):",
+        "    if type(torques) is ndarray:",
+        "        torques = torques.tolist()",
+        "    try:",
+        f"        {', '.join(f'w{j}' for j in range(n))}, = words",
+        f"        {', '.join(f'q{j}' for j in range(n))}, = torques",
+        "    except ValueError:",
+        "        return io._command_checked(words, torques)",
+        "    try:",
+    ]
+    terms = []
+    for j, rpdos in enumerate(io._rpdo):
+        values = (f"w{j}", f"q{j}")
+        for k, (codec, picks) in enumerate(rpdos):
+            name = f"{codec.cob_id:03x}_{k}"
+            namespace[f"pack_{name}"] = codec.struct.pack
+            args = ", ".join(values[i] for i in picks)
+            lines.append(f"        d_{name} = pack_{name}({args})")
+            terms.append(f"send({codec.cob_id}, d_{name})")
+    lines += [
+        "    except struct_error:",  # out of range, or not an int: the checked path says which
+        "        return io._command_checked(words, torques)",
+        "    send = io.bus.send_data",
+        f"    return {' + '.join(terms) if terms else '0'}",
+    ]
+    ns = _compile("\n".join(lines) + "\n", namespace)
+    return FramePlan(
+        tpdo={cob: ns[fn] for cob, fn in handlers.items()},
+        start_cycle=ns["start_cycle"],
+        begin_collect=ns["begin_collect"],
+        end_collect=ns["end_collect"],
+        command=ns["command"],
+    )
