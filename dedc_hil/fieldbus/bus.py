@@ -54,6 +54,11 @@ class BusState(Enum):
     BUS_OFF = "bus_off"  # lost; frames are neither sent nor read until reopened
 
 
+# The members as module constants for the per-frame checks: an Enum member's attribute access
+# (BusState.ACTIVE) costs ~0.3 us on CPython 3.11 here, a global's a twentieth of that.
+_ACTIVE, _BUS_OFF = BusState.ACTIVE, BusState.BUS_OFF
+
+
 class BusOpenError(RuntimeError):
     """The interface could not be opened; str names the interface and channel."""
 
@@ -208,7 +213,7 @@ class FieldBus:
 
     @property
     def active(self) -> bool:
-        return self.state is BusState.ACTIVE
+        return self.state is _ACTIVE
 
     def fileno(self) -> int:
         """The socket to poll for frames (a loop over several buses waits on all of them),
@@ -231,7 +236,7 @@ class FieldBus:
         """`send` of a standard (11-bit) data frame of at most 8 bytes given as id and payload
         (a PDO; or ``msg``, any frame): on SocketCAN a PDO is packed straight into the
         socket's frame, and a can.Message is made only for the /can hook."""
-        if self.state is not BusState.ACTIVE:  # ACTIVE: raw is open (and _sock, on SocketCAN)
+        if self.state is not _ACTIVE:  # ACTIVE: raw is open (and _sock, on SocketCAN)
             self.counters.tx_failed += 1
             return False
         sock = self._sock
@@ -284,7 +289,7 @@ class FieldBus:
     def _recv_backend(self, deadline: float | None, wait_s: float | None) -> can.Message | None:
         """`recv` on python-can's recv: the first wait ``wait_s``, then up to ``deadline`` (or
         ``wait_s`` again each time, without one)."""
-        while self.state is BusState.ACTIVE and self.raw is not None:
+        while self.state is _ACTIVE and self.raw is not None:
             try:
                 msg = self.raw.recv(wait_s)
             except (can.CanError, OSError, ValueError) as exc:
@@ -309,7 +314,7 @@ class FieldBus:
         """As `recv`, on the raw socket: frames already queued cost one recvmsg each and no
         clock read; the clock is read (and the socket polled) only when it must wait."""
         deadline = deadline_s
-        while self.state is BusState.ACTIVE and self._sock is not None:
+        while self.state is _ACTIVE and self._sock is not None:
             try:
                 msg = self._sock.recv()
             except OSError as exc:
@@ -354,7 +359,7 @@ class FieldBus:
     def _pump_socket(self, handlers: Mapping[int, FrameHandler], deadline_s: float | None) -> bool:
         sock, accept, counters = self._sock, self._accept, self.counters
         recv_raw = sock.recv_raw
-        while self.state is BusState.ACTIVE:
+        while self.state is _ACTIVE:
             try:
                 frame = recv_raw()
             except OSError as exc:
@@ -394,7 +399,7 @@ class FieldBus:
     def _pump_backend(self, handlers: Mapping[int, FrameHandler], deadline_s: float | None) -> bool:
         raw, accept, counters = self.raw, self._accept, self.counters
         wait_s = 0.0  # what is queued first; a wait only when nothing is
-        while self.state is BusState.ACTIVE:
+        while self.state is _ACTIVE:
             try:
                 msg = raw.recv(wait_s)
             except (can.CanError, OSError, ValueError) as exc:
@@ -455,7 +460,7 @@ class FieldBus:
     # bus-off and reopening
 
     def mark_bus_off(self, reason: str) -> None:
-        if self.state is BusState.BUS_OFF:
+        if self.state is _BUS_OFF:
             return
         log.error("CAN %s %s: %s", self.settings.interface, self.settings.channel, reason)
         self.state = BusState.BUS_OFF
@@ -468,10 +473,10 @@ class FieldBus:
 
         Cheap when not yet due, so the control loop may call it every cycle.
         """
-        if self.state is BusState.ACTIVE:
+        if self.state is _ACTIVE:
             return True
         now = self._clock()
-        if self.state is not BusState.BUS_OFF or now < self._backoff.next_at:
+        if self.state is not _BUS_OFF or now < self._backoff.next_at:
             return False
         self.counters.reopen_attempts += 1
         raw, self.raw = self.raw, None

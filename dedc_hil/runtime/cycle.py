@@ -302,3 +302,4 @@ class CyclicIO:
         for t in self.tracks:
             t.last_heartbeat_s = now
             t.fresh = False
+            t.got = 0  # with fresh: the frame plan's TPDO handlers keep the two together

@@ -59,17 +59,36 @@ def _tpdo_source(name: str, j: int, bit: int, all_bits: int, codec: Codec, kept)
         "    if not io._in_cycle:",
         f"        {t}.stale_tpdo += 1",
         "        return False",
+        *(_fresh_one(t) if all_bits == 1 else _fresh_of_all(t, bit, all_bits)),
+        f"    if io._want[{j}]:",
+        "        io._outstanding -= 1",
+        "        return io._outstanding <= 0",
+        "    return False",
+    ]
+
+
+def _fresh_one(t: str) -> list[str]:
+    """The drive's only TPDO: fresh with it (got and fresh are set and reset together)."""
+    return [
+        f"    if {t}.got:",
+        f"        {t}.duplicates += 1",
+        "        return False",
+        f"    {t}.got = 1",
+        f"    {t}.fresh = True",
+    ]
+
+
+def _fresh_of_all(t: str, bit: int, all_bits: int) -> list[str]:
+    """One of several TPDOs: fresh once every one of them is in."""
+    return [
         f"    got = {t}.got",
         f"    if got & {bit}:",
         f"        {t}.duplicates += 1",
         f"    got |= {bit}",
         f"    {t}.got = got",
-        f"    if got == {all_bits} and not {t}.fresh:",
-        f"        {t}.fresh = True",
-        f"        if io._want[{j}]:",
-        "            io._outstanding -= 1",
-        "            return io._outstanding <= 0",
-        "    return False",
+        f"    if got != {all_bits} or {t}.fresh:",
+        "        return False",
+        f"    {t}.fresh = True",
     ]
 
 
@@ -126,10 +145,13 @@ def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
             f"        {t}.missed_run += 1",
             f"        {t}.missed_total += 1",
         ]
-    held = ", ".join(f"{t}.counts" for t in ts)
+    held = ", ".join(f"c{j}" for j in range(n))
+    lines += [f"    c{j} = {t}.counts" for j, t in enumerate(ts)]
     lines += [
-        f"    held = ({held},)",
-        "    counts = None if None in held else array(held, int64)",
+        f"    if {' or '.join(f'c{j} is None' for j in range(n))}:",
+        "        counts = None",
+        "    else:",
+        f"        counts = array(({held},), int64)",
     ]
     if io.velocity_measured:
         lines.append(f"    velocity = array(({', '.join(f'{t}.velocity' for t in ts)},), int64)")

@@ -20,7 +20,7 @@ from collections import deque
 import can
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dedc_hil.fieldbus import cia402
@@ -282,8 +282,15 @@ def _track_state(t) -> dict:
 def test_frame_plan_follows_the_rules(name):
     profiles = PROFILES[name]
 
-    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    size = {
+        c.cob_id: c.size for p, n in zip(profiles, NODES, strict=True) for c in codecs(p, "tx", n)
+    }
+    twice = [(0x181, bytes(size[0x181]))] * 2  # a duplicate in the cycle, before the others
+    rest = [(cob, bytes(size[cob])) for cob in size if cob != 0x181]
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
     @given(_steps(profiles))
+    @example([("sync", None), ("frames", twice + rest), ("collect", None)])
     def run(steps):
         stub, clock = ListBus(), Clock()
         settings_ = BusSettings(
