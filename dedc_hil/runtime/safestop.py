@@ -4,7 +4,10 @@ shutdown (disable) or quick stop, confirmed by the statusword of every drive tha
 answers; then NMT pre-operational and the final statuswords read back by SDO.
 
 Every cycle here still sends SYNC and RPDOs (the drives' watchdogs must not fire in the middle
-of a ramp) and watches the statuswords of the drives that still answer.
+of a ramp) and watches the statuswords of the drives that still answer. A drive that stops
+answering during the stop (no TPDO1 for more than `cycle.max_missed_tpdo` cycles, the run's
+own limit) is not waited for any more: in lockstep every cycle that waits for a silent drive
+lasts `cycle.lockstep_timeout_s`, and a ramp of 200 such cycles would take 40 s.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ class SafeStop:
         self.period_ns = round(period_s * 1_000_000_000)
         self.realtime = realtime
         self.seq = 0  # lockstep: the cycle number of the stop's cycles, after the loop's
+        self._answering: tuple[bool, ...] = ()  # per column: the drives the stop waits for
 
     def run(
         self,
@@ -65,7 +69,7 @@ class SafeStop:
         self.seq = seq
         s = self.cfg.stop
         n = len(self.node_ids)
-        answering = tuple(j not in lost for j in range(n))
+        self._answering = tuple(j not in lost for j in range(n))
         enable = int(Controlword.ENABLE_OPERATION)
         if reaction == "ramp" and last_u_A is not None and s.ramp_s > 0:
             steps = max(1, math.ceil(s.ramp_s / self.period_s - 1e-9))
@@ -78,21 +82,19 @@ class SafeStop:
             self.recording.event(LogLevel.INFO, msg)
             for j in range(1, steps + 1):
                 _, _, target = ctl.limit_command(params, u0 * (1.0 - j / steps))
-                self._cycle([enable] * n, target, answering)
+                self._cycle([enable] * n, target)
             self.recording.event(LogLevel.INFO, "stop: ramp done, currents commanded 0")
         method = s.method if reaction == "ramp" else reaction
         zero = [0] * n
         if method == "quick_stop":
             self.recording.event(LogLevel.INFO, "stop: quick stop (controlword 0x02)")
-            self._until(int(Controlword.QUICK_STOP), zero, answering, _not_powered, "quick stop")
-            self._until(
-                int(Controlword.DISABLE_VOLTAGE), zero, answering, _disabled, "disable voltage"
-            )
+            self._until(int(Controlword.QUICK_STOP), zero, _not_powered, "quick stop")
+            self._until(int(Controlword.DISABLE_VOLTAGE), zero, _disabled, "disable voltage")
         else:
             self.recording.event(LogLevel.INFO, "stop: shutdown (controlword 0x06)")
-            self._until(int(Controlword.SHUTDOWN), zero, answering, _disabled, "shutdown")
+            self._until(int(Controlword.SHUTDOWN), zero, _disabled, "shutdown")
 
-    def _cycle(self, words, targets, answering) -> Sample:
+    def _cycle(self, words, targets) -> Sample:
         if not self.realtime:
             self.seq += 1
             self.recording.log_time_ns = self.seq * self.period_ns
@@ -102,7 +104,8 @@ class SafeStop:
         self.io.drain()
         self.io.sync()
         wait = self.cfg.cycle.lockstep_timeout_s if not self.realtime else self.period_s * 0.5
-        sample = self.io.collect(time.monotonic() + wait, wait_for=answering)
+        sample = self.io.collect(time.monotonic() + wait, wait_for=self._answering)
+        self._drop_silent()
         for event in self.io.take_events():
             if event.kind == "emcy" and event.code:
                 self.recording.event(
@@ -113,11 +116,30 @@ class SafeStop:
         self.petter.poll()
         return sample
 
-    def _until(self, word, targets, answering, done, what) -> None:
+    def _drop_silent(self) -> None:
+        """Stop waiting for the drives that no longer answer (see the module docstring)."""
+        limit = self.cfg.cycle.max_missed_tpdo
+        silent = [
+            j
+            for j, (a, t) in enumerate(zip(self._answering, self.io.tracks, strict=True))
+            if a and t.missed_run > limit
+        ]
+        if not silent:
+            return
+        self._answering = tuple(a and j not in silent for j, a in enumerate(self._answering))
+        msg = (
+            f"stop: drive node(s) {[self.names[j] for j in silent]} gave no TPDO1 for more "
+            f"than {limit} cycles: not waited for any more"
+        )
+        log.warning("%s", msg)
+        self.recording.event(LogLevel.WARNING, msg)
+
+    def _until(self, word, targets, done, what) -> None:
         n = len(self.node_ids)
         deadline = time.monotonic() + self.cfg.stop.timeout_s
         while True:
-            sample = self._cycle([word] * n, targets, answering)
+            sample = self._cycle([word] * n, targets)
+            answering = self._answering
             # The statusword of this SYNC predates the RPDO just sent: one more cycle shows it.
             waiting = [
                 self.names[j]
