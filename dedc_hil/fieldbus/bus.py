@@ -275,17 +275,6 @@ class FieldBus:
             return self._recv_backend(None, timeout_s)
         return self._recv_backend(self._clock() + timeout_s, timeout_s)
 
-    def recv_until(self, deadline_s: float) -> can.Message | None:
-        """As `recv`, up to an absolute deadline on the bus's clock. On SocketCAN the clock is
-        read only when nothing is queued (one read per wait, none per frame); elsewhere once
-        per frame."""
-        if self._sock is not None:
-            return self._recv_socket(None, deadline_s)
-        left = deadline_s - self._clock()
-        if left <= 0:  # past it: what is queued only, as recv(0)
-            return self._recv_backend(None, 0.0)
-        return self._recv_backend(deadline_s, left)
-
     def _recv_backend(self, deadline: float | None, wait_s: float | None) -> can.Message | None:
         """`recv` on python-can's recv: the first wait ``wait_s``, then up to ``deadline`` (or
         ``wait_s`` again each time, without one)."""
@@ -299,8 +288,8 @@ class FieldBus:
                 return None
             if self._take(msg):
                 return msg
-            # A poll (timeout 0) goes on past a skipped frame to what is queued behind it:
-            # drain() must not leave a late TPDO behind an error frame for the next cycle.
+            # A poll (timeout 0) goes on past a skipped frame to what is queued behind it: a
+            # frame of ours behind an error frame is not left for the next poll.
             if deadline is not None:
                 now = self._clock()
                 if now >= deadline:
@@ -308,12 +297,10 @@ class FieldBus:
                 wait_s = deadline - now
         return None
 
-    def _recv_socket(
-        self, timeout_s: float | None, deadline_s: float | None = None
-    ) -> can.Message | None:
+    def _recv_socket(self, timeout_s: float | None) -> can.Message | None:
         """As `recv`, on the raw socket: frames already queued cost one recvmsg each and no
         clock read; the clock is read (and the socket polled) only when it must wait."""
-        deadline = deadline_s
+        deadline = None
         while self.state is _ACTIVE and self._sock is not None:
             try:
                 msg = self._sock.recv()
@@ -437,15 +424,6 @@ class FieldBus:
         if self.on_frame is not None:
             self.on_frame(msg, "rx")
         return True
-
-    def drain(self) -> list[can.Message]:
-        """Every frame already waiting, without blocking."""
-        frames = []
-        while True:
-            msg = self.recv(0.0)
-            if msg is None:
-                return frames
-            frames.append(msg)
 
     def _error_frame(self, msg: can.Message) -> None:
         self.counters.error_frames += 1

@@ -191,13 +191,8 @@ class CyclicIO:
 
     def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
         """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
-        if wait_for is None:  # begin_collect(), without a call more per cycle
-            self._want, self._n_want = self._all, len(self._all)
-            self._plan.begin_collect()
-        else:
-            self.begin_collect(wait_for)
-        if self._outstanding > 0:  # take(), without a call more per cycle
-            self.bus.pump(self._handlers, deadline_s)
+        self.begin_collect(wait_for)
+        self.take(deadline_s)
         return self.end_collect()
 
     # collect in three steps, for a loop that waits on several buses at once (buses.MultiIO)
