@@ -20,7 +20,7 @@ Cycles are paced at the scenario's period by `rt.CycleClock` (the daemon's realt
 the recorder's writer thread runs between cycles as it does in the daemon; the time asleep is
 not counted.
 
-Reference, in the same run: the same work written as a hand-written loop (`time_bare_cycles`:
+Reference, in the same run: the same work written as a hand-written loop (`_bare_cycles`:
 the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plainest form and
 `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO, drive tracking, watch,
 supervision) - the floor a hand-written loop in Python would reach. The two loops run in
@@ -266,15 +266,11 @@ def _daemon_cycles(
     )
 
 
-def time_bare_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> np.ndarray:
-    """Reference: the daemon's work per cycle as a hand-written loop, without its shell."""
-    return _to_end(_bare_cycles(scenario, n_cycles, paced))
-
-
 def _bare_cycles(
     scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
 ) -> Generator[None, None, np.ndarray]:
-    """`time_bare_cycles`, pausing every ``block`` cycles.
+    """Reference: the daemon's work per cycle as a hand-written loop, without its shell,
+    pausing every ``block`` cycles (0: never).
 
     The same stub bus and its calls (SYNC out, frames in until every drive's TPDO1 is there,
     a heartbeat's time kept, three RPDO1s out as can.Messages), the same codecs, the same
