@@ -355,6 +355,7 @@ class Emulator:
     def on_sync(self, now: float) -> None:
         """A SYNC that decoded: the watchdogs, the physics clock, then this sample's TPDOs."""
         self.sync_count += 1
+        self.timing.before_sync(now)  # a late SYNC: a watchdog that fell due before it acts
         for node in self.nodes:
             node.on_sync(now)  # watchdog first: a node that faults here applies 0 from now on
         self.timing.on_sync(now)

@@ -502,11 +502,8 @@ class DriveNode:
         if self._next_heartbeat is not None and now >= self._next_heartbeat:
             self._send_heartbeat_now(now)
         if self.powered:
-            wd = self.settings.watchdog
-            if wd.sync_timeout_s and now - self._last_sync > wd.sync_timeout_s:
-                self.raise_fault(
-                    EmcyCode.COMMUNICATION, ErrorRegister.COMMUNICATION, Reason.SYNC_TIMEOUT
-                )
+            if self.check_sync_watchdog(now):
+                pass
             elif (
                 self._master_timeout_s
                 and self._master_last is not None
@@ -535,6 +532,21 @@ class DriveNode:
             if self._next_heartbeat is None or due < self._next_heartbeat:
                 return due
         return self._next_heartbeat
+
+    def sync_watchdog_due(self) -> float | None:
+        """When the SYNC watchdog fires unless a SYNC comes first (None: not armed)."""
+        timeout_s = self.settings.watchdog.sync_timeout_s
+        if not (timeout_s and self.powered):
+            return None
+        return self._last_sync + timeout_s
+
+    def check_sync_watchdog(self, now: float) -> bool:
+        """Fault the drive if no SYNC came for ``sync_timeout_s`` up to ``now``."""
+        due = self.sync_watchdog_due()
+        if due is None or now < due:
+            return False
+        self.raise_fault(EmcyCode.COMMUNICATION, ErrorRegister.COMMUNICATION, Reason.SYNC_TIMEOUT)
+        return True
 
     def _send_heartbeat_now(self, now: float) -> None:
         if not self._heartbeat_s:

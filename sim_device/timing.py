@@ -42,6 +42,9 @@ class Timing(ABC):
     def on_tick(self, now: float) -> None:  # noqa: B027
         pass
 
+    def before_sync(self, now: float) -> None:  # noqa: B027
+        """Before the drives see this SYNC (and re-arm their SYNC watchdogs)."""
+
 
 class Lockstep(Timing):
     name = "lockstep"
@@ -80,8 +83,23 @@ class Realtime(Timing):
         self.catch_up(now)
 
     def catch_up(self, now: float) -> None:
-        if self.t0 is None:
-            return
+        """The physics up to ``now``. After a stall of the emulator (a loaded guest does not run
+        it for tens of ms) that is several periods at once; a drive whose SYNC watchdog fell
+        due inside them stops at that instant, as a powered drive would, not at the end."""
+        if self.t0 is None or int((now - self.t0) / self.emu.period_s) <= self.emu.bank.k:
+            return  # no period ends before now: nothing to advance
+        nodes = self.emu.nodes
+        overdue = sorted(
+            (due, j)
+            for j, node in enumerate(nodes)
+            if (due := node.sync_watchdog_due()) is not None and due < now
+        )
+        for due, j in overdue:
+            self._advance_to(due)
+            nodes[j].check_sync_watchdog(due)
+        self._advance_to(now)
+
+    def _advance_to(self, now: float) -> None:
         emu = self.emu
         due = int((now - self.t0) / emu.period_s)
         n = due - emu.bank.k
@@ -95,6 +113,7 @@ class Realtime(Timing):
             emu.advance_one()
 
     before_command = catch_up
+    before_sync = catch_up
     on_tick = catch_up
 
 

@@ -13,6 +13,7 @@ import uuid
 from dataclasses import replace
 
 import can
+import numpy as np
 import pytest
 
 from dedc_hil.fieldbus.cia402 import EmcyCode, NmtCommand, State402
@@ -20,6 +21,7 @@ from sim_device.config import default_config
 from sim_device.emulator import Emulator
 from sim_device.minimaster import MiniMaster
 from sim_device.node import Reason
+from sim_device.truth import TruthSink
 from tests.integration.test_sim_physics import make_scenario
 
 N_SYNCS = 5
@@ -181,3 +183,51 @@ def test_master_heartbeat_lost_acts_by_0x6007(rig, option, state):
     assert all(s is state and i == 0 for s, i in states), states
     master.drain(0.1)
     assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}, master.emcy
+
+
+class _Currents(TruthSink):
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, np.ndarray]] = []
+
+    def write(self, record, log_time_ns: int) -> None:
+        self.rows.append((record.k, record.i.copy()))
+
+
+def test_a_stalled_emulator_stops_the_current_at_the_watchdog_deadline():
+    """Realtime: after the last SYNC the emulator's thread does not run for 0.8 s (a loaded
+    guest stalls it), past its 0.3 s SYNC watchdog. On waking it catches the physics up in
+    one go; the drives apply their current up to the watchdog's deadline, 300 periods of
+    1 ms after that SYNC, and not through the whole gap."""
+    timeout_s, stall_s = 0.3, 0.8
+    stalled = [0.0]
+
+    def clock() -> float:
+        return time.monotonic() + stalled[0]
+
+    base = default_config()
+    cfg = replace(base, watchdog=replace(base.watchdog, sync_timeout_s=timeout_s), heartbeat_ms=0)
+    channel = f"wd-{uuid.uuid4()}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    master_bus = can.Bus(interface="virtual", channel=channel)
+    sink = _Currents()
+    emu = Emulator(cfg, make_scenario(), emu_bus, mode="realtime", truth=sink, clock=clock)
+    emu.start()
+    try:
+        master = MiniMaster(master_bus, cfg.node_ids)
+        enabled_and_pushing(master)
+        k_sync = emu.bank.k  # the last SYNC's period, or a later one if the thread ran on
+        stalled[0] = stall_s  # the thread's next clock read finds 0.8 s gone
+        deadline = time.monotonic() + 10.0
+        while len(master.emcy) < len(cfg.node_ids) and time.monotonic() < deadline:
+            master.drain(0.05)
+        assert {code for _, code, _, _ in master.emcy} == {EmcyCode.COMMUNICATION}, master.emcy
+    finally:
+        emu.stop()
+        emu_bus.shutdown()
+        master_bus.shutdown()
+    period_s = emu.period_s
+    on = [k for k, i in list(sink.rows) if k >= k_sync and np.any(i != 0.0)]
+    assert sink.rows[-1][0] - k_sync >= stall_s / period_s - 1  # the gap was caught up
+    # The deadline falls in period k_sync + 300 (+1 if the SYNC came late in its period).
+    assert len(on) <= round(timeout_s / period_s) + 1, (len(on), k_sync)
+    assert len(on) >= round(timeout_s / period_s) - 2, (len(on), k_sync)
