@@ -75,9 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite files that exist")
     p.set_defaults(func=_cmd_config_export)
 
-    from dedc_hil.analysis import design_cmd
+    from dedc_hil.analysis import design_args
 
-    design_cmd.register(sub)
+    design_args.register(sub)
     from dedc_hil.analysis import commands as analysis_commands
 
     analysis_commands.register(sub)

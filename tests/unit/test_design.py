@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from dedc_hil.analysis import design_cmd
+from dedc_hil.analysis import design_args
 from dedc_hil.control import design as de
 
 K, J, B = de.TABLE_I_K_NM_PER_A, de.TABLE_I_J_KGM2, de.TABLE_I_B_NMS_PER_RAD
@@ -223,7 +223,7 @@ def test_bad_rate_is_a_design_error():
 
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="dedc-hil")
-    design_cmd.register(parser.add_subparsers(dest="command"))
+    design_args.register(parser.add_subparsers(dest="command"))
     return parser.parse_args(["design", *argv])
 
 
