@@ -11,7 +11,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 # Standard gravity (m/s^2): the one value the plant's m g l cos q, the design's linearisation
 # and the identification's m g l all use.
@@ -90,19 +90,60 @@ def tustin_ss(
     """Discretise a proper transfer function by Tustin; return (A, B, C, D) of a SISO realisation.
 
     B and C are returned as 1-D vectors so a step over N links is one matmul.
+
+    This is scipy.signal's ``cont2discrete(tf2ss(num, den), period_s, "bilinear")``, operation
+    for operation (tests/unit/test_link.py holds it to scipy's, bit for bit). Written out
+    because importing scipy.signal takes seconds on a slow machine, and every start of the
+    service and of the emulator paid for it: the DE's filters are all they need of it.
     """
-    a, b, c, d = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
-    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), period_s, method="bilinear")
+    a, b, c, d = _tf2ss(num, den)
+    alpha = 0.5
+    ima = np.eye(a.shape[0]) - alpha * period_s * a
+    ad = linalg.solve(ima, np.eye(a.shape[0]) + (1.0 - alpha) * period_s * a)
+    bd = linalg.solve(ima, period_s * b)
+    cd = linalg.solve(ima.transpose(), c.transpose()).transpose()
+    dd = d + alpha * np.dot(c, bd)
     return ad, bd[:, 0], cd[0, :], float(dd[0, 0])
+
+
+def _tf2ss(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """scipy.signal.tf2ss (controller canonical form) of a SISO proper transfer function."""
+    den = np.asarray(den, float)
+    nonzero = np.flatnonzero(den)
+    if nonzero.size == 0:
+        raise ValueError("Denominator must have at least one nonzero element.")
+    den = den[nonzero[0] :]
+    num = np.atleast_1d(np.asarray(num, float)) / den[0]
+    den = den / den[0]
+    # normalize(): leading numerator coefficients of at most 1e-14 go, at least one stays
+    lead = 0
+    while lead < num.size - 1 and abs(num[lead]) <= 1e-14:
+        lead += 1
+    num = num[lead:]
+    n_den = len(den)
+    if num.size > n_den:
+        raise ValueError("Improper transfer function. `num` is longer than `den`.")
+    num = np.hstack((np.zeros(n_den - num.size), num))[np.newaxis, :]
+    d = np.atleast_2d(num[:, 0])
+    if n_den == 1:
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), d.reshape((1, 1))
+    a = np.r_[-np.array([den[1:]]), np.eye(n_den - 2, n_den - 1)]
+    b = np.eye(n_den - 1, 1)
+    c = num[:, 1:] - np.outer(num[:, 0], den[1:])
+    return a, b, c, d.reshape((c.shape[0], b.shape[1]))
 
 
 def zoh_tf(num: np.ndarray, den: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH of a transfer function, as a discrete transfer function in z."""
+    from scipy import signal  # the design's and the tests' (see tustin_ss)
+
     numd, dend, _ = signal.cont2discrete((num, den), period_s, method="zoh")
     return np.atleast_1d(np.squeeze(numd)), dend
 
 
 def tustin_tf(num: np.ndarray, den: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Tustin discretisation of a transfer function, as a discrete transfer function in z."""
+    from scipy import signal
+
     numd, dend, _ = signal.cont2discrete((num, den), period_s, method="bilinear")
     return np.atleast_1d(np.squeeze(numd)), dend
