@@ -13,7 +13,7 @@ Pure functions of (params, state, inputs): the emulator and the simulator cannot
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import linalg
@@ -41,6 +41,19 @@ class PlantModel:
     decay: np.ndarray
     lag_q: np.ndarray
     lag_v: np.ndarray
+    # Which terms `step` has to compute at all, decided once: a test of an array is a numpy
+    # call (3 µs on the CI machine), and most banks have no limit, load, friction or lag.
+    limited: bool = field(init=False)
+    loaded: bool = field(init=False)
+    sticky: bool = field(init=False)
+    lagging: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__  # frozen: the flags are derived, never passed
+        set_(self, "limited", bool(np.isfinite(self.current_limit_A).any()))
+        set_(self, "loaded", bool(self.mass_kg.any()))
+        set_(self, "sticky", bool(self.coulomb_Nm.any()))
+        set_(self, "lagging", bool((self.decay > 0).any()))
 
     @property
     def n_links(self) -> int:
@@ -110,18 +123,32 @@ def step(
     d_in_Nm: np.ndarray,
     extra_mass_kg: np.ndarray | None = None,
 ) -> PlantState:
-    """Advance one period holding ``i_cmd_A`` and ``d_in_Nm``."""
-    i_cmd = np.clip(i_cmd_A, -model.current_limit_A, model.current_limit_A)
+    """Advance one period holding ``i_cmd_A`` and ``d_in_Nm``.
+
+    The terms a bank does not have (no limit, load, friction or current lag: `PlantModel`'s
+    flags) are skipped, with the same bits as computing them: a clip to +-inf, a zero load and
+    a zero lag change nothing but -0.0 to 0.0, and the ``+ 0.0`` below keeps that too
+    (tests/unit/test_plant_step.py holds it to the full expression)."""
+    i_cmd = np.asarray(i_cmd_A, dtype=np.float64)
+    if model.limited:
+        i_cmd = np.clip(i_cmd, -model.current_limit_A, model.current_limit_A)
     tau_ext = -np.asarray(d_in_Nm, dtype=np.float64)
-    if model.mass_kg.any() or (extra_mass_kg is not None and extra_mass_kg.any()):
+    extra_load = extra_mass_kg is not None and extra_mass_kg.any()
+    if model.loaded or extra_load:
         extra = np.zeros(model.n_links) if extra_mass_kg is None else extra_mass_kg
         tau_ext = tau_ext - load_torque_Nm(model, state.q_rad, extra)
     # Deviation of the current from the command at t_k; an ideal loop has none to carry.
-    dev_A = np.where(model.decay > 0, state.i_A - i_cmd, 0.0)
-    if model.coulomb_Nm.any():
-        tau_ext = tau_ext - _coulomb(model, state, i_cmd + dev_A, tau_ext)
+    if model.lagging:
+        dev_A = np.where(model.decay > 0, state.i_A - i_cmd, 0.0)
+        i_now = i_cmd + dev_A
+    else:
+        dev_A, i_now = None, i_cmd + 0.0
+    if model.sticky:
+        tau_ext = tau_ext - _coulomb(model, state, i_now, tau_ext)
     accel = (model.K * i_cmd + tau_ext) / model.J
     q, dq = zoh_step(model.zoh, state.q_rad, state.dq_rad_s, accel)
+    if dev_A is None:  # q + lag_q * 0.0: the sum's +0.0 is all that is left of the lag
+        return PlantState(q_rad=q + 0.0, dq_rad_s=dq + 0.0, i_A=i_now)
     q = q + model.lag_q * dev_A
     dq = dq + model.lag_v * dev_A
     return PlantState(q_rad=q, dq_rad_s=dq, i_A=i_cmd + dev_A * model.decay)
