@@ -44,7 +44,28 @@ class QuickVirtualBus(VirtualBus):
     the daemon and the emulator, so that was a sixth of the cycle. The copy here is a new
     Message with a new bytearray: the same fields, the same isolation (the emulator reuses
     its frames), a fifth of the time.
+
+    Its receive queue, when unbounded (python-can's default), is a `queue.SimpleQueue`: a put
+    and a get of `queue.Queue` (Python, a Condition) took 4.8 µs here, of SimpleQueue (C)
+    0.26 µs, and the daemon's endpoint takes every TPDO through it.
     """
+
+    def __init__(self, channel: object = "channel-0", **kwargs) -> None:
+        super().__init__(channel=channel, **kwargs)
+        if kwargs.get("rx_queue_size", 0):
+            return  # a bounded queue (it drops when full): keep python-can's
+        fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        with channels_lock:
+            i = next(i for i, q in enumerate(self.channel) if q is self.queue)
+            old, self.channel[i], self.queue = self.queue, fast, fast
+            # A frame sent into the old queue meanwhile is moved over, in order. (A sender that
+            # took the old queue from the channel's list just before the swap and puts after
+            # this loop would lose its frame: only while this endpoint is being opened.)
+            while True:
+                try:
+                    fast.put(old.get_nowait())
+                except queue.Empty:
+                    break
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()

@@ -145,3 +145,29 @@ def test_an_emulator_bug_in_a_handler_stops_the_emulator_not_the_sender(channel,
     finally:
         emulator_bus.shutdown()
         master.shutdown()
+
+
+def test_the_quick_endpoint_receives_through_a_simple_queue_in_order(channel):
+    """Its receive queue is a queue.SimpleQueue (unbounded, as python-can's default); frames
+    from python-can's own endpoint and from another quick one arrive once each, in order;
+    an empty receive times out as python-can's does. A bounded queue stays python-can's."""
+    import queue
+
+    quick = QuickVirtualBus(channel=channel)
+    other = QuickVirtualBus(channel=channel)
+    plain = can.Bus(interface="virtual", channel=channel)
+    bounded = QuickVirtualBus(channel=channel, rx_queue_size=4)
+    assert type(bounded.queue) is queue.Queue
+    bounded.shutdown()  # a sender waits while a bounded queue is full
+    try:
+        assert type(quick.queue) is queue.SimpleQueue and quick.queue in quick.channel
+        for i in range(50):
+            (plain if i % 2 else other).send(frame(0x180 + i, bytes([i])))
+        got = [quick.recv(1.0) for _ in range(50)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+            (0x180 + i, bytes([i])) for i in range(50)
+        ]
+        assert quick.recv(0.01) is None
+    finally:
+        for bus in (quick, other, plain):
+            bus.shutdown()
