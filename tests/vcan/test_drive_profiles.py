@@ -23,7 +23,10 @@ from tests.vcan.test_faults_support import (
 )
 
 PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
-N_CYCLES = 5000
+# 2.5 s of hil_fig9c: the move (0-1 s), the hold, the disturbance step at 1.5 s and a second
+# of the DE estimating it, every phase a profile's scaling shows in. test_daemon_e2e runs the
+# whole 5 s twice on the default profile.
+N_CYCLES = 2500
 
 
 def _scenario_on(tmp_path, profile: str):
@@ -48,7 +51,8 @@ def test_profile_lockstep_two_processes_bit_identical_to_simulate(tmp_path, prof
     )
     sim = Sim(tmp_path, path, eds=None, watchdog={"sync_timeout_s": PATIENT_SYNC_TIMEOUT_S})
     try:
-        daemon = Daemon(tmp_path, config, path, "--mode", "lockstep", "--duration", "5")
+        duration = ("--duration", str(scenario.duration_s))
+        daemon = Daemon(tmp_path, config, path, "--mode", "lockstep", *duration)
         assert daemon.wait(180) == 0, daemon.stderr()
         wall = time.monotonic() - daemon.started
     finally:
