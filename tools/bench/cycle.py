@@ -23,9 +23,10 @@ not counted.
 Reference, in the same run: the same work written as a hand-written loop (`_bare_cycles`:
 the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plainest form and
 `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO, drive tracking, watch,
-supervision) - the floor a hand-written loop in Python would reach. The two loops run in
-alternating blocks of 500 cycles (`time_side_by_side`), so a drift of the machine's speed
-falls on both.
+supervision) - the floor a hand-written loop in Python would reach. And the core's step
+alone (`_step_cycles`: no bus, no recorder, one thread), for what a sleep costs the cycle
+after it on this machine. Each runs paced and back to back, all six in alternating blocks of
+500 cycles (`time_alternating`), so a drift of the machine's speed falls on all of them.
 
     .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
 """
@@ -151,27 +152,32 @@ def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) ->
     return _to_end(_daemon_cycles(scenario, n_cycles, paced))
 
 
-def time_side_by_side(
-    scenario: Scenario, n_cycles: int, paced: bool, block: int = BLOCK_CYCLES
-) -> tuple[CycleTimes, np.ndarray]:
-    """The daemon's cycles and the hand-written loop's, in alternating blocks of ``block``
-    cycles: this machine's speed drifts by half within a minute (2026-12-23: the bare loop's
-    median 72 to 123 µs in consecutive runs), and two runs one after the other would put that
-    drift into the ratio."""
-    runs = [
-        _daemon_cycles(scenario, n_cycles, paced, block),
-        _bare_cycles(scenario, n_cycles, paced, block),
-    ]
-    results: list = [None, None]
-    while any(r is None for r in results):
+def time_alternating(
+    scenario: Scenario, n_cycles: int, block: int = BLOCK_CYCLES
+) -> dict[tuple[str, bool], Any]:
+    """The daemon's cycles, the hand-written loop's and the core's step alone, each paced and
+    back to back, in alternating blocks of ``block`` cycles: this machine's speed drifts by
+    half within a minute (2026-12-23: the bare loop's median 72 to 123 µs in consecutive
+    runs), and runs one after the other would put that drift into every ratio, the paced
+    against back to back one too. Keys: ("daemon" | "bare" | "step", paced)."""
+    makers = {"daemon": _daemon_cycles, "bare": _bare_cycles, "step": _step_cycles}
+    keys = [(who, paced) for paced in (True, False) for who in makers]
+    runs = [makers[who](scenario, n_cycles, paced, block) for who, paced in keys]
+    return dict(zip(keys, _alternate(runs), strict=True))
+
+
+def _alternate(runs: list[Generator[None, None, Any]]) -> list[Any]:
+    """Each run's result, the runs advanced a block each in turn until all have ended."""
+    results: list = [None] * len(runs)
+    done = [False] * len(runs)
+    while not all(done):
         for i, run in enumerate(runs):
-            if results[i] is None:
+            if not done[i]:
                 try:
                     next(run)
-                except StopIteration as done:
-                    results[i] = done.value
-    daemon, bare = results
-    return daemon, bare
+                except StopIteration as end:
+                    results[i], done[i] = end.value, True
+    return results
 
 
 def _to_end(run: Generator[None, None, Any]) -> Any:
@@ -368,6 +374,33 @@ def _bare_cycles(
     return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
 
 
+def _step_cycles(
+    scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
+) -> Generator[None, None, np.ndarray]:
+    """Reference for what a sleep costs the next cycle on this machine: the core's step
+    alone (`stepper.step_counts` on the same counts), in one thread with no bus, no checks
+    and no recorder. Paced against back to back it shows the wake-up's price for code that
+    has none of the daemon's shell or threads."""
+    counts = _measured_counts(scenario)
+    p = controller_params(scenario)
+    cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
+    period_ns = round(scenario.period_s * 1e9)
+    clock = rt.CycleClock(period_ns) if paced else None
+    now = time.perf_counter_ns
+    out_us = np.zeros(n_cycles)
+    along = stepper.Along()
+    for k in range(n_cycles):
+        if block and k and k % block == 0:
+            yield
+            clock = rt.CycleClock(period_ns) if paced else None
+        if clock is not None:
+            clock.wait_next()
+        t0 = now()
+        along, _ = stepper.step_counts(p, along, k, counts[k % len(counts)], cpr)
+        out_us[k] = (now() - t0) / 1000.0
+    return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
+
+
 # -- the two benchmarks -------------------------------------------------------------------------
 
 
@@ -378,10 +411,11 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     back to back (warm caches, the best this code does on this machine)."""
     s = Section("1", "Cycle cost on the host, no bus wait (3 links, µs)")
     scenario = scenario_with_links(3, duration_s=n_cycles * 0.001)
-    runs = {}
-    for label, paced in (("paced at 1 kHz", True), ("back to back", False)):
-        t, bare = time_side_by_side(scenario, n_cycles, paced)
-        runs[label] = (t, Spread.of(bare))
+    timed = time_alternating(scenario, n_cycles)
+    labels = (("paced at 1 kHz", True), ("back to back", False))
+    runs = {
+        label: (timed["daemon", paced], Spread.of(timed["bare", paced])) for label, paced in labels
+    }
     b2b = Spread.of(runs["back to back"][0].total_us)
     for label, (t, bare) in runs.items():
         total = Spread.of(t.total_us)
@@ -408,6 +442,18 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
             parts.append(f"{label}: {sp.median:.1f} / p99 {sp.p99:.1f} ({share:.0%})")
         s.add(f"stage {stage} (median / p99 µs, share)", "; ".join(parts), "", "", "", "")
     paced_total = Spread.of(runs["paced at 1 kHz"][0].total_us)
+    step_paced, step_b2b = Spread.of(timed["step", True]), Spread.of(timed["step", False])
+    s.add(
+        "what a sleep costs the cycle after it (paced against back to back)",
+        f"the daemon's cycle: {ratio_text(paced_total.median, b2b.median)}",
+        "the core's step alone (one thread, no bus, no recorder): median "
+        f"{step_paced.median:.1f} | {step_b2b.median:.1f} µs, "
+        f"{ratio_text(step_paced.median, step_b2b.median)}; the bare loop: "
+        f"{ratio_text(runs['paced at 1 kHz'][1].median, runs['back to back'][1].median)}",
+        "",
+        "",
+        "",
+    )
     s.add(
         "share of one core at 1 kHz (paced median cycle / 1 ms)",
         f"{paced_total.median / 1000.0:.1%}",
@@ -431,6 +477,13 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "CyclicIO, tracks, Sample, watch or supervision objects. The two loops alternate in "
         f"blocks of {BLOCK_CYCLES} cycles (paced: each block starts a new 1 kHz phase)."
     )
+    s.notes.append(
+        "All six loops (the daemon's, the hand-written one and the core's step alone, each "
+        "paced and back to back) run in one process in turn, a block each, so the paced "
+        "against back to back ratio is not a drift of the machine between two runs. The "
+        "step alone (stepper.step_counts, no bus, no recorder, no other thread) is paced "
+        "and back to back to show what the ~1 ms asleep costs the cycle after it here."
+    )
     for t, _ in runs.values():
         if t.daemon_faulted:
             s.notes.append(f"the daemon faulted during the run: {t.daemon_faulted}")
@@ -444,6 +497,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         }
         for label, (t, bare) in runs.items()
     }
+    s.data["step_alone_us"] = {"paced": step_paced.as_dict(), "back_to_back": step_b2b.as_dict()}
     return s
 
 
