@@ -89,7 +89,7 @@ record:
   folder: /var/log/dedc-hil  # must exist (the unit's LogsDirectory=); --out FILE.mcap instead
   can: false                 # raw frames on /can (sent and received, error frames included)
   queue_size: 8192           # records between the control thread and the writer; full = dropped
-  chunk_span_s: 0.5          # zstd chunk closed after this much log time: a crash loses <= ~0.5 s
+  chunk_span_s: 0.1          # zstd chunk closed after this much log time: a crash loses <= ~0.1 s
   chunk_kib: 768             # ... or at this size (before compression)
   rotate_mib: null           # new file after this size (name_0000.mcap, name_0001.mcap, ...)
   rotate_s: null             # ... or after this much log time

@@ -153,7 +153,10 @@ class RecordCfg:
     folder: str = "/var/log/dedc-hil"  # must exist; relative paths from this file
     can: bool = False  # raw frames on /can
     queue_size: int = rule(8192, ge=16)  # records; a full queue drops (counted, an event)
-    chunk_span_s: float = rule(0.5, gt=0)  # a crash loses at most about this much
+    # A crash loses at most about this much; closing a chunk holds the GIL for its message
+    # index (mcap's Python, ~1 µs a message), so short chunks keep that under the slack
+    # of a 1 kHz cycle (BENCHMARKS.md, round 6).
+    chunk_span_s: float = rule(0.1, gt=0)
     chunk_kib: int = rule(768, ge=16)
     rotate_mib: float | None = rule(None, gt=0)
     rotate_s: float | None = rule(None, gt=0)

@@ -176,8 +176,9 @@ def test_sigkill_mid_run_watchdog_zeroes_currents_and_log_reads(tmp_path, sims):
     assert not log.files[0].complete
     n = len(log.cycles.seq)
     assert n > 0 and np.array_equal(log.cycles.seq, np.arange(n))
-    # Chunks close every 0.5 s of log time (500 lockstep cycles): the kill loses the open
-    # chunk and at most the one the writer had not finished, 1 s = 1000 cycles.
+    # Chunks close every record.chunk_span_s (0.1 s, 100 lockstep cycles): the kill loses the
+    # open chunk and what the writer had not yet written; 1 s = 1000 cycles bounds both in the
+    # one-CPU guest.
     assert n >= syncs - 1000, (n, syncs)
     print(
         f"\nSIGKILL after {syncs} SYNCs: the log holds {n} cycles; drives faulted after "

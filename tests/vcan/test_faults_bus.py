@@ -25,6 +25,7 @@ import yaml
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
 from dedc_hil.fieldbus.bus import drive_rx_ids
+from dedc_hil.runtime.daemon_config import RecordCfg
 from tests.vcan.test_faults_support import (
     CHANNEL,
     SCENARIOS,
@@ -390,7 +391,7 @@ def test_sigkill_drives_stop_within_the_sync_budget_restart_recovers_from_fault(
         max_abs_per_mille=max(cmds_a.max_abs_per_mille, cmds_b.max_abs_per_mille),
     )
     assert zero - k_kill <= SYNC_TIMEOUT_S / RT_PERIOD_S + 5
-    assert last_logged_s < 0.5 + 0.5  # chunk_span_s 0.5 s, plus the writer's lag
+    assert last_logged_s < RecordCfg().chunk_span_s + 0.5  # one chunk, plus the writer's lag
 
 
 def test_emulator_killed_is_detected_within_max_missed_cycles(tmp_path, sims):

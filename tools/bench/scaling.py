@@ -166,6 +166,9 @@ def bench_bus_scaling(
         frame_ratio = per_frame / base_per_frame
         step_ratio = step.median / base_step
         link_ratio = n / base.n_links
+        # With the base's links on more buses the step is the base's own computation: its
+        # ratio is the machine's drift (1.05x once), and only µs/frame is being tested.
+        step_ok = link_ratio == 1 or step_ratio < link_ratio
         s.add(
             f"N = {n} links on {b} bus{'es' if b > 1 else ''} ({r.frames} frames/cycle)",
             f"cycle median {total.median:.1f} / p99 {total.p99:.1f} µs "
@@ -175,8 +178,8 @@ def bench_bus_scaling(
             f"N = {base.n_links}, 1 bus: {base_per_frame:.2f} µs/frame, step {base_step:.1f} µs",
             f"{per_frame:.2f} µs/frame ({frame_ratio:.2f}x); step {step_ratio:.2f}x for "
             f"{link_ratio:g}x links",
-            "µs/frame flat (<= 1.25x); step << N x",
-            "" if (n, b) == min(runs) else verdict(frame_ratio <= 1.25 and step_ratio < link_ratio),
+            "µs/frame flat (<= 1.25x); step << N x (where N grows)",
+            "" if (n, b) == min(runs) else verdict(frame_ratio <= 1.25 and step_ok),
         )
     over = [
         f"N = {n} on {b}: bus {j} at {x:.0%}"
