@@ -189,6 +189,23 @@ def _to_end(run: Generator[None, None, Any]) -> Any:
             return done.value
 
 
+class _Pacing:
+    """A timed loop's pacing: at 1 kHz on `rt.CycleClock` or back to back, and every ``block``
+    cycles (0: never) a pause for the loops it alternates with, after which a new phase."""
+
+    def __init__(self, period_ns: int, paced: bool, block: int) -> None:
+        self._period_ns, self._paced, self._block = period_ns, paced, block
+        self._clock = rt.CycleClock(period_ns) if paced else None
+
+    def before(self, k: int) -> Generator[None, None, None]:
+        """``yield from`` it before cycle ``k``: the pause when due, then the wait."""
+        if self._block and k and k % self._block == 0:
+            yield
+            self._clock = rt.CycleClock(self._period_ns) if self._paced else None
+        if self._clock is not None:
+            self._clock.wait_next()
+
+
 def _daemon_cycles(
     scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
 ) -> Generator[None, None, CycleTimes]:
@@ -223,17 +240,13 @@ def _daemon_cycles(
         along = stepper.Along()
         enable_words = [int(Controlword.ENABLE_OPERATION)] * n
         period_ns = round(scenario.period_s * 1e9)
-        clock = rt.CycleClock(period_ns) if paced else None
+        pacing = _Pacing(period_ns, paced, block)
         now = time.perf_counter_ns
         marks = np.zeros((n_cycles, len(STAGES) + 1), dtype=np.int64)
         faulted = ""
         try:
             for seq in range(n_cycles):
-                if block and seq and seq % block == 0:
-                    yield
-                    clock = rt.CycleClock(period_ns) if paced else None  # a new phase
-                if clock is not None:
-                    clock.wait_next()
+                yield from pacing.before(seq)
                 t0 = now()
                 io.drain()
                 io.sync()
@@ -310,7 +323,7 @@ def _bare_cycles(
     sat_max = limits.max_saturated_cycles
     heartbeat_timeout_s = 2.0  # a plain loop's own constant: its value does not change the cost
     period_ns = round(scenario.period_s * 1e9)
-    clock = rt.CycleClock(period_ns) if paced else None
+    pacing = _Pacing(period_ns, paced, block)
     now = time.perf_counter_ns
     monotonic = time.monotonic
     out_us = np.zeros(n_cycles)
@@ -324,11 +337,7 @@ def _bare_cycles(
         status = [0] * n
         raw = [0] * n
         for k in range(n_cycles):
-            if block and k and k % block == 0:
-                yield
-                clock = rt.CycleClock(period_ns) if paced else None
-            if clock is not None:
-                clock.wait_next()
+            yield from pacing.before(k)
             t0 = now()
             # read
             drives.send(sync)
@@ -385,16 +394,12 @@ def _step_cycles(
     p = controller_params(scenario)
     cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
     period_ns = round(scenario.period_s * 1e9)
-    clock = rt.CycleClock(period_ns) if paced else None
+    pacing = _Pacing(period_ns, paced, block)
     now = time.perf_counter_ns
     out_us = np.zeros(n_cycles)
     along = stepper.Along()
     for k in range(n_cycles):
-        if block and k and k % block == 0:
-            yield
-            clock = rt.CycleClock(period_ns) if paced else None
-        if clock is not None:
-            clock.wait_next()
+        yield from pacing.before(k)
         t0 = now()
         along, _ = stepper.step_counts(p, along, k, counts[k % len(counts)], cpr)
         out_us[k] = (now() - t0) / 1000.0
