@@ -48,3 +48,16 @@ def test_every_benchmark_runs_briefly(tmp_path):
     assert sorted(scaling) == ["12x1", "12x2", "12x4", "3x1", "3x2", "6x1", "6x2", "6x4"]
     assert scaling["12x4"]["frames"] == 4 + 2 * 12
     assert [round(x, 3) for x in scaling["12x4"]["loads"]] == [0.745] * 4
+
+
+def test_a_stall_counts_every_deadline_it_passed_as_cyclictest_does():
+    """Benchmark 5 compares late wake-ups with cyclictest's count, whose timer fires once for
+    every period a stall passed: 3.4 ms late at 1 ms is three late wake-ups there, so it must
+    be three for the daemon's cycle too (it skips them), not one."""
+    sys.path.insert(0, str(REPO / "tools" / "bench"))
+    try:
+        import demo
+    finally:
+        sys.path.remove(str(REPO / "tools" / "bench"))
+    assert demo._deadlines_passed([3400.0, 999.9, 1000.0, 20.0, 0.0], 1000) == 3 + 0 + 1
+    assert demo._deadlines_passed([], 1000) == 0

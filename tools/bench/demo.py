@@ -121,7 +121,9 @@ def lateness_before_skips_us(paths: list[str], period_us: int) -> dict[str, floa
 
     After an overrun the daemon skips to the latest deadline already passed and reports
     lateness against that one (so Report.late_us stays below a period); cyclictest never
-    skips. late_us + skipped * period is the figure cyclictest would have shown for it.
+    skips. late_us + skipped * period is the figure cyclictest would have shown for it, and
+    its count of wake-ups later than a period counts each deadline of the stall (after one,
+    its timer fires for every period passed), so a cycle late by L counts floor(L / period).
     """
     from dedc_hil.recorder.reader import read_log
 
@@ -135,8 +137,35 @@ def lateness_before_skips_us(paths: list[str], period_us: int) -> dict[str, floa
         "p50": float(np.percentile(full, 50)),
         "p99": float(np.percentile(full, 99)),
         "max": float(full.max()),
-        "over_period": int((full >= period_us).sum()),
+        "over_period": _deadlines_passed(full, period_us),
         "n": int(full.size),
+    }
+
+
+def _deadlines_passed(late_us: np.ndarray, period_us: int) -> int:
+    """Wake-ups later than a period as cyclictest counts them: a stall of L costs every
+    deadline it passed, floor(L / period) of them."""
+    return int((np.asarray(late_us) // period_us).clip(min=0).sum())
+
+
+def plain_python_loop(period_us: int, cycles: int) -> dict:
+    """The floor for a Python-timed loop here: `rt.CycleClock` alone in one thread, no work,
+    lateness against the first missed deadline, counted as cyclictest counts."""
+    from dedc_hil.runtime import rt
+
+    period_ns = period_us * 1000
+    clock = rt.CycleClock(period_ns)
+    late_ns = np.zeros(cycles, dtype=np.int64)
+    for k in range(cycles):
+        tick = clock.wait_next()
+        late_ns[k] = tick.late_ns + tick.skipped * period_ns
+    full = late_ns / 1000.0
+    return {
+        "p50": float(np.percentile(full, 50)),
+        "p99": float(np.percentile(full, 99)),
+        "max": float(full.max()),
+        "over_period": _deadlines_passed(full, period_us),
+        "n": cycles,
     }
 
 
@@ -150,6 +179,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     late, ex = report.late_us, report.exec_us
     cycles = int(round(seconds * 1e6 / period_us))
     ct = cyclictest(period_us, cycles)
+    plain = plain_python_loop(period_us, cycles)
     ours = (
         f"p50 {late.get('p50', 0):.0f} / p99 {late.get('p99', 0):.0f} / "
         f"max {late.get('max', 0):.0f} µs; overruns {report.overruns} cycles in "
@@ -170,8 +200,8 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         s.add(
             "SYNC lateness against the first missed deadline (as cyclictest counts)",
             f"p50 {cmp.get('p50', 0):.0f} / p99 {cmp.get('p99', 0):.0f} / "
-            f"max {cmp.get('max', 0):.0f} µs; {cmp.get('over_period', 0)} cycles later than "
-            "a period",
+            f"max {cmp.get('max', 0):.0f} µs; {cmp.get('over_period', 0)} deadlines passed "
+            "late (a stall's every period)",
             f"cyclictest: p50 {ct['p50']:.0f} / p99 {ct['p99']:.0f} / max {ct['max']:.0f} µs; "
             f"{ct['over_period']} wake-ups later than a period",
             f"p50 {ratio_text(cmp.get('p50', 0), ct['p50'])}, "
@@ -182,6 +212,18 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
             verdict(ok),
         )
         s.notes.append(f"cyclictest command: `{ct['command']}` ({ct['cycles']} wake-ups).")
+    s.add(
+        "reference: a plain Python loop, nothing else (rt.CycleClock in one thread, no work)",
+        f"p50 {plain['p50']:.0f} / p99 {plain['p99']:.0f} / max {plain['max']:.0f} µs; "
+        f"{plain['over_period']} deadlines passed late",
+        "" if ct is None else f"cyclictest: p99 {ct['p99']:.0f} µs, {ct['over_period']} late",
+        ""
+        if ct is None
+        else f"p99 {ratio_text(plain['p99'], ct['p99'])}, late wake-ups "
+        f"{ratio_text(plain['over_period'], max(ct['over_period'], 1))}",
+        "",
+        "",
+    )
     s.add(
         "cycle execution (wake-up to record queued)",
         f"p50 {ex.get('p50', 0):.0f} / p99 {ex.get('p99', 0):.0f} / max {ex.get('max', 0):.0f} µs",
@@ -217,9 +259,11 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "sending thread (fieldbus.virtual.InlineVirtualBus), so its work is in the cycle's "
         "execution time, and its own thread only keeps time (heartbeats, requests) every 10 ms; "
         "the loop runs with rt.interpreter_for_cycling: the start-up heap frozen, the recorder's "
-        "writer yields to the loop's deadline), then cyclictest for as many wake-ups; "
-        "the two run one after the "
-        f"other, never together. Exit {int(report.exit_code)}"
+        "writer yields to the loop's deadline), then cyclictest for as many wake-ups, then a "
+        "plain Python loop on rt.CycleClock for as many; one after the other, never together. "
+        "A wake-up later than a period counts every deadline it passed (cyclictest's timer "
+        "fires once for each after a stall; the daemon skips them and counts them as "
+        f"overruns). Exit {int(report.exit_code)}"
         + (f", fault: {report.fault}" if report.fault else "")
         + "."
     )
@@ -233,6 +277,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "missed_tpdo": report.missed_tpdo,
         "recorder_high_water": report.recorder_high_water,
         "cyclictest": ct,
+        "plain_python_loop": plain,
         "gil_wait_us": gil,
     }
     return s
