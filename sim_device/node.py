@@ -26,7 +26,6 @@ import logging
 import math
 from collections import Counter
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Protocol
 
 from canopen.sdo import SdoAbortedError
@@ -46,36 +45,13 @@ from dedc_hil.fieldbus.cia402 import (
 from dedc_hil.fieldbus.profile import DriveProfile
 from sim_device.config import DriveChecks, Watchdog
 from sim_device.dictionary import DriveDictionary, PdoChannel, compile_pdo
+from sim_device.emcy import DRIVE_FAULTS, Reason, reason_name
 
 log = logging.getLogger("sim_device")
 
 MAX_PDOS = 4  # the pre-defined connection set's TPDO1-4 / RPDO1-4, where the EDS has them
 SUPPORTED_MODES = frozenset({OpMode.NO_MODE, OpMode.CYCLIC_SYNC_TORQUE})
 ERROR_HISTORY_LEN = 4  # 0x1003 sub1..4
-
-# A drive fault raised by name (fault injection) -> (EMCY code, error register bits).
-DRIVE_FAULTS: dict[str, tuple[int, int]] = {
-    "generic": (EmcyCode.GENERIC, 0),
-    "overcurrent": (EmcyCode.CONTINUOUS_OVER_CURRENT, ErrorRegister.CURRENT),
-    "following_error": (EmcyCode.FOLLOWING_ERROR, ErrorRegister.DEVICE_PROFILE),
-    "encoder": (EmcyCode.INCREMENTAL_SENSOR_1, ErrorRegister.MANUFACTURER),
-    "communication": (EmcyCode.COMMUNICATION, ErrorRegister.COMMUNICATION),
-}
-
-
-class Reason(IntEnum):
-    """First vendor byte of an EMCY: why the drive raised it (for logs and tests)."""
-
-    NONE = 0
-    RPDO_TIMEOUT = 1
-    MASTER_HEARTBEAT = 2
-    SYNC_TIMEOUT = 3
-    NMT_LEFT_OPERATIONAL = 4
-    OVERCURRENT = 5
-    ENCODER = 6
-    INJECTED = 7
-    PDO_LENGTH = 8
-    SYNC_LENGTH = 9
 
 
 @dataclass(frozen=True)
@@ -502,14 +478,7 @@ class DriveNode:
         if self._next_heartbeat is not None and now >= self._next_heartbeat:
             self._send_heartbeat_now(now)
         if self.powered:
-            if self.check_sync_watchdog(now):
-                pass
-            elif (
-                self._master_timeout_s
-                and self._master_last is not None
-                and seen - self._master_last > self._master_timeout_s
-            ):
-                self._master_last = None  # re-armed by the master's next heartbeat
+            if not self.check_sync_watchdog(now) and self._master_lost(seen):
                 log.warning(
                     "node %d: master heartbeat lost (%.1f ms > %.0f ms): 0x6007 = %d",
                     self.node_id,
@@ -518,12 +487,7 @@ class DriveNode:
                     self.od.stored(0x6007),
                 )
                 self._abort_connection(EmcyCode.HEARTBEAT, Reason.MASTER_HEARTBEAT, emcy=True)
-        elif (
-            self._master_timeout_s
-            and self._master_last is not None
-            and seen - self._master_last > self._master_timeout_s
-        ):
-            self._master_last = None
+        elif self._master_lost(seen):
             self._bad("master_heartbeat_lost", "master heartbeat lost (drive not enabled)")
         if self._master_timeout_s and self._master_last is not None:
             # Woken at the consumer's deadline, not only at the housekeeping tick: the loss
@@ -532,6 +496,14 @@ class DriveNode:
             if self._next_heartbeat is None or due < self._next_heartbeat:
                 return due
         return self._next_heartbeat
+
+    def _master_lost(self, seen: float) -> bool:
+        """The master's heartbeat overdue at ``seen``: disarmed until its next heartbeat."""
+        timeout_s, last = self._master_timeout_s, self._master_last
+        if not (timeout_s and last is not None and seen - last > timeout_s):
+            return False
+        self._master_last = None
+        return True
 
     def sync_watchdog_due(self) -> float | None:
         """When the SYNC watchdog fires unless a SYNC comes first (None: not armed)."""
@@ -576,7 +548,7 @@ class DriveNode:
         self.error_history.insert(0, code)
         del self.error_history[ERROR_HISTORY_LEN:]
         log.warning(
-            "node %d: FAULT %#06x (%s) from %s", self.node_id, code, _reason_name(reason), old.value
+            "node %d: FAULT %#06x (%s) from %s", self.node_id, code, reason_name(reason), old.value
         )
         self._emcy(code, self.error_register, reason)
 
@@ -701,10 +673,3 @@ class DriveNode:
         self.counters[kind] += 1
         if self.counters[kind] == 1:
             log.warning("node %d: %s (counted as %r; logged once)", self.node_id, detail, kind)
-
-
-def _reason_name(reason: int) -> str:
-    try:
-        return Reason(reason).name.lower()
-    except ValueError:
-        return str(reason)

@@ -18,9 +18,9 @@ import pytest
 
 from dedc_hil.fieldbus.cia402 import EmcyCode, NmtCommand, State402
 from sim_device.config import default_config
+from sim_device.emcy import Reason
 from sim_device.emulator import Emulator
 from sim_device.minimaster import MiniMaster
-from sim_device.node import Reason
 from sim_device.truth import TruthSink
 from tests.integration.test_sim_physics import make_scenario
 
