@@ -149,7 +149,7 @@ class CycleTimes:
 
 def time_daemon_cycles(scenario: Scenario, n_cycles: int, paced: bool = True) -> CycleTimes:
     """The daemon's lockstep cycle body, each stage timed (see the module docstring)."""
-    return _to_end(_daemon_cycles(scenario, n_cycles, paced))
+    return _alternate([_daemon_cycles(scenario, n_cycles, paced)])[0]
 
 
 def time_alternating(
@@ -178,15 +178,6 @@ def _alternate(runs: list[Generator[None, None, Any]]) -> list[Any]:
                 except StopIteration as end:
                     results[i], done[i] = end.value, True
     return results
-
-
-def _to_end(run: Generator[None, None, Any]) -> Any:
-    """A timed run's result (its generator's return value), without pauses."""
-    while True:
-        try:
-            next(run)
-        except StopIteration as done:
-            return done.value
 
 
 class _Pacing:

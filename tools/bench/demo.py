@@ -132,13 +132,18 @@ def lateness_before_skips_us(paths: list[str], period_us: int) -> dict[str, floa
         return {}
     seq = np.asarray(c.seq, dtype=np.int64)
     skipped = np.diff(seq, prepend=seq[0] - 1) - 1
-    full = np.asarray(c.late_us) + skipped * period_us
+    return _lateness_figures(np.asarray(c.late_us) + skipped * period_us, period_us)
+
+
+def _lateness_figures(late_us: np.ndarray, period_us: int) -> dict[str, float]:
+    """Percentiles of lateness against the first missed deadline (µs), and the wake-ups later
+    than a period as cyclictest counts them."""
     return {
-        "p50": float(np.percentile(full, 50)),
-        "p99": float(np.percentile(full, 99)),
-        "max": float(full.max()),
-        "over_period": _deadlines_passed(full, period_us),
-        "n": int(full.size),
+        "p50": float(np.percentile(late_us, 50)),
+        "p99": float(np.percentile(late_us, 99)),
+        "max": float(late_us.max()),
+        "over_period": _deadlines_passed(late_us, period_us),
+        "n": int(late_us.size),
     }
 
 
@@ -159,14 +164,7 @@ def plain_python_loop(period_us: int, cycles: int) -> dict:
     for k in range(cycles):
         tick = clock.wait_next()
         late_ns[k] = tick.late_ns + tick.skipped * period_ns
-    full = late_ns / 1000.0
-    return {
-        "p50": float(np.percentile(full, 50)),
-        "p99": float(np.percentile(full, 99)),
-        "max": float(full.max()),
-        "over_period": _deadlines_passed(full, period_us),
-        "n": cycles,
-    }
+    return _lateness_figures(late_ns / 1000.0, period_us)
 
 
 def bench_realtime_jitter(seconds: float = 60.0) -> Section:
