@@ -95,37 +95,105 @@ class ControllerState(NamedTuple):
         return de_mod.DEState(np.array(q), np.array(dq), np.array(c_x).reshape(len(q), -1))
 
 
-class CycleOutput(NamedTuple):
-    """Everything the cycle computed, in the units and names of the /cycle record."""
+# The float path's numbers after q, field after field (`folded`'s law returns them so).
+_FLAT_FIELDS = ("dq", "q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u")
+_FLAT_AT = {name: i for i, name in enumerate(_FLAT_FIELDS)}
 
-    q: np.ndarray
-    dq: np.ndarray
-    q_ref: np.ndarray
-    dq_ref: np.ndarray
-    u_pd: np.ndarray
-    u_cons: np.ndarray
-    u_outer: np.ndarray
-    d_hat: np.ndarray
-    u: np.ndarray  # U' commanded after the limit (and quantisation), A
-    saturated: np.ndarray  # bool
-    target_torque: np.ndarray | None  # int per-mille commands when the drive is modelled
+
+class CycleOutput:
+    """Everything the cycle computed, in the units and names of the /cycle record.
+
+    Each field is an (N,) ndarray: q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u (U'
+    commanded after the limit and quantisation, A), saturated (bool) and target_torque (int64
+    per-mille commands when the drive is modelled, else None). A value: nothing changes it.
+
+    The float path's output (`of_floats`) keeps the Python numbers the step computed and makes
+    the arrays only when a field is first read. The daemon's cycle reads none: its checks,
+    its command and the recorder's thread take the numbers as lists (`values`), and making the
+    eleven arrays was a third of the step for three links (issue 14).
+    """
+
+    __slots__ = ("_arrays", "_y", "_y_floats", "_flat", "_sat", "_quantised")
+    _fields = (
+        "q",
+        *_FLAT_FIELDS,
+        "saturated",
+        "target_torque",
+    )
+
+    def __init__(
+        self, q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, saturated, target_torque
+    ):
+        self._arrays = (q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, saturated)
+        self._arrays += (target_torque,)
+        self._flat = None
+
+    @classmethod
+    def of_floats(
+        cls, y: np.ndarray, y_floats: list, flat: tuple, saturated: tuple, quantised: bool
+    ) -> CycleOutput:
+        """From the float law's numbers: ``flat`` = dq, q_ref, ..., u (and the target torques
+        when ``quantised``), N each, field after field; ``y`` (= q) and its floats."""
+        out = object.__new__(cls)
+        out._arrays = None
+        out._y, out._y_floats, out._flat, out._sat = y, y_floats, flat, saturated
+        out._quantised = quantised
+        return out
+
+    def _made(self) -> tuple:
+        b = np.array(self._flat)  # one block, the fields views of it, as the batch has them
+        n = len(self._y_floats)
+        fields = [b[i * n : (i + 1) * n] for i in range(len(_FLAT_FIELDS))]
+        torque = b[8 * n :].astype(np.int64) if self._quantised else None
+        self._arrays = (self._y, *fields, np.array(self._sat), torque)
+        return self._arrays
+
+    def values(self, name: str) -> list | None:
+        """Field ``name`` as a list of Python floats (bools for saturated, ints for
+        target_torque; None where the field is): the numbers themselves on the float path,
+        ``.tolist()`` of the array otherwise. The same values either way, bit for bit."""
+        flat = self._flat
+        if flat is None:
+            a = getattr(self, name)
+            return None if a is None else a.tolist()
+        n = len(self._y_floats)
+        if name == "q":
+            return self._y_floats
+        if name == "saturated":
+            return list(self._sat)
+        if name == "target_torque":
+            if not self._quantised:
+                return None
+            try:  # whole floats: int() is astype(int64)'s value
+                return [int(v) for v in flat[8 * n :]]
+            except (ValueError, OverflowError):  # nan or inf: as the array has them
+                return self.target_torque.tolist()
+        i = _FLAT_AT[name]
+        return list(flat[i * n : (i + 1) * n])
 
     def as_record(self, seq: int, period_s: float) -> dict:
         """The /cycle message of DESIGN.md (lists ordered by link)."""
-        return {
-            "seq": seq,
-            "t": seq * period_s,
-            "q": self.q.tolist(),
-            "dq": self.dq.tolist(),
-            "q_ref": self.q_ref.tolist(),
-            "dq_ref": self.dq_ref.tolist(),
-            "u_pd": self.u_pd.tolist(),
-            "u_cons": self.u_cons.tolist(),
-            "u_outer": self.u_outer.tolist(),
-            "d_hat": self.d_hat.tolist(),
-            "u": self.u.tolist(),
-            "saturated": self.saturated.tolist(),
-        }
+        record: dict = {"seq": seq, "t": seq * period_s}
+        for name in self._fields[:-1]:
+            record[name] = self.values(name)
+        return record
+
+    def __repr__(self) -> str:
+        return f"CycleOutput({', '.join(f'{k}={getattr(self, k)!r}' for k in self._fields)})"
+
+
+def _field(i: int, name: str) -> property:
+    def get(out: CycleOutput):
+        a = out._arrays
+        return (a if a is not None else out._made())[i]
+
+    get.__name__ = name
+    return property(get)
+
+
+for _i, _name in enumerate(CycleOutput._fields):
+    setattr(CycleOutput, _name, _field(_i, _name))
+del _i, _name
 
 
 def initial_state(p: ControllerParams, y0_rad: np.ndarray | None = None) -> ControllerState:
@@ -159,25 +227,8 @@ def step(
     else:
         dq_floats = np.asarray(dq_rad_s, dtype=np.float64).tolist()
     z, flat, saturated = folded.step_floats(f, s.k, s.z, y_floats, dq_floats)
-    b = np.array(flat)  # one block, the fields views of it (fresh every cycle)
-    n = len(y_floats)
-    # tuple.__new__: the NamedTuples' own __new__ is a Python function, a third of the cost
-    out = _new(
-        CycleOutput,
-        (
-            y,
-            b[:n],
-            b[n : 2 * n],
-            b[2 * n : 3 * n],
-            b[3 * n : 4 * n],
-            b[4 * n : 5 * n],
-            b[5 * n : 6 * n],
-            b[6 * n : 7 * n],
-            b[7 * n : 8 * n],
-            np.array(saturated),
-            b[8 * n :].astype(np.int64) if f.shape.quantised else None,
-        ),
-    )
+    out = CycleOutput.of_floats(y, y_floats, flat, saturated, f.shape.quantised)
+    # tuple.__new__: the NamedTuple's own __new__ is a Python function, a third of the cost
     return _new(ControllerState, (s.k + 1, y, z, s.start_q_rad, f, p, y_floats)), out
 
 

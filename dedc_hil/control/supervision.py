@@ -25,8 +25,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
-
 
 class Trip(NamedTuple):
     """A check that fired: the reason (one line naming the drive) and the reaction to take."""
@@ -89,28 +87,31 @@ def control_limits(
     )
 
 
-def no_saturation(n_links: int) -> np.ndarray:
+def no_saturation(n_links: int) -> tuple[int, ...]:
     """The saturation run before the first cycle: cycles at the limit in a row, per link."""
-    return np.zeros(n_links, dtype=np.int64)
+    return (0,) * n_links
 
 
 def check_control(
-    limits: ControlLimits, sat_run: np.ndarray, seq: int, out
-) -> tuple[np.ndarray, Trip | None]:
+    limits: ControlLimits, sat_run: tuple[int, ...], seq: int, out
+) -> tuple[tuple[int, ...], Trip | None]:
     """The saturation run after cycle ``seq`` and the trip, if its output ``out`` (a
-    `controller.CycleOutput`, or anything with its q, q_ref, u, saturated) must not be sent."""
+    `controller.CycleOutput`) must not be sent. On its numbers as lists (`values`): the float
+    path's output makes no array for the checks, and for a few links a list costs less."""
     trip = _deviation(limits, seq, out)
     if trip is not None:
         return sat_run, trip
     n_max = limits.max_saturated_cycles
     if n_max is not None:
-        sat_run = np.where(out.saturated, sat_run + 1, 0)
-        j = int(np.argmax(sat_run))
-        if sat_run[j] > n_max:
+        at_limit = out.values("saturated")
+        sat_run = tuple([r + 1 if s else 0 for r, s in zip(sat_run, at_limit, strict=True)])
+        longest = max(sat_run)
+        if longest > n_max:
+            j = sat_run.index(longest)  # the first link of the longest run, as argmax had it
             node = limits.node_ids[j]
             return sat_run, Trip(
-                f"drive node {node}: current at the limit ({out.u[j]:.4g} A) for "
-                f"{sat_run[j]} cycles at cycle {seq} (limit {limits.max_saturated_s} s = "
+                f"drive node {node}: current at the limit ({out.values('u')[j]:.4g} A) for "
+                f"{longest} cycles at cycle {seq} (limit {limits.max_saturated_s} s = "
                 f"{n_max} cycles): control lost",
                 limits.reaction,
                 "saturation",
@@ -126,20 +127,24 @@ def _deviation(limits: ControlLimits, seq: int, out) -> Trip | None:
     e_max = following if following is not None else limits.window_rad
     if e_max is None:
         return None
-    err = np.abs(out.q - out.q_ref)
-    j = int(np.argmax(err))
-    if not err[j] > e_max:
+    q, q_ref = out.values("q"), out.values("q_ref")
+    err = [abs(a - b) for a, b in zip(q, q_ref, strict=True)]
+    total = sum(err)  # NaN when any link's is: a position that is not a number trips too
+    if total == total and max(err) <= e_max:
         return None
+    j = next((i for i, e in enumerate(err) if e != e), None)
+    if j is None:
+        j = err.index(max(err))  # the link furthest off, the first of equals (argmax's)
     node = limits.node_ids[j]
     if following is not None:
         reason = (
             f"drive node {node}: following error {err[j]:.4f} rad at cycle {seq} (q "
-            f"{out.q[j]:.4f} rad, q_ref {out.q_ref[j]:.4f} rad; limit {e_max} rad)"
+            f"{q[j]:.4f} rad, q_ref {q_ref[j]:.4f} rad; limit {e_max} rad)"
         )
         return Trip(reason, limits.reaction, "following_error", seq, node)
     reason = (
         f"drive node {node}: link {j + 1} left the position window at cycle {seq}: q "
-        f"{out.q[j]:.4f} rad is {err[j]:.4f} rad from the hold {out.q_ref[j]:.4f} rad "
+        f"{q[j]:.4f} rad is {err[j]:.4f} rad from the hold {q_ref[j]:.4f} rad "
         f"(window +-{e_max} rad)"
     )
     return Trip(reason, limits.reaction, "position_window", seq, node)
@@ -215,8 +220,7 @@ def check_drives(limits: DriveLimits, seq: int, drives: list[DriveStatus]) -> Tr
             age = d.heartbeat_age_s
             if age is not None and age > timeout_ms / 1000.0:
                 return Trip(
-                    f"drive node {d.node_id}: no heartbeat for {age:.2f} s "
-                    f"(limit {timeout_ms} ms)",
+                    f"drive node {d.node_id}: no heartbeat for {age:.2f} s (limit {timeout_ms} ms)",
                     limits.on_lost_drive,
                     "heartbeat",
                     seq,

@@ -99,15 +99,16 @@ def encode_cycle_of(
     late_us: float | None = None,
     exec_us: float | None = None,
 ) -> bytes:
-    """The /cycle payload from the numbers themselves: `links` has the link fields of the
-    schema as (N,) arrays by name (a `CycleOutput`); the optional fields are left out when None.
+    """The /cycle payload from the numbers themselves: `links` is a `CycleOutput` (its
+    `values(name)`: the link fields of the schema as lists, made of the step's own floats
+    without an array); the optional fields are left out when None.
 
     The same bytes as `encode_cycle` of the equivalent dict: the dict is built here, in schema
     order, so a recorder can run this in its writer thread instead of the control thread.
     """
     record: dict[str, Any] = {"seq": seq, "t": t_s}
     for name in _CYCLE_LINK_FIELDS:
-        record[name] = getattr(links, name).tolist()
+        record[name] = links.values(name)
     if late_us is not None:
         record["late_us"] = late_us
     if exec_us is not None:

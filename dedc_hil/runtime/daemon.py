@@ -114,7 +114,7 @@ class Daemon:
         self._stop_requested = threading.Event()
         self._stop_why = ""
         self._seq = 0
-        self._last_u = None  # A of the last command
+        self._last_out: ctl.CycleOutput | None = None  # the last command's cycle
         self._late = Stats()
         self._exec = Stats()
         self._warn_throttle = rt.Throttle(1.0)
@@ -403,8 +403,8 @@ class Daemon:
                 raise Fault.of(trip)
 
             # write
-            self.io.command(enable_words, out.target_torque)
-            self._last_u = out.u
+            self.io.command(enable_words, out.values("target_torque"))
+            self._last_out = out
 
             # record
             self._record(seq, sample, out, tick if self.realtime else None)
@@ -546,7 +546,8 @@ class Daemon:
                 self._close_buses()
 
     def _safe_stop(self, reaction: str, lost: frozenset[int]) -> None:
-        self.stopper.run(reaction, lost, self._last_u, self.params, self._seq)
+        last_u = None if self._last_out is None else self._last_out.u  # A of the last command
+        self.stopper.run(reaction, lost, last_u, self.params, self._seq)
         self._seq = self.stopper.seq
 
     def _final_statuswords(self, lost: frozenset[int] = frozenset()) -> None:

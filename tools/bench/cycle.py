@@ -253,7 +253,7 @@ def _daemon_cycles(
                 if trip is not None:
                     raise Fault.of(trip)
                 t3 = now()
-                io.command(enable_words, out.target_torque)
+                io.command(enable_words, out.values("target_torque"))
                 t4 = now()
                 daemon.recording.log_time_ns = seq * period_ns
                 daemon._record(seq, sample, out, None)
@@ -353,17 +353,16 @@ def _bare_cycles(
                 raise RuntimeError("a heartbeat is missing")
             # update
             along, out = stepper.step_counts(p, along, k, np.array(raw), cpr)
-            q, q_ref = out.q.tolist(), out.q_ref.tolist()
+            q, q_ref = out.values("q"), out.values("q_ref")
             if max(abs(a - b) for a, b in zip(q, q_ref, strict=True)) > e_max:
                 raise RuntimeError("following error")
             if sat_max is not None:
-                sat_run = [
-                    r + 1 if s else 0 for r, s in zip(sat_run, out.saturated.tolist(), strict=True)
-                ]
+                at_limit = out.values("saturated")
+                sat_run = [r + 1 if s else 0 for r, s in zip(sat_run, at_limit, strict=True)]
                 if max(sat_run) > sat_max:
                     raise RuntimeError("saturated")
             # write
-            for cob, t in zip(rpdo_ids, out.target_torque.tolist(), strict=True):
+            for cob, t in zip(rpdo_ids, out.values("target_torque"), strict=True):
                 drives.send(
                     can.Message(arbitration_id=cob, data=pack(enable, t), is_extended_id=False)
                 )

@@ -25,7 +25,6 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import numpy as np
@@ -34,6 +33,7 @@ from stats import Section, Spread, ratio_text, verdict
 
 from dedc_hil import simulate
 from dedc_hil.config import load_scenario
+from dedc_hil.control import controller as ctl
 from dedc_hil.recorder import schemas
 from dedc_hil.recorder.encoding import encode_cycle_of
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
@@ -51,7 +51,7 @@ class _Numbers(NamedTuple):
 
     seq: int
     t_s: float
-    links: SimpleNamespace  # the /cycle link fields as (N,) arrays, as a CycleOutput has them
+    links: ctl.CycleOutput  # the /cycle link fields as (N,) arrays
     late_us: float
     exec_us: float
 
@@ -66,7 +66,9 @@ def _records(n: int) -> list[_Numbers]:
     out = []
     for k in range(n):
         j = k % m
-        links = SimpleNamespace(**{name: c[name][j].copy() for name in simulate.FIELDS})
+        links = ctl.CycleOutput(
+            **{name: c[name][j].copy() for name in simulate.FIELDS}, target_torque=None
+        )
         late_us, exec_us = float(rng.gamma(2.0, 30.0)), float(rng.gamma(4.0, 25.0))
         out.append(_Numbers(k, k * scenario.period_s, links, late_us, exec_us))
     return out

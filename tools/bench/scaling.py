@@ -115,7 +115,7 @@ def time_bus_cycles(scenario: Scenario, n_buses: int, n_cycles: int) -> BusRun:
                     state = ctl.initial_state(p, y)
                 state, out = ctl.step(p, state, y)
                 t3 = now()
-                torque = out.target_torque
+                torque = out.values("target_torque")
                 for io, links in zip(ios, groups, strict=True):
                     io.command(words[links.start : links.stop], torque[links.start : links.stop])
                 t4 = now()

@@ -280,7 +280,7 @@ def run_canopen(channel: str, seconds: float, tmp: Path) -> dict:
             if state is None:
                 state = ctl.initial_state(p, y)
             state, out = ctl.step(p, state, y)
-            torques = out.target_torque.tolist()
+            torques = out.values("target_torque")
             recorder.write_cycle(out.as_record(seq, scenario.period_s), seq * period_ns)
             seq += 1
         elapsed = time.monotonic() - started
