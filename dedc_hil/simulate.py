@@ -64,11 +64,13 @@ def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
     """The current a drive applies for this command (per-mille path when modelled).
 
     ``scenario`` has resolved drive units (`profile.resolve_scenario`)."""
+    # From the output's numbers, not its arrays: a kept trace holds every cycle's output, and
+    # one that made its arrays would hold its numbers twice.
     per_link = scenario.drive_units()
     if per_link is None:
-        return out.u
+        return np.array(out.values("u"))
     full_scale = np.array([d.full_scale_A for d in per_link])
-    return units.per_mille_to_current(out.target_torque, full_scale)
+    return units.per_mille_to_current(np.array(out.values("target_torque")), full_scale)
 
 
 def first_position_rad(scenario: Scenario, m) -> np.ndarray:
@@ -159,7 +161,7 @@ def run(
 def _trace(scenario: Scenario, trace_rows: list[ctl.CycleOutput], truth_rows: list) -> Trace:
     trace = Trace(t=np.arange(len(trace_rows)) * scenario.period_s)
     for name in FIELDS:
-        trace.cycle[name] = np.array([getattr(o, name) for o in trace_rows])
+        trace.cycle[name] = np.array([o.values(name) for o in trace_rows])
     for name in TRUTH_FIELDS:
         trace.truth[name] = np.array([getattr(r, name) for r in truth_rows])
     return trace
