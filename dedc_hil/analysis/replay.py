@@ -190,7 +190,7 @@ class Replayer:
         for k in range(n):
             o = self.step(int(c.seq[k]), c.q[k], None if derive_dq else c.dq[k])
             for name, column in out.items():
-                column[k] = getattr(o, name)
+                column[k] = o.values(name)  # the numbers, no array made per step
         return out
 
     @property
