@@ -110,7 +110,7 @@ class CycleOutput:
     The float path's output (`of_floats`) keeps the Python numbers the step computed and makes
     the arrays only when a field is first read. The daemon's cycle reads none: its checks,
     its command and the recorder's thread take the numbers as lists (`values`), and making the
-    eleven arrays was a third of the step for three links (issue 14).
+    eleven arrays was a quarter of the step for three links (issue 14; BENCHMARKS.md, Round 7).
     """
 
     __slots__ = ("_arrays", "_y", "_y_floats", "_flat", "_sat", "_quantised")
@@ -124,9 +124,8 @@ class CycleOutput:
     def __init__(
         self, q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, saturated, target_torque
     ):
-        self._arrays = (q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, saturated)
-        self._arrays += (target_torque,)
-        self._flat = None
+        fields = (q, dq, q_ref, dq_ref, u_pd, u_cons, u_outer, d_hat, u, saturated, target_torque)
+        self._arrays, self._flat = fields, None
 
     @classmethod
     def of_floats(
@@ -158,7 +157,7 @@ class CycleOutput:
             return None if a is None else a.tolist()
         n = len(self._y_floats)
         if name == "q":
-            return self._y_floats
+            return list(self._y_floats)  # a copy: the core's state holds this list
         if name == "saturated":
             return list(self._sat)
         if name == "target_torque":

@@ -2,7 +2,7 @@
 
 `CycleOutput` keeps the step's floats and makes its ndarrays when a field is first read
 (tests/unit/test_cycle_output.py). The daemon's loop takes the numbers as lists; reading an
-array field in the cycle would put a third of the step back (issue 14). A trace `simulate`
+array field in the cycle would put a quarter of the step back (issue 14). A trace `simulate`
 keeps holds every cycle's output: one whose arrays were made holds its numbers twice (that
 ran the vcan guest out of memory on a 60 s run). Counted, not timed.
 """

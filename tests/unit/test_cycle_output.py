@@ -2,7 +2,7 @@
 
 The daemon's cycle takes the numbers as lists (`values`): its command, its control checks and
 the recorder's encoding. They must be the arrays' values bit for bit, and taking them must
-not make the arrays (that was a third of the step for three links, issue 14).
+not make the arrays (that was a quarter of the step for three links, issue 14).
 """
 
 from __future__ import annotations
@@ -46,6 +46,9 @@ def test_the_float_paths_numbers_are_the_arrays_values_bit_for_bit():
             kind = {"saturated": bool, "target_torque": int}.get(name, float)
             assert all(type(v) is kind for v in lists[name]), name
         assert out.q.dtype == np.float64 and out.target_torque.dtype == np.int64
+    q = outs[-1].values("q")
+    q.append(99.0)  # a caller's list is its own: the core's state keeps the positions
+    assert outs[-1].values("q") == outs[-1].q.tolist()
 
 
 def test_the_cycle_record_from_the_numbers_is_the_one_from_the_arrays():
