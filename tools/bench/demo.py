@@ -6,10 +6,11 @@ side with `cyclictest` at the same period on the same machine.
 4. lockstep: `run_demo(mode="lockstep")`, cycles / `Report.cycling_s`, as a multiple of real
    time (x period); reference: offline `simulate` of the same scenario (the same core and
    physics with no bus and no daemon), same run.
-5. realtime: `run_demo(mode="realtime", duration_s=S)`: SYNC lateness = wake-up time minus the
-   absolute CLOCK_MONOTONIC deadline (`rt.CycleClock`), p50/p99/max, overruns; then
+5. realtime: `run_demo(mode="realtime", duration_s=S/6)`: SYNC lateness = wake-up time minus
+   the absolute CLOCK_MONOTONIC deadline (`rt.CycleClock`), p50/p99/max, overruns; then
    ``cyclictest -q -t1 -i<period us> -l<cycles> -h<bins>`` (one SCHED_OTHER thread like the
-   daemon's default config: no -p, no -m), its latency histogram read for p50/p99/max.
+   daemon's default config: no -p, no -m), its latency histogram read for p50/p99/max; then
+   a plain Python loop on `rt.CycleClock`; the three in six turns (`_measured_in_turns`).
    cyclictest is the rt-tests package: ``apt-get install -y rt-tests``; nothing is installed
    here, the benchmark says so when it is missing.
 
@@ -22,6 +23,7 @@ import argparse
 import logging
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -80,6 +82,12 @@ def _with_duration(scenario, duration_s):
 
 def cyclictest(period_us: int, cycles: int) -> dict | None:
     """Run cyclictest; None when it is not installed. Percentiles from its µs histogram."""
+    run = _cyclictest_run(period_us, cycles)
+    return None if run is None else _cyclictest_figures([run], period_us)
+
+
+def _cyclictest_run(period_us: int, cycles: int) -> dict | None:
+    """One cyclictest run: its command, µs histogram, overflows and summary lines."""
     exe = shutil.which("cyclictest")
     if exe is None:
         return None
@@ -97,7 +105,19 @@ def cyclictest(period_us: int, cycles: int) -> dict | None:
         parts = line.split()
         if len(parts) == 2 and parts[0].isdigit():
             counts[int(parts[0])] = int(parts[1])
-    overflow = summary.get("Histogram Overflows", 0)
+    return {
+        "command": " ".join(["cyclictest", *cmd[1:]]),
+        "histogram": counts,
+        "overflow": summary.get("Histogram Overflows", 0),
+        "max": float(summary.get("Max Latencies", 0)),
+        "avg": float(summary.get("Avg Latencies", 0)),
+    }
+
+
+def _cyclictest_figures(runs: list[dict], period_us: int) -> dict:
+    """The figures of one or more cyclictest runs as one: histograms summed, the worst max."""
+    counts = sum(r["histogram"] for r in runs)
+    overflow = sum(r["overflow"] for r in runs)
     total = int(counts.sum()) + overflow
     cum = np.cumsum(counts)
 
@@ -105,19 +125,21 @@ def cyclictest(period_us: int, cycles: int) -> dict | None:
         i = int(np.searchsorted(cum, q * total))
         return float(i) if i < HISTOGRAM_BINS_US else float("inf")
 
+    per_run = [int(r["histogram"].sum()) + r["overflow"] for r in runs]
     return {
-        "command": " ".join(["cyclictest", *cmd[1:]]),
+        "command": runs[0]["command"] + (f", {len(runs)} runs" if len(runs) > 1 else ""),
         "cycles": total,
         "p50": pct(0.50),
         "p99": pct(0.99),
-        "max": float(summary.get("Max Latencies", 0)),
-        "avg": float(summary.get("Avg Latencies", 0)),
+        "max": max(r["max"] for r in runs),
+        "avg": float(np.average([r["avg"] for r in runs], weights=per_run)),
         "over_period": int(counts[period_us:].sum()) + overflow,
     }
 
 
-def lateness_before_skips_us(paths: list[str], period_us: int) -> dict[str, float]:
-    """Lateness against the FIRST deadline each cycle missed, from the log's seq and late_us.
+def logged_lateness_us(paths: list[str], period_us: int) -> dict[str, np.ndarray]:
+    """Per cycle, from the log: "late" as the daemon reports it, "unskipped" against the FIRST
+    deadline the cycle missed, and "exec" (µs); empty without realtime fields.
 
     After an overrun the daemon skips to the latest deadline already passed and reports
     lateness against that one (so Report.late_us stays below a period); cyclictest never
@@ -132,12 +154,21 @@ def lateness_before_skips_us(paths: list[str], period_us: int) -> dict[str, floa
         return {}
     seq = np.asarray(c.seq, dtype=np.int64)
     skipped = np.diff(seq, prepend=seq[0] - 1) - 1
-    return _lateness_figures(np.asarray(c.late_us) + skipped * period_us, period_us)
+    late = np.asarray(c.late_us, dtype=np.float64)
+    kept = np.isfinite(late)
+    exec_us = np.asarray(c.exec_us, dtype=np.float64) if c.exec_us is not None else late * np.nan
+    return {
+        "late": late[kept],
+        "unskipped": (late + skipped * period_us)[kept],
+        "exec": exec_us[np.isfinite(exec_us)],
+    }
 
 
 def _lateness_figures(late_us: np.ndarray, period_us: int) -> dict[str, float]:
     """Percentiles of lateness against the first missed deadline (µs), and the wake-ups later
     than a period as cyclictest counts them."""
+    if late_us.size == 0:
+        return {}
     return {
         "p50": float(np.percentile(late_us, 50)),
         "p99": float(np.percentile(late_us, 99)),
@@ -153,9 +184,9 @@ def _deadlines_passed(late_us: np.ndarray, period_us: int) -> int:
     return int((np.asarray(late_us) // period_us).clip(min=0).sum())
 
 
-def plain_python_loop(period_us: int, cycles: int) -> dict:
-    """The floor for a Python-timed loop here: `rt.CycleClock` alone in one thread, no work,
-    lateness against the first missed deadline, counted as cyclictest counts."""
+def plain_python_loop(period_us: int, cycles: int) -> np.ndarray:
+    """The floor for a Python-timed loop here: `rt.CycleClock` alone in one thread, no work;
+    each wake-up's lateness against the first missed deadline (µs)."""
     from dedc_hil.runtime import rt
 
     period_ns = period_us * 1000
@@ -164,24 +195,57 @@ def plain_python_loop(period_us: int, cycles: int) -> dict:
     for k in range(cycles):
         tick = clock.wait_next()
         late_ns[k] = tick.late_ns + tick.skipped * period_ns
-    return _lateness_figures(late_ns / 1000.0, period_us)
+    return late_ns / 1000.0
+
+
+JITTER_BLOCKS = 6  # the demo, cyclictest and the plain loop take turns, this many each
+
+
+def _measured_in_turns(seconds: float, period_us: int):
+    """The demo, cyclictest and the plain loop one after the other, in JITTER_BLOCKS turns
+    of seconds / JITTER_BLOCKS each (one turn under 30 s): this machine's stalls change from
+    minute to minute (cyclictest's late wake-ups: 14 and 99 in two runs three minutes apart,
+    2026-12-24), and one minute each would compare different minutes. Returns the demo's
+    reports, its logged lateness and execution times (µs, concatenated), its GIL waits,
+    cyclictest's result (None when missing) and the plain loop's lateness."""
+    n = JITTER_BLOCKS if seconds >= 30 else 1
+    turn_s = seconds / n
+    turn_cycles = int(round(turn_s * 1e6 / period_us))
+    reports, logged, waits, ct_runs, plain = [], [], [], [], []
+    for turn in range(n):
+        with tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp, gil_wait_probe() as w:
+            report, _ = run_demo(None, Path(tmp) / "rt.mcap", "realtime", duration_s=turn_s)
+            logged.append(logged_lateness_us(report.log_paths, period_us))
+        reports.append(report)
+        waits.extend(w or [])
+        ct = _cyclictest_run(period_us, turn_cycles)
+        if ct is not None:
+            ct_runs.append(ct)
+        plain.append(plain_python_loop(period_us, turn_cycles))
+        print(f"  bench 5: turn {turn + 1} of {n} done", file=sys.stderr, flush=True)
+    joined = {
+        k: np.concatenate([g[k] for g in logged if g]) if any(logged) else np.zeros(0)
+        for k in ("late", "unskipped", "exec")
+    }
+    merged = _cyclictest_figures(ct_runs, period_us) if ct_runs else None
+    return reports, joined, waits, merged, np.concatenate(plain)
 
 
 def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     s = Section("5", "Realtime jitter at 1 kHz (demo, virtual bus) vs cyclictest")
     scenario, _ = demo_scenario(None)
     period_us = round(scenario.period_s * 1e6)
-    with tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp, gil_wait_probe() as waits:
-        report, _ = run_demo(None, Path(tmp) / "realtime.mcap", "realtime", duration_s=seconds)
-        unskipped = lateness_before_skips_us(report.log_paths, period_us)
-    late, ex = report.late_us, report.exec_us
-    cycles = int(round(seconds * 1e6 / period_us))
-    ct = cyclictest(period_us, cycles)
-    plain = plain_python_loop(period_us, cycles)
+    reports, logged, waits, ct, plain_us = _measured_in_turns(seconds, period_us)
+    late = _lateness_figures(logged["late"], period_us)
+    unskipped = _lateness_figures(logged["unskipped"], period_us)
+    ex = _lateness_figures(logged["exec"], period_us)
+    plain = _lateness_figures(plain_us, period_us)
+    overruns = sum(r.overruns for r in reports)
+    overrun_events = sum(r.overrun_events for r in reports)
     ours = (
         f"p50 {late.get('p50', 0):.0f} / p99 {late.get('p99', 0):.0f} / "
-        f"max {late.get('max', 0):.0f} µs; overruns {report.overruns} cycles in "
-        f"{report.overrun_events} events"
+        f"max {late.get('max', 0):.0f} µs; overruns {overruns} cycles in "
+        f"{overrun_events} events"
     )
     if ct is None:
         s.add("SYNC lateness", ours, "cyclictest not installed", "", "", "")
@@ -244,36 +308,42 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     )
     s.add(
         "cycles run / TPDOs held / recorder",
-        f"{report.cycles} cycles, {report.missed_tpdo} TPDOs held, recorder high water "
-        f"{report.recorder_high_water}, dropped {report.recorder_dropped}",
+        f"{sum(r.cycles for r in reports)} cycles, {sum(r.missed_tpdo for r in reports)} "
+        f"TPDOs held, recorder high water {max(r.recorder_high_water for r in reports)}, "
+        f"dropped {sum(r.recorder_dropped for r in reports)}",
         "",
         "",
         "",
         "",
     )
+    exits = sorted({int(r.exit_code) for r in reports})
+    faults = "; ".join(sorted({r.fault for r in reports if r.fault}))
     s.notes.append(
-        f"{seconds:g} s of `dedc-hil demo --mode realtime` (daemon defaults: SCHED_OTHER, no "
+        f"{seconds:g} s of `dedc-hil demo --mode realtime` in {len(reports)} runs of "
+        f"{seconds / len(reports):g} s (daemon defaults: SCHED_OTHER, no "
         "mlockall; the emulator is in the same process: its drives answer each frame in the "
         "sending thread (fieldbus.virtual.InlineVirtualBus), so its work is in the cycle's "
         "execution time, and its own thread only keeps time (heartbeats, requests) every 10 ms; "
         "the loop runs with rt.interpreter_for_cycling: the start-up heap frozen, the recorder's "
-        "writer yields to the loop's deadline), then cyclictest for as many wake-ups, then a "
-        "plain Python loop on rt.CycleClock for as many; one after the other, never together. "
+        "writer yields to the loop's deadline), each followed by cyclictest for as many "
+        "wake-ups, then a plain Python loop on rt.CycleClock for as many: the three take "
+        "turns, never run together, so each sees the same mix of the machine's minutes. "
         "A wake-up later than a period counts every deadline it passed (cyclictest's timer "
         "fires once for each after a stall; the daemon skips them and counts them as "
-        f"overruns). Exit {int(report.exit_code)}"
-        + (f", fault: {report.fault}" if report.fault else "")
+        f"overruns). Exit {', '.join(map(str, exits))}"
+        + (f", fault: {faults}" if faults else "")
         + "."
     )
     s.data = {
         "late_us": late,
         "late_before_skips_us": unskipped,
         "exec_us": ex,
-        "overruns": report.overruns,
-        "overrun_events": report.overrun_events,
-        "cycles": report.cycles,
-        "missed_tpdo": report.missed_tpdo,
-        "recorder_high_water": report.recorder_high_water,
+        "overruns": overruns,
+        "overrun_events": overrun_events,
+        "cycles": sum(r.cycles for r in reports),
+        "missed_tpdo": sum(r.missed_tpdo for r in reports),
+        "recorder_high_water": max(r.recorder_high_water for r in reports),
+        "turns": len(reports),
         "cyclictest": ct,
         "plain_python_loop": plain,
         "gil_wait_us": gil,
