@@ -220,7 +220,8 @@ def check_drives(limits: DriveLimits, seq: int, drives: list[DriveStatus]) -> Tr
             age = d.heartbeat_age_s
             if age is not None and age > timeout_ms / 1000.0:
                 return Trip(
-                    f"drive node {d.node_id}: no heartbeat for {age:.2f} s (limit {timeout_ms} ms)",
+                    f"drive node {d.node_id}: no heartbeat for {age:.2f} s "
+                    f"(limit {timeout_ms} ms)",
                     limits.on_lost_drive,
                     "heartbeat",
                     seq,

@@ -1,13 +1,15 @@
-"""Scenario builders for tests: real scenarios through the real validator, no files."""
+"""Builders for tests: real scenarios through the real validator, no files; a cycle's output."""
 
 from __future__ import annotations
 
 import copy
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from dedc_hil.config import Scenario, from_mapping
+from dedc_hil.control import controller as ctl
 from dedc_hil.resources import table_ii_plant
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -52,3 +54,12 @@ def single_link(**controller) -> dict:
         "trajectory": {"kind": "hold"},
         "disturbances": [],
     }
+
+
+def cycle_output(q, q_ref, saturated=(False, False, False), u=None) -> ctl.CycleOutput:
+    """A CycleOutput made of arrays with what the control checks read (q, q_ref, saturated,
+    u; the other fields zero, no target torques)."""
+    q, q_ref = np.asarray(q, dtype=float), np.asarray(q_ref, dtype=float)
+    zero = np.zeros(q.shape)
+    u = zero if u is None else np.asarray(u, dtype=float)
+    return ctl.CycleOutput(q, zero, q_ref, *[zero] * 5, u, np.asarray(saturated), None)

@@ -16,7 +16,7 @@ from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
 from dedc_hil.recorder.encoding import encode_cycle, encode_cycle_of
-from tests.unit.helpers import scenario
+from tests.unit.helpers import cycle_output, scenario
 
 FIELDS = ctl.CycleOutput._fields
 
@@ -73,12 +73,6 @@ def test_the_control_checks_make_no_array_and_trip_as_before():
     assert sat_run == (0, 0, 0)
 
 
-def _output(q, q_ref, saturated=(False, False, False), u=(0.0, 0.0, 0.0)) -> ctl.CycleOutput:
-    zero = np.zeros(3)
-    q, q_ref, u = (np.asarray(v, dtype=float) for v in (q, q_ref, u))
-    return ctl.CycleOutput(q, zero, q_ref, *[zero] * 5, u, np.asarray(saturated), None)
-
-
 def test_a_position_that_is_not_a_number_trips_the_following_error():
     limits = supervision.control_limits(
         node_ids=(4, 5, 6),
@@ -90,7 +84,7 @@ def test_a_position_that_is_not_a_number_trips_the_following_error():
     )
 
     def trip_of(q):
-        return supervision.check_control(limits, (0, 0, 0), 3, _output(q, [0.0] * 3))[1]
+        return supervision.check_control(limits, (0, 0, 0), 3, cycle_output(q, [0.0] * 3))[1]
 
     assert (trip_of([0.0, 0.9, np.nan]).node_id, trip_of([0.0, 0.9, 0.7]).node_id) == (6, 5)
     assert trip_of([0.0, 0.9, 0.7]).kind == "following_error"  # NaN first, then the furthest
@@ -106,7 +100,7 @@ def test_the_saturation_trip_names_the_first_link_of_the_longest_run():
         max_saturated_s=0.003,  # 3 cycles
         has_pd=True,
     )
-    at_limit = _output([0.0] * 3, [0.0] * 3, (False, True, True), u=(0.0, 2.5, -2.5))
+    at_limit = cycle_output([0.0] * 3, [0.0] * 3, (False, True, True), u=(0.0, 2.5, -2.5))
     sat_run = (0, 2, 2)
     sat_run, trip = supervision.check_control(limits, sat_run, 9, at_limit)
     assert sat_run == (0, 3, 3) and trip is None  # 3 cycles at the limit are allowed
@@ -114,7 +108,7 @@ def test_the_saturation_trip_names_the_first_link_of_the_longest_run():
     assert sat_run == (0, 4, 4)
     assert (trip.kind, trip.node_id, trip.seq) == ("saturation", 5, 10)
     assert trip.reason.startswith("drive node 5: current at the limit (2.5 A) for 4 cycles")
-    released = _output([0.0] * 3, [0.0] * 3, (False, False, True))
+    released = cycle_output([0.0] * 3, [0.0] * 3, (False, False, True))
     assert supervision.check_control(limits, (0, 3, 3), 11, released)[0] == (0, 0, 4)
 
 

@@ -12,17 +12,10 @@ from dedc_hil.config import ConfigError
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import supervision
 from dedc_hil.control.trajectory import excitation, reference
-from tests.unit.helpers import scenario
+from tests.unit.helpers import cycle_output, scenario
 
 Q0 = -1.5707963
 OPENLOOP = "identify_openloop"
-
-
-def output(q, q_ref, saturated=(False, False, False)) -> ctl.CycleOutput:
-    """A CycleOutput with the fields the control checks read (q, q_ref, u, saturated)."""
-    zero = np.zeros(3)
-    q, q_ref = np.asarray(q, dtype=float), np.asarray(q_ref, dtype=float)
-    return ctl.CycleOutput(q, zero, q_ref, *[zero] * 6, np.asarray(saturated), None)
 
 
 def _limits(**kw):
@@ -41,9 +34,11 @@ def test_window_trips_naming_the_link_node_and_window_and_only_beyond_it():
     limits = _limits(has_pd=False, window_rad=1.0)
     sat = supervision.no_saturation(3)
     hold = [Q0] * 3
-    _, trip = supervision.check_control(limits, sat, 7, output([Q0, Q0 + 0.999, Q0 - 1.0], hold))
+    inside = cycle_output([Q0, Q0 + 0.999, Q0 - 1.0], hold)
+    _, trip = supervision.check_control(limits, sat, 7, inside)
     assert trip is None  # 1.0 rad away is still inside: the window is closed
-    _, trip = supervision.check_control(limits, sat, 8, output([Q0, Q0 - 1.25, Q0 + 1.01], hold))
+    outside = cycle_output([Q0, Q0 - 1.25, Q0 + 1.01], hold)
+    _, trip = supervision.check_control(limits, sat, 8, outside)
     assert trip is not None
     assert (trip.kind, trip.node_id, trip.seq, trip.reaction) == (
         "position_window",
@@ -65,7 +60,7 @@ def test_one_check_the_following_error_under_the_pd_the_window_in_open_loop():
     ol = _limits(has_pd=False, window_rad=1.0, max_following_error_rad=0.5)
     assert (ol.max_following_error_rad, ol.window_rad) == (None, 1.0)
     assert not _limits(has_pd=False).active and ol.active
-    out = output([0.0, 0.6, 0.0], [0.0, 0.0, 0.0])
+    out = cycle_output([0.0, 0.6, 0.0], [0.0, 0.0, 0.0])
     _, trip = supervision.check_control(pd, supervision.no_saturation(3), 3, out)
     assert trip.kind == "following_error"
     assert trip.reason == (
@@ -123,7 +118,8 @@ def test_the_hard_current_limit_applies_to_the_excitation():
     [
         (
             {"trajectory.amplitude_rad": 0.1, "trajectory.amplitude_A": 0.0},
-            "trajectory.amplitude_rad: in open loop the excitation is a current: give amplitude_A",
+            "trajectory.amplitude_rad: in open loop the excitation is a current: give "
+            "amplitude_A",
         ),
         (
             {"controller.open_loop.window_rad": None},
