@@ -70,7 +70,7 @@ def applied_current(scenario: Scenario, out: ctl.CycleOutput) -> np.ndarray:
     if per_link is None:
         return np.array(out.values("u"))
     full_scale = np.array([d.full_scale_A for d in per_link])
-    return units.per_mille_to_current(np.array(out.values("target_torque")), full_scale)
+    return units.per_mille_to_current(out.values("target_torque"), full_scale)
 
 
 def first_position_rad(scenario: Scenario, m) -> np.ndarray:

@@ -98,6 +98,7 @@ class ControllerState(NamedTuple):
 # The float path's numbers after q, field after field (`folded`'s law returns them so).
 _FLAT_FIELDS = ("dq", "q_ref", "dq_ref", "u_pd", "u_cons", "u_outer", "d_hat", "u")
 _FLAT_AT = {name: i for i, name in enumerate(_FLAT_FIELDS)}
+_TORQUE_AT = len(_FLAT_FIELDS)  # the target torques follow them, when quantised
 
 
 class CycleOutput:
@@ -142,8 +143,8 @@ class CycleOutput:
     def _made(self) -> tuple:
         b = np.array(self._flat)  # one block, the fields views of it, as the batch has them
         n = len(self._y_floats)
-        fields = [b[i * n : (i + 1) * n] for i in range(len(_FLAT_FIELDS))]
-        torque = b[8 * n :].astype(np.int64) if self._quantised else None
+        fields = [b[i * n : (i + 1) * n] for i in range(_TORQUE_AT)]
+        torque = b[_TORQUE_AT * n :].astype(np.int64) if self._quantised else None
         self._arrays = (self._y, *fields, np.array(self._sat), torque)
         return self._arrays
 
@@ -164,7 +165,7 @@ class CycleOutput:
             if not self._quantised:
                 return None
             try:  # whole floats: int() is astype(int64)'s value
-                return [int(v) for v in flat[8 * n :]]
+                return [int(v) for v in flat[_TORQUE_AT * n :]]
             except (ValueError, OverflowError):  # nan or inf: as the array has them
                 return self.target_torque.tolist()
         i = _FLAT_AT[name]

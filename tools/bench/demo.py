@@ -242,6 +242,9 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     plain = _lateness_figures(plain_us, period_us)
     overruns = sum(r.overruns for r in reports)
     overrun_events = sum(r.overrun_events for r in reports)
+    cycles = sum(r.cycles for r in reports)
+    missed_tpdo = sum(r.missed_tpdo for r in reports)
+    high_water = max(r.recorder_high_water for r in reports)
     ours = (
         f"p50 {late.get('p50', 0):.0f} / p99 {late.get('p99', 0):.0f} / "
         f"max {late.get('max', 0):.0f} µs; overruns {overruns} cycles in "
@@ -308,8 +311,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     )
     s.add(
         "cycles run / TPDOs held / recorder",
-        f"{sum(r.cycles for r in reports)} cycles, {sum(r.missed_tpdo for r in reports)} "
-        f"TPDOs held, recorder high water {max(r.recorder_high_water for r in reports)}, "
+        f"{cycles} cycles, {missed_tpdo} TPDOs held, recorder high water {high_water}, "
         f"dropped {sum(r.recorder_dropped for r in reports)}",
         "",
         "",
@@ -340,9 +342,9 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "exec_us": ex,
         "overruns": overruns,
         "overrun_events": overrun_events,
-        "cycles": sum(r.cycles for r in reports),
-        "missed_tpdo": sum(r.missed_tpdo for r in reports),
-        "recorder_high_water": max(r.recorder_high_water for r in reports),
+        "cycles": cycles,
+        "missed_tpdo": missed_tpdo,
+        "recorder_high_water": high_water,
         "turns": len(reports),
         "cyclictest": ct,
         "plain_python_loop": plain,
