@@ -76,12 +76,12 @@ class ControllerState(NamedTuple):
     """A value, like every state of the core (a NamedTuple: cheap to make once per cycle)."""
 
     k: int
-    prev_y_rad: np.ndarray | None
+    prev_y_rad: np.ndarray | None  # the batch path's last measurement (the float path: None)
     z: object  # the DE's states in `folded`'s form (None without a DE)
     start_q_rad: np.ndarray | None = None  # (N,) where the reference started (control.start)
     fold: folded.Folded | None = None  # the law folded for this start ...
     folded_from: ControllerParams | None = None  # ... from these parameters
-    prev_y_floats: list | None = None  # prev_y_rad as floats (the float path's difference)
+    prev_y_floats: list | None = None  # the float path's last measurement (its difference)
 
     @property
     def de(self) -> de_mod.DEState | None:
@@ -114,7 +114,7 @@ class CycleOutput:
     eleven arrays was a quarter of the step for three links (issue 14; BENCHMARKS.md, Round 7).
     """
 
-    __slots__ = ("_arrays", "_y", "_y_floats", "_flat", "_sat", "_quantised")
+    __slots__ = ("_arrays", "_y_floats", "_flat", "_sat", "_quantised")
     _fields = (
         "q",
         *_FLAT_FIELDS,
@@ -130,13 +130,13 @@ class CycleOutput:
 
     @classmethod
     def of_floats(
-        cls, y: np.ndarray, y_floats: list, flat: tuple, saturated: tuple, quantised: bool
+        cls, y_floats: list, flat: tuple, saturated: tuple, quantised: bool
     ) -> CycleOutput:
-        """From the float law's numbers: ``flat`` = dq, q_ref, ..., u (and the target torques
-        when ``quantised``), N each, field after field; ``y`` (= q) and its floats."""
+        """From the float law's numbers: ``y_floats`` = q, and ``flat`` = dq, q_ref, ..., u
+        (and the target torques when ``quantised``), N each, field after field."""
         out = object.__new__(cls)
         out._arrays = None
-        out._y, out._y_floats, out._flat, out._sat = y, y_floats, flat, saturated
+        out._y_floats, out._flat, out._sat = y_floats, flat, saturated
         out._quantised = quantised
         return out
 
@@ -145,7 +145,7 @@ class CycleOutput:
         n = len(self._y_floats)
         fields = [b[i * n : (i + 1) * n] for i in range(_TORQUE_AT)]
         torque = b[_TORQUE_AT * n :].astype(np.int64) if self._quantised else None
-        self._arrays = (self._y, *fields, np.array(self._sat), torque)
+        self._arrays = (np.array(self._y_floats), *fields, np.array(self._sat), torque)
         return self._arrays
 
     def values(self, name: str) -> list | None:
@@ -215,27 +215,47 @@ def step(
     """One control cycle at t = k * period from the measurement of that instant
     (`folded`: on floats, link after link; as a batch of one for many links)."""
     y = np.asarray(y_rad, dtype=np.float64)
-    # parameters reloaded between cycles: fold them for the same start
-    f = s.fold if s.folded_from is p else folded.fold(p, s.start_q_rad)
+    dq = None if dq_rad_s is None else np.asarray(dq_rad_s, dtype=np.float64)
+    f = _fold_of(p, s)
     if f.batch is not None:
-        return _step_as_batch(p, s, f, y, dq_rad_s)
-    y_floats = y.tolist()
+        return _step_as_batch(p, s, f, y, dq)
+    return _step_floats(p, s, f, y.tolist(), None if dq is None else dq.tolist())
+
+
+def step_on_floats(
+    p: ControllerParams, s: ControllerState, y_floats: list, dq_floats: list | None = None
+) -> tuple[ControllerState, CycleOutput]:
+    """`step` from the measurement as lists of Python floats (what `stepper` has from the
+    drives' counts), the same bits: no array is made on the float path."""
+    f = _fold_of(p, s)
+    if f.batch is not None:
+        dq = None if dq_floats is None else np.array(dq_floats, dtype=np.float64)
+        return _step_as_batch(p, s, f, np.array(y_floats, dtype=np.float64), dq)
+    return _step_floats(p, s, f, y_floats, dq_floats)
+
+
+def _fold_of(p: ControllerParams, s: ControllerState) -> folded.Folded:
+    # parameters reloaded between cycles: fold them for the same start
+    return s.fold if s.folded_from is p else folded.fold(p, s.start_q_rad)
+
+
+def _step_floats(p, s: ControllerState, f, y_floats: list, dq_floats) -> tuple:
     if p.velocity_from_position:
         dq_floats = s.prev_y_floats  # the law takes the difference
-    elif dq_rad_s is None:
+    elif dq_floats is None:
         raise ValueError("this controller needs a measured velocity")
-    else:
-        dq_floats = np.asarray(dq_rad_s, dtype=np.float64).tolist()
     z, flat, saturated = folded.step_floats(f, s.k, s.z, y_floats, dq_floats)
-    out = CycleOutput.of_floats(y, y_floats, flat, saturated, f.shape.quantised)
-    # tuple.__new__: the NamedTuple's own __new__ is a Python function, a third of the cost
-    return _new(ControllerState, (s.k + 1, y, z, s.start_q_rad, f, p, y_floats)), out
+    out = CycleOutput.of_floats(y_floats, flat, saturated, f.shape.quantised)
+    # tuple.__new__: the NamedTuple's own __new__ is a Python function, a third of the cost.
+    # prev_y_rad stays None: the float path keeps the floats (prev_y_floats).
+    return _new(ControllerState, (s.k + 1, None, z, s.start_q_rad, f, p, y_floats)), out
 
 
 _new = tuple.__new__
 
 
 def _step_as_batch(p, s, f, y, dq_rad_s) -> tuple[ControllerState, CycleOutput]:
+    # (the number of links, so the form, is the run's: a batch state came from a batch step)
     prev = None if s.prev_y_rad is None else s.prev_y_rad[None, :]
     dq = folded.velocity(f.shape, prev, y[None, :], dq_rad_s)
     dq = dq.reshape(1, -1)

@@ -62,22 +62,30 @@ def unwrap(prev: Unwrapped | None, raw_counts: np.ndarray) -> Unwrapped:
     return Unwrapped(raw, prev.total + wrap_i32(raw - prev.raw))
 
 
-def unwrap_ints(prev: Unwrapped | None, raw: list[int]) -> Unwrapped:
-    """`unwrap` of one run's few links on Python ints (fields lists): numpy's per-call cost is
-    most of a cycle's conversion for three values, and the arithmetic is the same."""
+def unwrap_ints(prev: Unwrapped | None, raw: tuple[int, ...]) -> Unwrapped:
+    """`unwrap` of one run's few links on Python ints (``raw`` a tuple, total a list): numpy's
+    per-call cost is most of a cycle's conversion for three values, and the arithmetic is the
+    same."""
     if prev is None:
-        return Unwrapped(raw, raw)
+        return Unwrapped(raw, list(raw))
     pairs = zip(prev.total, raw, prev.raw, strict=True)
     # `wrap_i32`'s expression written out: a call per link costs as much as the arithmetic
     return Unwrapped(raw, [t + ((r - q - I32_MIN) % I32_SPAN + I32_MIN) for t, r, q in pairs])
 
 
-def counts_to_rad_floats(counts: list[int], counts_per_rev: np.ndarray) -> list[float]:
-    """`counts_to_rad` on Python numbers, bit for bit: the same IEEE quotient and product."""
-    per_link = np.asarray(counts_per_rev).tolist()
-    if not isinstance(per_link, list):  # one for all links, as numpy would broadcast it
-        per_link = [per_link] * len(counts)
-    return [c * (TWO_PI / k) for c, k in zip(counts, per_link, strict=True)]
+def per_link(counts_per_rev, n_links: int) -> tuple:
+    """Counts per revolution as one Python number per link, from a tuple (as it is), an
+    array (per link, or one for all, as numpy would broadcast it) or a number."""
+    if type(counts_per_rev) is tuple:
+        return counts_per_rev
+    values = np.asarray(counts_per_rev).tolist()
+    return tuple(values) if isinstance(values, list) else (values,) * n_links
+
+
+def counts_to_rad_floats(counts, counts_per_rev: tuple) -> list[float]:
+    """`counts_to_rad` on Python numbers, bit for bit (the same IEEE quotient and product);
+    ``counts_per_rev`` per link (`per_link`)."""
+    return [c * (TWO_PI / k) for c, k in zip(counts, counts_per_rev, strict=True)]
 
 
 class PositionUnwrapper:

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from functools import partial
 
 import can
-import numpy as np
 
 from dedc_hil.fieldbus.bringup import Bringup, BringupError, DriveInfo
 from dedc_hil.fieldbus.bus import BusSettings, FieldBus
@@ -255,15 +254,11 @@ def merge_samples(samples: list[Sample]) -> Sample:
     """One Sample of all links from each bus's, in bus order."""
     counts = None
     if all(s.counts is not None for s in samples):
-        counts = np.concatenate([s.counts for s in samples])
+        counts = tuple(c for s in samples for c in s.counts)
     velocity = None
     if any(s.velocity is not None for s in samples):
-        velocity = np.concatenate(
-            [
-                s.velocity if s.velocity is not None else np.zeros(len(s.fresh), np.int64)
-                for s in samples
-            ]
-        )
+        held = [s.velocity if s.velocity is not None else (0,) * len(s.fresh) for s in samples]
+        velocity = tuple(v for vs in held for v in vs)
     return Sample(
         statusword=tuple(w for s in samples for w in s.statusword),
         counts=counts,

@@ -93,13 +93,15 @@ class Sample(NamedTuple):
     """What the drives reported for one cycle (held values where ``fresh`` is False).
 
     A NamedTuple, not a frozen dataclass: one is built every cycle, and a frozen dataclass's
-    __init__ costs several times a tuple's."""
+    __init__ costs several times a tuple's. The numbers are Python ints, as the frames gave
+    them: the core takes them so (`stepper.step_counts`), and an array of three costs more
+    than the tuple (issue 14)."""
 
     statusword: tuple[int | None, ...]
-    counts: np.ndarray | None  # int64, None until every drive reported once
+    counts: tuple[int, ...] | None  # None until every drive reported once
     torque: tuple[int, ...]
     fresh: tuple[bool, ...]
-    velocity: np.ndarray | None = None  # counts/s, where the profiles map 0x606C
+    velocity: tuple[int, ...] | None = None  # counts/s, where the profiles map 0x606C
 
     @property
     def complete(self) -> bool:

@@ -311,7 +311,7 @@ class Daemon:
     def _loop(self) -> None:
         p = self.params
         # Encoder counts per link revolution of each link (its drive's profile units).
-        cpr = np.array([d.counts_per_link_rev for d in self.scenario.drive_units()])
+        cpr = tuple(float(d.counts_per_link_rev) for d in self.scenario.drive_units())
         along = stepper.Along()
         f = self.cfg.faults
         limits = control_limits(

@@ -106,8 +106,7 @@ def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
     ``sample``: the class end_collect builds (cycle.Sample, which imports this module)."""
     n = len(io.tracks)
     ts = [f"t{j}" for j in range(n)]
-    namespace: dict[str, Any] = {"io": io, "_new": tuple.__new__, "array": np.array}
-    namespace["int64"] = np.int64
+    namespace: dict[str, Any] = {"io": io, "_new": tuple.__new__}
     namespace["ndarray"] = np.ndarray
     namespace["struct_error"] = struct.error
     namespace.update({t: track for t, track in zip(ts, io.tracks, strict=True)})
@@ -151,10 +150,10 @@ def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
         f"    if {' or '.join(f'c{j} is None' for j in range(n))}:",
         "        counts = None",
         "    else:",
-        f"        counts = array(({held},), int64)",
+        f"        counts = ({held},)",
     ]
     if io.velocity_measured:
-        lines.append(f"    velocity = array(({', '.join(f'{t}.velocity' for t in ts)},), int64)")
+        lines.append(f"    velocity = ({', '.join(f'{t}.velocity' for t in ts)},)")
     else:
         lines.append("    velocity = None")
     lines.append(

@@ -115,9 +115,8 @@ def test_the_saturation_trip_names_the_first_link_of_the_longest_run():
 @pytest.mark.filterwarnings("ignore:invalid value encountered in cast:RuntimeWarning")
 def test_a_torque_that_is_not_a_number_is_as_the_array_has_it():
     """Never from a finite law; if it were, the list is the int64 array's, not an exception."""
-    y = np.zeros(1)
     flat = (0.0,) * 8 + (float("nan"),)
-    out = ctl.CycleOutput.of_floats(y, [0.0], flat, (False,), quantised=True)
+    out = ctl.CycleOutput.of_floats([0.0], flat, (False,), quantised=True)
     assert out.values("target_torque") == np.array([np.nan]).astype(np.int64).tolist()
 
 

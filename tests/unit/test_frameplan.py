@@ -324,10 +324,10 @@ def test_frame_plan_follows_the_rules(name):
                 assert len(stub.rx) == len(model_queue), k
                 got = (
                     sample.statusword,
-                    None if sample.counts is None else sample.counts.tolist(),
+                    None if sample.counts is None else list(sample.counts),
                     sample.torque,
                     sample.fresh,
-                    None if sample.velocity is None else sample.velocity.tolist(),
+                    None if sample.velocity is None else list(sample.velocity),
                 )
                 assert got == expected, k
             else:

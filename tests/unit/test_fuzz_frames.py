@@ -111,7 +111,7 @@ def test_cyclic_io_takes_any_frame_and_counts_the_bad_ones(msgs, node_ids):
     assert len(bad_events) >= len(tpdos) - len(good)  # every short/long TPDO is reported
     for t in io.tracks:
         assert t.counts is None or -(2**31) <= t.counts < 2**31
-    assert sample.counts is None or sample.counts.dtype == np.int64
+    assert sample.counts is None or all(type(c) is int for c in sample.counts)
     c = bus.counters
     assert c.rx_frames + c.rx_ignored == len(msgs)
     bus.close()

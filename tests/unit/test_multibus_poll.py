@@ -110,7 +110,7 @@ def test_a_frame_on_bus_b_is_taken_while_bus_a_still_misses_one():
         sample = io.collect(time.monotonic() + 10.0)
         helper.join(10.0)
         assert sample.fresh == (True, True, True, True)
-        assert sample.counts.tolist() == [100, 200, 300, 400]
+        assert sample.counts == (100, 200, 300, 400)
     finally:
         for r in (a, b):
             r.shutdown()

@@ -138,6 +138,11 @@ def _measured_counts(scenario: Scenario) -> np.ndarray:
     return units.rad_to_counts(trace.cycle["q"], cpr)
 
 
+def _counts_per_rev(scenario: Scenario) -> tuple[float, ...]:
+    """Per link, as Daemon._loop holds them."""
+    return tuple(float(d.counts_per_link_rev) for d in scenario.drive_units())
+
+
 @dataclasses.dataclass
 class CycleTimes:
     stages_us: dict[str, np.ndarray]
@@ -218,7 +223,7 @@ def _daemon_cycles(
         daemon._start_recorder()
         io, recorder, petter = daemon.io, daemon.recorder, daemon.petter
         # as Daemon._loop has them
-        cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
+        cpr = _counts_per_rev(scenario)
         f = cfg.faults
         limits = control_limits(
             scenario,
@@ -296,7 +301,7 @@ def _bare_cycles(
     heartbeat_column = {cia402.heartbeat_id(nid): j for j, nid in enumerate(node_ids)}
     rpdo_ids = [cia402.rpdo1_id(nid) for nid in node_ids]
     p = controller_params(scenario)
-    cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
+    cpr = _counts_per_rev(scenario)
     unpack, pack = cia402.TPDO1_STRUCT.unpack, cia402.RPDO1_STRUCT.pack
     enable = int(Controlword.ENABLE_OPERATION)
     sync = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
@@ -352,7 +357,7 @@ def _bare_cycles(
             if any(t_s - t > heartbeat_timeout_s for t in last_heartbeat_s):
                 raise RuntimeError("a heartbeat is missing")
             # update
-            along, out = stepper.step_counts(p, along, k, np.array(raw), cpr)
+            along, out = stepper.step_counts(p, along, k, tuple(raw), cpr)
             q, q_ref = out.values("q"), out.values("q_ref")
             if max(abs(a - b) for a, b in zip(q, q_ref, strict=True)) > e_max:
                 raise RuntimeError("following error")
@@ -382,16 +387,17 @@ def _step_cycles(
     has none of the daemon's shell or threads."""
     counts = _measured_counts(scenario)
     p = controller_params(scenario)
-    cpr = np.array([d.counts_per_link_rev for d in scenario.drive_units()])
+    cpr = _counts_per_rev(scenario)
     period_ns = round(scenario.period_s * 1e9)
     pacing = _Pacing(period_ns, paced, block)
     now = time.perf_counter_ns
     out_us = np.zeros(n_cycles)
     along = stepper.Along()
+    rows = [tuple(row) for row in counts.tolist()]  # as a Sample has them
     for k in range(n_cycles):
         yield from pacing.before(k)
         t0 = now()
-        along, _ = stepper.step_counts(p, along, k, counts[k % len(counts)], cpr)
+        along, _ = stepper.step_counts(p, along, k, rows[k % len(rows)], cpr)
         out_us[k] = (now() - t0) / 1000.0
     return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
 
