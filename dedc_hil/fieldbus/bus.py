@@ -48,6 +48,10 @@ CAN_ERR_CRTL_PASSIVE = 0x30  # rx or tx error passive
 SOFTWARE_FILTERED = frozenset({"virtual"})
 
 
+# The SYNC (CiA 301, no counter): one Message for every send of it, never changed.
+SYNC_FRAME = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
+
+
 class BusState(Enum):
     CLOSED = "closed"
     ACTIVE = "active"

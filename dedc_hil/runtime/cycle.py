@@ -21,7 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import can
 import numpy as np
 
 from dedc_hil.fieldbus import cia402
@@ -54,7 +53,6 @@ def tpdo_ids(node_ids: tuple[int, ...], profiles: tuple[DriveProfile, ...]) -> t
 
 
 _SYNC_ID = cia402.SYNC_ID
-_SYNC = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
 
 
 @dataclass(frozen=True)
@@ -145,6 +143,11 @@ class CyclicIO:
         self._stop_at_sync = False  # wait_sync: the SYNC ends the pump
         self._plan = plan = compile_plan(self, Sample)
         self._start_cycle = plan.start_cycle
+        # sync() -> bool: the SYNC opens the cycle and goes out (whether it went out).
+        self.sync = plan.sync
+        # collect(deadline_s, wait_for=None) -> Sample: the TPDOs of this cycle until all (of
+        # ``wait_for``) are in or the deadline passes; begin_collect, take, end_collect in one.
+        self.collect = plan.collect
         self.end_collect = plan.end_collect
         self._command = plan.command
         # COB-ID -> handler of every frame the cycle reads (FieldBus.pump); SDO responses and
@@ -165,12 +168,7 @@ class CyclicIO:
         self._in_cycle = False
         self.bus.pump(self._handlers, None)
 
-    def sync(self) -> bool:
-        self._start_cycle()
-        sent = self.bus.send_data(_SYNC_ID, b"", _SYNC)
-        if sent:
-            self.syncs_sent += 1
-        return sent
+    # sync() is the frame plan's (above)
 
     def wait_sync(self, deadline_s: float) -> int | None:
         """Kernel-timed SYNC (the bus receives the SYNC frames a BCM task sends): read until a
@@ -191,8 +189,9 @@ class CyclicIO:
         self.bus.pump(self._handlers, None)
         return self.sync_time_ns
 
-    def collect(self, deadline_s: float, wait_for: tuple[bool, ...] | None = None) -> Sample:
-        """TPDOs of this cycle until all (of ``wait_for``) are in or the deadline passes."""
+    # collect() is the frame plan's (above); for some of the drives, it comes here:
+
+    def _collect_some(self, deadline_s: float, wait_for: tuple[bool, ...]) -> Sample:
         self.begin_collect(wait_for)
         self.take(deadline_s)
         return self.end_collect()

@@ -11,8 +11,12 @@ COB-ID, size and bit a literal, and compiled:
     tpdo_<cob>(data, timestamp)   one TPDO taken: its values held, the drive's freshness;
                                   True when it was the last drive the cycle waited for
     start_cycle(sync_time_ns)     a SYNC opens the cycle
+    sync()                        ... and the SYNC goes out; whether it did
     begin_collect()               the collect of every drive starts (outstanding counted)
     end_collect()                 the cycle's Sample, missed TPDOs counted
+    collect(deadline, wait_for)   the three for every drive: begin, the frames (FieldBus.pump)
+                                  until all are in or the deadline, end; a subset of the
+                                  drives (wait_for) goes through CyclicIO's three steps
     command(words, torques)       every RPDO packed and sent; the count sent
 
 The state stays in `CyclicIO` and its `DriveTrack`s, which the watch and the status read as
@@ -29,7 +33,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dedc_hil.fieldbus.bus import FrameHandler
+from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus.bus import SYNC_FRAME, FrameHandler
 from dedc_hil.fieldbus.pdo import Codec
 
 if TYPE_CHECKING:
@@ -96,8 +101,10 @@ def _fresh_of_all(t: str, bit: int, all_bits: int) -> list[str]:
 class FramePlan:
     tpdo: dict[int, FrameHandler]  # COB-ID -> its handler, for FieldBus.pump
     start_cycle: Callable[..., None]
+    sync: Callable[[], bool]
     begin_collect: Callable[[], None]
     end_collect: Callable[[], Sample]
+    collect: Callable[..., Sample]
     command: Callable[..., int]
 
 
@@ -121,48 +128,32 @@ def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
         handlers[cob] = f"tpdo_{name}"
 
     lines.append("def start_cycle(sync_time_ns=None):")
-    for t in ts:
-        lines += [f"    {t}.fresh = False", f"    {t}.got = 0"]
+    lines += _start_lines(ts, "sync_time_ns")
+    namespace["SYNC_ID"], namespace["SYNC"] = cia402.SYNC_ID, SYNC_FRAME
+    lines.append("def sync():")
+    lines += _start_lines(ts, "None")
     lines += [
-        "    io._in_cycle = True",
-        "    io._outstanding = io._n_want",
-        "    io.sync_time_ns = sync_time_ns",
+        "    if io.bus.send_data(SYNC_ID, b'', SYNC):",
+        "        io.syncs_sent += 1",
+        "        return True",
+        "    return False",
     ]
 
-    lines.append("def begin_collect():")
-    lines.append(f"    io._outstanding = {' + '.join(f'(not {t}.fresh)' for t in ts)}")
-
-    fresh = [f"f{j}" for j in range(n)]
+    outstanding = " + ".join(f"(not {t}.fresh)" for t in ts)
+    lines += ["def begin_collect():", f"    io._outstanding = {outstanding}"]
     lines.append("def end_collect():")
-    lines.append("    io._in_cycle = False")
-    for t, f in zip(ts, fresh, strict=True):
-        lines += [
-            f"    {f} = {t}.fresh",
-            f"    if {f}:",
-            f"        {t}.missed_run = 0",
-            "    else:",
-            f"        {t}.missed_run += 1",
-            f"        {t}.missed_total += 1",
-        ]
-    held = ", ".join(f"c{j}" for j in range(n))
-    lines += [f"    c{j} = {t}.counts" for j, t in enumerate(ts)]
+    lines += _end_lines(io, ts)
     lines += [
-        f"    if {' or '.join(f'c{j} is None' for j in range(n))}:",
-        "        counts = None",
-        "    else:",
-        f"        counts = ({held},)",
+        "def collect(deadline_s, wait_for=None):",
+        "    if wait_for is not None:",
+        "        return io._collect_some(deadline_s, wait_for)",
+        "    io._want = io._all",
+        f"    io._n_want = {n}",
+        f"    io._outstanding = outstanding = {outstanding}",
+        "    if outstanding > 0:",
+        "        io.bus.pump(io._handlers, deadline_s)",
+        *_end_lines(io, ts),
     ]
-    if io.velocity_measured:
-        lines.append(f"    velocity = ({', '.join(f'{t}.velocity' for t in ts)},)")
-    else:
-        lines.append("    velocity = None")
-    lines.append(
-        "    return _new(Sample, (("
-        + ", ".join(f"{t}.statusword" for t in ts)
-        + ",), counts, ("
-        + ", ".join(f"{t}.torque" for t in ts)
-        + f",), ({', '.join(fresh)},), velocity))"
-    )
 
     # RPDOs: each codec's values picked from its drive's (controlword, torque) (RX_KNOWN)
     lines += [
@@ -195,7 +186,56 @@ def compile_plan(io: CyclicIO, sample: type[Sample]) -> FramePlan:
     return FramePlan(
         tpdo={cob: ns[fn] for cob, fn in handlers.items()},
         start_cycle=ns["start_cycle"],
+        sync=ns["sync"],
         begin_collect=ns["begin_collect"],
         end_collect=ns["end_collect"],
+        collect=ns["collect"],
         command=ns["command"],
     )
+
+
+def _start_lines(ts: list[str], sync_time: str) -> list[str]:
+    """A SYNC opens the cycle: no drive fresh, every wanted one outstanding."""
+    lines = []
+    for t in ts:
+        lines += [f"    {t}.fresh = False", f"    {t}.got = 0"]
+    return lines + [
+        "    io._in_cycle = True",
+        "    io._outstanding = io._n_want",
+        f"    io.sync_time_ns = {sync_time}",
+    ]
+
+
+def _end_lines(io: CyclicIO, ts: list[str]) -> list[str]:
+    """The collect ends: missed TPDOs counted, the cycle's Sample returned."""
+    n = len(ts)
+    fresh = [f"f{j}" for j in range(n)]
+    lines = ["    io._in_cycle = False"]
+    for t, f in zip(ts, fresh, strict=True):
+        lines += [
+            f"    {f} = {t}.fresh",
+            f"    if {f}:",
+            f"        {t}.missed_run = 0",
+            "    else:",
+            f"        {t}.missed_run += 1",
+            f"        {t}.missed_total += 1",
+        ]
+    held = ", ".join(f"c{j}" for j in range(n))
+    lines += [f"    c{j} = {t}.counts" for j, t in enumerate(ts)]
+    lines += [
+        f"    if {' or '.join(f'c{j} is None' for j in range(n))}:",
+        "        counts = None",
+        "    else:",
+        f"        counts = ({held},)",
+    ]
+    if io.velocity_measured:
+        lines.append(f"    velocity = ({', '.join(f'{t}.velocity' for t in ts)},)")
+    else:
+        lines.append("    velocity = None")
+    return lines + [
+        "    return _new(Sample, (("
+        + ", ".join(f"{t}.statusword" for t in ts)
+        + ",), counts, ("
+        + ", ".join(f"{t}.torque" for t in ts)
+        + f",), ({', '.join(fresh)},), velocity))"
+    ]

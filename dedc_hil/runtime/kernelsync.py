@@ -28,15 +28,13 @@ from collections.abc import Callable
 
 import can
 
-from dedc_hil.fieldbus import cia402
-from dedc_hil.fieldbus.bus import FieldBus
+from dedc_hil.fieldbus.bus import SYNC_FRAME, FieldBus
 from dedc_hil.fieldbus.rawcan import KernelSync
 from dedc_hil.runtime import rt
 from dedc_hil.runtime.cycle import CyclicIO
 
 log = logging.getLogger("dedc_hil.daemon")
 
-_SYNC = can.Message(arbitration_id=cia402.SYNC_ID, data=b"", is_extended_id=False)
 
 
 class KernelSyncClock:
@@ -70,7 +68,7 @@ class KernelSyncClock:
     def start(self) -> None:
         """Arm the task on the bus's current python-can bus (again after a reopen)."""
         self.stop()
-        self._task = KernelSync(self.bus.raw, _SYNC, self.period_ns / 1e9, self.count)
+        self._task = KernelSync(self.bus.raw, SYNC_FRAME, self.period_ns / 1e9, self.count)
         self._on = self.bus.raw
         self._armed_seq = self._seq
 
