@@ -26,7 +26,10 @@ the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plai
 supervision) - the floor a hand-written loop in Python would reach. And the core's step
 alone (`_step_cycles`: no bus, no recorder, one thread), for what a sleep costs the cycle
 after it on this machine. Each runs paced and back to back, all six in alternating blocks of
-500 cycles (`time_alternating`), so a drift of the machine's speed falls on all of them.
+500 cycles (`time_alternating`), so a drift of the machine's speed falls on all of them; a
+back-to-back block first runs 1000 cycles it does not count (`_Pacing`: after the paced
+blocks' sleeps this machine is slower for 20-30 ms). The hand-written loop's stages are timed
+as the daemon's, with the same clock reads.
 
     .venv/bin/python tools/bench/cycle.py [--cycles N] [--links 1,3,8,32]
 """
@@ -66,6 +69,7 @@ HIL_FIG9C = ROOT / "config" / "scenarios" / "hil_fig9c.yaml"
 STAGES = ("read", "checks", "update", "write", "record")
 WARMUP_CYCLES = 100  # first calls fill caches and numpy's dispatch tables: not steady state
 BLOCK_CYCLES = 500  # the daemon's and the bare loop's cycles alternate in blocks of this many
+LEAD_IN_CYCLES = 1000  # back to back, run before each block and not counted (_Pacing)
 STATUSWORD_ENABLED = 0x0237  # operation enabled, voltage enabled, remote
 HEARTBEAT_EVERY_CYCLES = 100  # 100 ms at 1 kHz, as config/dedc-hil.yaml sets 0x1017
 # Issue 14 goal 2: back to back under 45 µs median and at most 1.3x the straight-line loop;
@@ -131,11 +135,18 @@ class InstantDrives:
         pass
 
 
+_COUNTS_OF: dict[int, tuple[Scenario, np.ndarray]] = {}
+
+
 def _measured_counts(scenario: Scenario) -> np.ndarray:
-    """Encoder counts per cycle of an offline run: what the drives would report."""
-    trace = simulate.run(scenario, keep_trace=True)
-    cpr = scenario.drive.encoder_counts_per_rev
-    return units.rad_to_counts(trace.cycle["q"], cpr)
+    """Encoder counts per cycle of an offline run: what the drives would report (one run per
+    scenario: the six loops of benchmark 1 share it)."""
+    kept = _COUNTS_OF.get(id(scenario))
+    if kept is None or kept[0] is not scenario:
+        trace = simulate.run(scenario, keep_trace=True)
+        cpr = scenario.drive.encoder_counts_per_rev
+        kept = _COUNTS_OF[id(scenario)] = (scenario, units.rad_to_counts(trace.cycle["q"], cpr))
+    return kept[1]
 
 
 def _counts_per_rev(scenario: Scenario) -> tuple[float, ...]:
@@ -185,17 +196,38 @@ def _alternate(runs: list[Generator[None, None, Any]]) -> list[Any]:
     return results
 
 
+def _cycles_to_run(n_counted: int, block: int, lead_in: int) -> int:
+    """Cycles of ``n_counted`` counted in blocks, with ``lead_in`` more before each block."""
+    return n_counted + (-(-n_counted // block) * lead_in if block else 0)
+
+
 class _Pacing:
     """A timed loop's pacing: at 1 kHz on `rt.CycleClock` or back to back, and every ``block``
-    cycles (0: never) a pause for the loops it alternates with, after which a new phase."""
+    counted cycles (0: never) a pause for the loops it alternates with, after which a new
+    phase. Back to back, each block after a pause first runs LEAD_IN_CYCLES cycles that are
+    not counted: after the paced loops' blocks this machine runs the same code up to 1.7x
+    slower for the first 20-30 ms (BENCHMARKS.md, Round 8), and a back-to-back figure is the
+    code's cost warm (the paced one has the wake-up's price)."""
 
     def __init__(self, period_ns: int, paced: bool, block: int) -> None:
         self._period_ns, self._paced, self._block = period_ns, paced, block
+        self._lead_in = LEAD_IN_CYCLES if block and not paced else 0
         self._clock = rt.CycleClock(period_ns) if paced else None
+
+    def cycles(self, n_counted: int) -> int:
+        """How many cycles to run for ``n_counted`` counted ones."""
+        return _cycles_to_run(n_counted, self._block, self._lead_in)
+
+    def counted(self, n_run: int) -> np.ndarray:
+        """Which of the first ``n_run`` cycles count (a mask)."""
+        k = np.arange(n_run)
+        if not self._block:
+            return np.ones(n_run, dtype=bool)
+        return k % (self._block + self._lead_in) >= self._lead_in
 
     def before(self, k: int) -> Generator[None, None, None]:
         """``yield from`` it before cycle ``k``: the pause when due, then the wait."""
-        if self._block and k and k % self._block == 0:
+        if self._block and k and k % (self._block + self._lead_in) == 0:
             yield
             self._clock = rt.CycleClock(self._period_ns) if self._paced else None
         if self._clock is not None:
@@ -237,11 +269,12 @@ def _daemon_cycles(
         enable_words = [int(Controlword.ENABLE_OPERATION)] * n
         period_ns = round(scenario.period_s * 1e9)
         pacing = _Pacing(period_ns, paced, block)
+        n_run = pacing.cycles(n_cycles)
         now = time.perf_counter_ns
-        marks = np.zeros((n_cycles, len(STAGES) + 1), dtype=np.int64)
+        marks = np.zeros((n_run, len(STAGES) + 1), dtype=np.int64)
         faulted = ""
         try:
-            for seq in range(n_cycles):
+            for seq in range(n_run):
                 yield from pacing.before(seq)
                 t0 = now()
                 io.drain()
@@ -270,6 +303,12 @@ def _daemon_cycles(
         finally:
             recorder.finish(timeout_s=30.0)
             daemon.bus.close()
+    return _cycle_times(marks[pacing.counted(len(marks))], recorder, faulted)
+
+
+def _cycle_times(marks: np.ndarray, recorder: ThreadedRecorder, faulted: str = "") -> CycleTimes:
+    """From the clock read before each stage and after the last, cycle by cycle (the first
+    WARMUP_CYCLES not counted)."""
     steady = marks[min(WARMUP_CYCLES, len(marks) // 2) :]
     d_us = np.diff(steady, axis=1) / 1000.0
     return CycleTimes(
@@ -283,7 +322,7 @@ def _daemon_cycles(
 
 def _bare_cycles(
     scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
-) -> Generator[None, None, np.ndarray]:
+) -> Generator[None, None, CycleTimes]:
     """Reference: the daemon's work per cycle as a hand-written loop, without its shell,
     pausing every ``block`` cycles (0: never).
 
@@ -292,7 +331,7 @@ def _bare_cycles(
     checks in their plainest form (every statusword OPERATION ENABLED, heartbeat ages, the
     following error, the saturation run), the same unwrap and conversion to radians, the same
     core step, and the same recorder call; no FieldBus, CyclicIO, DriveTrack, Sample, watch or
-    supervision objects."""
+    supervision objects. Its stages are timed as the daemon's (the same clock reads)."""
     n = scenario.n_links
     counts = _measured_counts(scenario)
     node_ids = tuple(range(1, n + 1))
@@ -320,9 +359,10 @@ def _bare_cycles(
     heartbeat_timeout_s = 2.0  # a plain loop's own constant: its value does not change the cost
     period_ns = round(scenario.period_s * 1e9)
     pacing = _Pacing(period_ns, paced, block)
+    n_run = pacing.cycles(n_cycles)
     now = time.perf_counter_ns
     monotonic = time.monotonic
-    out_us = np.zeros(n_cycles)
+    marks = np.zeros((n_run, len(STAGES) + 1), dtype=np.int64)
     with tempfile.TemporaryDirectory(prefix="dedc-bench-") as tmp:
         meta = {"version": "bench", "config": "", "scenario": scenario.name, "mode": "bench"}
         recorder = ThreadedRecorder(McapLog(Path(tmp) / "bare.mcap", meta))
@@ -332,7 +372,7 @@ def _bare_cycles(
         sat_run = [0] * n
         status = [0] * n
         raw = [0] * n
-        for k in range(n_cycles):
+        for k in range(n_run):
             yield from pacing.before(k)
             t0 = now()
             # read
@@ -350,12 +390,14 @@ def _bare_cycles(
                     continue
                 status[j], raw[j], _ = unpack(msg.data)
                 got += 1
+            t1 = now()
             # checks
             if any(sw & 0x6F != 0x27 for sw in status):
                 raise RuntimeError("a drive left OPERATION ENABLED")
             t_s = monotonic()
             if any(t_s - t > heartbeat_timeout_s for t in last_heartbeat_s):
                 raise RuntimeError("a heartbeat is missing")
+            t2 = now()
             # update
             along, out = stepper.step_counts(p, along, k, tuple(raw), cpr)
             q, q_ref = out.values("q"), out.values("q_ref")
@@ -366,16 +408,18 @@ def _bare_cycles(
                 sat_run = [r + 1 if s else 0 for r, s in zip(sat_run, at_limit, strict=True)]
                 if max(sat_run) > sat_max:
                     raise RuntimeError("saturated")
+            t3 = now()
             # write
             for cob, t in zip(rpdo_ids, out.values("target_torque"), strict=True):
                 drives.send(
                     can.Message(arbitration_id=cob, data=pack(enable, t), is_extended_id=False)
                 )
+            t4 = now()
             # record
             recorder.write_cycle_of(k, k * scenario.period_s, out, k * period_ns)
-            out_us[k] = (now() - t0) / 1000.0
+            marks[k] = (t0, t1, t2, t3, t4, now())
         recorder.finish(timeout_s=30.0)
-    return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
+    return _cycle_times(marks[pacing.counted(n_run)], recorder)
 
 
 def _step_cycles(
@@ -390,16 +434,17 @@ def _step_cycles(
     cpr = _counts_per_rev(scenario)
     period_ns = round(scenario.period_s * 1e9)
     pacing = _Pacing(period_ns, paced, block)
+    n_run = pacing.cycles(n_cycles)
     now = time.perf_counter_ns
-    out_us = np.zeros(n_cycles)
+    out_us = np.zeros(n_run)
     along = stepper.Along()
     rows = [tuple(row) for row in counts.tolist()]  # as a Sample has them
-    for k in range(n_cycles):
+    for k in range(n_run):
         yield from pacing.before(k)
         t0 = now()
         along, _ = stepper.step_counts(p, along, k, rows[k % len(rows)], cpr)
         out_us[k] = (now() - t0) / 1000.0
-    return out_us[min(WARMUP_CYCLES, n_cycles // 2) :]
+    return out_us[pacing.counted(n_run)][min(WARMUP_CYCLES, n_cycles // 2) :]
 
 
 # -- the two benchmarks -------------------------------------------------------------------------
@@ -411,11 +456,16 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
     Twice: paced at 1 kHz (as the daemon runs: every cycle starts after ~0.8 ms asleep) and
     back to back (warm caches, the best this code does on this machine)."""
     s = Section("1", "Cycle cost on the host, no bus wait (3 links, µs)")
-    scenario = scenario_with_links(3, duration_s=n_cycles * 0.001)
+    # as long as the back-to-back loops run with their lead-ins: the drives' counts do not
+    # jump back to the start (the control checks would trip)
+    run = _cycles_to_run(n_cycles, BLOCK_CYCLES, LEAD_IN_CYCLES)
+    scenario = scenario_with_links(3, duration_s=run * 0.001)
     timed = time_alternating(scenario, n_cycles)
     labels = (("paced at 1 kHz", True), ("back to back", False))
+    bare_times = {label: timed["bare", paced] for label, paced in labels}
     runs = {
-        label: (timed["daemon", paced], Spread.of(timed["bare", paced])) for label, paced in labels
+        label: (timed["daemon", paced], Spread.of(bare_times[label].total_us))
+        for label, paced in labels
     }
     b2b = Spread.of(runs["back to back"][0].total_us)
     for label, (t, bare) in runs.items():
@@ -436,12 +486,20 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
             verdict(ok),
         )
     for stage in STAGES:
-        parts = []
+        parts, bare_parts = [], []
         for label, (t, _) in runs.items():
             sp = Spread.of(t.stages_us[stage])
             share = sp.median / np.median(t.total_us)
             parts.append(f"{label}: {sp.median:.1f} / p99 {sp.p99:.1f} ({share:.0%})")
-        s.add(f"stage {stage} (median / p99 µs, share)", "; ".join(parts), "", "", "", "")
+            bare_parts.append(f"{label}: {np.median(bare_times[label].stages_us[stage]):.1f}")
+        s.add(
+            f"stage {stage} (median / p99 µs, share)",
+            "; ".join(parts),
+            "bare loop: " + "; ".join(bare_parts),
+            "",
+            "",
+            "",
+        )
     paced_total = Spread.of(runs["paced at 1 kHz"][0].total_us)
     step_paced, step_b2b = Spread.of(timed["step", True]), Spread.of(timed["step", False])
     s.add(
@@ -476,7 +534,10 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "codecs, stepper.step_counts and recorder call, the checks in their plainest form "
         "(statuswords, heartbeat ages, following error, saturation run); no FieldBus, "
         "CyclicIO, tracks, Sample, watch or supervision objects. The two loops alternate in "
-        f"blocks of {BLOCK_CYCLES} cycles (paced: each block starts a new 1 kHz phase)."
+        f"blocks of {BLOCK_CYCLES} cycles (paced: each block starts a new 1 kHz phase; back "
+        f"to back: each block first runs {LEAD_IN_CYCLES} cycles not counted, the time this "
+        "machine takes to run at its speed again after the paced blocks' sleeps). The bare "
+        "loop's stages are timed as the daemon's, with the same clock reads."
     )
     s.notes.append(
         "All six loops (the daemon's, the hand-written one and the core's step alone, each "
@@ -493,6 +554,9 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
             "total_us": Spread.of(t.total_us).as_dict(),
             "bare_us": bare.as_dict(),
             "stages_us": {k: Spread.of(v).as_dict() for k, v in t.stages_us.items()},
+            "bare_stages_us": {
+                k: Spread.of(v).as_dict() for k, v in bare_times[label].stages_us.items()
+            },
             "recorder_high_water": t.recorder_high_water,
             "recorder_dropped": t.recorder_dropped,
         }
