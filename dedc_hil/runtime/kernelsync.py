@@ -36,7 +36,6 @@ from dedc_hil.runtime.cycle import CyclicIO
 log = logging.getLogger("dedc_hil.daemon")
 
 
-
 class KernelSyncClock:
     """`rt.CycleClock`'s interface (``wait_next`` -> `rt.Tick`) over BCM-sent SYNC frames."""
 

@@ -220,10 +220,9 @@ class _Pacing:
 
     def counted(self, n_run: int) -> np.ndarray:
         """Which of the first ``n_run`` cycles count (a mask)."""
-        k = np.arange(n_run)
         if not self._block:
             return np.ones(n_run, dtype=bool)
-        return k % (self._block + self._lead_in) >= self._lead_in
+        return np.arange(n_run) % (self._block + self._lead_in) >= self._lead_in
 
     def before(self, k: int) -> Generator[None, None, None]:
         """``yield from`` it before cycle ``k``: the pause when due, then the wait."""
