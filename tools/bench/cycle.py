@@ -25,7 +25,8 @@ the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plai
 `write_cycle_of`) without the daemon's shell (FieldBus, CyclicIO, drive tracking, watch,
 supervision) - the floor a hand-written loop in Python would reach. And the core's step
 alone (`_step_cycles`: no bus, no recorder, one thread), for what a sleep costs the cycle
-after it on this machine. Each runs paced and back to back, all six in alternating blocks of
+after it on this machine. Each runs paced and back to back, and the step alone once more
+paced by a busy wait (no sleep): all seven in alternating blocks of
 500 cycles (`time_alternating`), so a drift of the machine's speed falls on all of them; a
 back-to-back block first runs 1000 cycles it does not count (`_Pacing`: after the paced
 blocks' sleeps this machine is slower for 20-30 ms). The hand-written loop's stages are timed
@@ -140,7 +141,7 @@ _COUNTS_OF: dict[int, tuple[Scenario, np.ndarray]] = {}
 
 def _measured_counts(scenario: Scenario) -> np.ndarray:
     """Encoder counts per cycle of an offline run: what the drives would report (one run per
-    scenario: the six loops of benchmark 1 share it)."""
+    scenario: the loops of benchmark 1 share it)."""
     kept = _COUNTS_OF.get(id(scenario))
     if kept is None or kept[0] is not scenario:
         trace = simulate.run(scenario, keep_trace=True)
@@ -175,10 +176,14 @@ def time_alternating(
     back to back, in alternating blocks of ``block`` cycles: this machine's speed drifts by
     half within a minute (2026-12-23: the bare loop's median 72 to 123 µs in consecutive
     runs), and runs one after the other would put that drift into every ratio, the paced
-    against back to back one too. Keys: ("daemon" | "bare" | "step", paced)."""
+    against back to back one too. Keys: ("daemon" | "bare" | "step", paced), and
+    ("step spun", True): the step alone paced by a busy wait instead of a sleep."""
     makers = {"daemon": _daemon_cycles, "bare": _bare_cycles, "step": _step_cycles}
     keys = [(who, paced) for paced in (True, False) for who in makers]
     runs = [makers[who](scenario, n_cycles, paced, block) for who, paced in keys]
+    # the step alone paced by a busy wait: the same period with no sleep and no syscall
+    keys.append(("step spun", True))
+    runs.append(_step_cycles(scenario, n_cycles, True, block, wait_until=_spin_until_ns))
     return dict(zip(keys, _alternate(runs), strict=True))
 
 
@@ -209,10 +214,18 @@ class _Pacing:
     slower for the first 20-30 ms (BENCHMARKS.md, Round 8), and a back-to-back figure is the
     code's cost warm (the paced one has the wake-up's price)."""
 
-    def __init__(self, period_ns: int, paced: bool, block: int) -> None:
+    def __init__(
+        self, period_ns: int, paced: bool, block: int, wait_until=rt.sleep_until_ns
+    ) -> None:
         self._period_ns, self._paced, self._block = period_ns, paced, block
+        self._wait_until = wait_until
         self._lead_in = LEAD_IN_CYCLES if block and not paced else 0
-        self._clock = rt.CycleClock(period_ns) if paced else None
+        self._clock = self._new_clock()
+
+    def _new_clock(self) -> rt.CycleClock | None:
+        if not self._paced:
+            return None
+        return rt.CycleClock(self._period_ns, sleep_until=self._wait_until)
 
     def cycles(self, n_counted: int) -> int:
         """How many cycles to run for ``n_counted`` counted ones."""
@@ -228,7 +241,7 @@ class _Pacing:
         """``yield from`` it before cycle ``k``: the pause when due, then the wait."""
         if self._block and k and k % (self._block + self._lead_in) == 0:
             yield
-            self._clock = rt.CycleClock(self._period_ns) if self._paced else None
+            self._clock = self._new_clock()
         if self._clock is not None:
             self._clock.wait_next()
 
@@ -421,18 +434,31 @@ def _bare_cycles(
     return _cycle_times(marks[pacing.counted(n_run)], recorder)
 
 
+def _spin_until_ns(deadline_ns: int) -> None:
+    """Wait for a deadline on CPU: no sleep, no syscall (the clock read is the vDSO's), on the
+    clock the deadlines are on."""
+    now = rt.monotonic_ns
+    while now() < deadline_ns:
+        pass
+
+
 def _step_cycles(
-    scenario: Scenario, n_cycles: int, paced: bool, block: int = 0
+    scenario: Scenario,
+    n_cycles: int,
+    paced: bool,
+    block: int = 0,
+    wait_until=rt.sleep_until_ns,
 ) -> Generator[None, None, np.ndarray]:
     """Reference for what a sleep costs the next cycle on this machine: the core's step
     alone (`stepper.step_counts` on the same counts), in one thread with no bus, no checks
     and no recorder. Paced against back to back it shows the wake-up's price for code that
-    has none of the daemon's shell or threads."""
+    has none of the daemon's shell or threads; paced with ``wait_until=_spin_until_ns`` (the
+    thread never leaves the CPU) it shows what is left of that price without a sleep."""
     counts = _measured_counts(scenario)
     p = controller_params(scenario)
     cpr = _counts_per_rev(scenario)
     period_ns = round(scenario.period_s * 1e9)
-    pacing = _Pacing(period_ns, paced, block)
+    pacing = _Pacing(period_ns, paced, block, wait_until)
     n_run = pacing.cycles(n_cycles)
     now = time.perf_counter_ns
     out_us = np.zeros(n_run)
@@ -501,6 +527,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         )
     paced_total = Spread.of(runs["paced at 1 kHz"][0].total_us)
     step_paced, step_b2b = Spread.of(timed["step", True]), Spread.of(timed["step", False])
+    step_spun = Spread.of(timed["step spun", True])
     s.add(
         "what a sleep costs the cycle after it (paced against back to back)",
         f"the daemon's cycle: {ratio_text(paced_total.median, b2b.median)}",
@@ -508,6 +535,15 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         f"{step_paced.median:.1f} | {step_b2b.median:.1f} µs, "
         f"{ratio_text(step_paced.median, step_b2b.median)}; the bare loop: "
         f"{ratio_text(runs['paced at 1 kHz'][1].median, runs['back to back'][1].median)}",
+        "",
+        "",
+        "",
+    )
+    s.add(
+        "what 1 ms costs without a sleep (the step alone paced by a busy wait, against back "
+        "to back)",
+        f"median {step_spun.median:.1f} µs, {ratio_text(step_spun.median, step_b2b.median)}",
+        "",
         "",
         "",
         "",
@@ -539,11 +575,14 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "loop's stages are timed as the daemon's, with the same clock reads."
     )
     s.notes.append(
-        "All six loops (the daemon's, the hand-written one and the core's step alone, each "
+        "The six loops (the daemon's, the hand-written one and the core's step alone, each "
         "paced and back to back) run in one process in turn, a block each, so the paced "
         "against back to back ratio is not a drift of the machine between two runs. The "
         "step alone (stepper.step_counts, no bus, no recorder, no other thread) is paced "
-        "and back to back to show what the ~1 ms asleep costs the cycle after it here."
+        "and back to back to show what the ~1 ms asleep costs the cycle after it here. A "
+        "seventh loop paces the step alone by a busy wait in its own thread (clock reads in "
+        "a loop until the deadline: no sleep and no syscall): what is left of that price "
+        "when the thread never leaves the CPU."
     )
     for t, _ in runs.values():
         if t.daemon_faulted:
@@ -561,7 +600,11 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         }
         for label, (t, bare) in runs.items()
     }
-    s.data["step_alone_us"] = {"paced": step_paced.as_dict(), "back_to_back": step_b2b.as_dict()}
+    s.data["step_alone_us"] = {
+        "paced": step_paced.as_dict(),
+        "back_to_back": step_b2b.as_dict(),
+        "paced_by_busy_wait": step_spun.as_dict(),
+    }
     return s
 
 
