@@ -222,7 +222,14 @@ class DriveNode:
         wd = s.watchdog
         self.od.store(0x1016, 1, wd.master_node_id << 16 | wd.master_heartbeat_timeout_ms)
         if s.profile is not None:
-            for index, sub, value in profile_mod.default_mapping(s.profile, self.node_id):
+            # the EDS's bit 30 of each TPDO COB-ID: whether this drive takes RTRs, fixed
+            no_rtr = {
+                comm: self.od.stored(comm, 1)
+                for comm in range(pdo.COMM_INDEX["tx"], pdo.COMM_INDEX["tx"] + MAX_PDOS)
+                if comm in self.od.object_dictionary
+            }
+            mapped = profile_mod.default_mapping(s.profile, self.node_id, no_rtr)
+            for index, sub, value in mapped:
                 self.od.store(index, sub, value)
         self._pdo_at: dict[int, tuple[pdo.Direction, int]] = {}
         self.tpdos: list[PdoChannel] = []

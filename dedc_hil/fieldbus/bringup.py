@@ -37,7 +37,7 @@ from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus import eds as eds_mod
 from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
-from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState, OpMode, State402
+from dedc_hil.fieldbus.cia402 import PDO_NO_RTR, NmtCommand, NmtState, OpMode, State402
 from dedc_hil.fieldbus.profile import DriveProfile, UnitObjects
 from dedc_hil.threads import helper_thread
 
@@ -490,7 +490,13 @@ class Bringup:
             n, 0x6061, lambda v: v == OpMode.CYCLIC_SYNC_TORQUE, "mode of operation 0x6061"
         )
 
-        for step, writes in profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type):
+        no_rtr = {}
+        for spec in prof.tpdo:
+            comm = profile_mod.comm_index(spec, "tx")
+            raw = self.read(n, comm, 1, f"TPDO{spec.number} COB-ID {comm:#06x}:01")
+            no_rtr[comm] = raw & PDO_NO_RTR
+        mapping = profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type, no_rtr)
+        for step, writes in mapping:
             for index, sub, value in writes:
                 self.write(n, index, sub, value, step)
         for w in prof.startup_sdo:

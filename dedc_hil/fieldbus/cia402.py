@@ -272,6 +272,11 @@ def decode_emcy(data: bytes) -> tuple[int, int, bytes]:
 # -- PDOs -----------------------------------------------------------------------------------
 
 PDO_INVALID = 1 << 31  # COB-ID bit 31 of 0x1400/0x1800 sub1: the PDO does not exist
+# COB-ID bit 30 of a TPDO's 0x1800 sub1: no remote request (RTR) for it. Not every drive can
+# change it (CiA 301: RTR "is not supported by all CAN implementations"), and one that does not
+# take RTRs aborts a write without it (0x06090030): the bring-up keeps it as the drive holds
+# it. Reserved (0) in an RPDO's 0x1400 sub1.
+PDO_NO_RTR = 1 << 30
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import Literal
 from canopen import objectdictionary as odict
 from canopen.sdo import SdoAbortedError
 
-from dedc_hil.fieldbus.cia402 import PDO_INVALID, FrameError, SdoAbort
+from dedc_hil.fieldbus.cia402 import PDO_INVALID, PDO_NO_RTR, FrameError, SdoAbort
 
 Direction = Literal["tx", "rx"]
 
@@ -159,6 +159,11 @@ def apply_write(
         if subindex == 1:
             if value & EXTENDED_FRAME or (value & 0x7FF) == 0:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)  # 11-bit ids only
+            # An RPDO's bit 30 is reserved; a TPDO's is this drive's, fixed: whether it takes
+            # RTRs is not a setting here (as on drives that cannot change it).
+            fixed = cfg.cob_raw & PDO_NO_RTR if cfg.direction == "tx" else 0
+            if value & PDO_NO_RTR != fixed:
+                raise SdoAbortedError(SdoAbort.VALUE_INVALID)
             becomes_valid = not value & PDO_INVALID
             if cfg.valid and becomes_valid and (value & 0x7FF) != cfg.cob_id:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)  # invalidate first

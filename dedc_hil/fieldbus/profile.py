@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 from dedc_hil.config import ConfigError, DriveUnits, Scenario, load, rule
 from dedc_hil.fieldbus import pdo
+from dedc_hil.fieldbus.cia402 import PDO_NO_RTR
 from dedc_hil.resources import shipped
 
 PROFILES_DIR = shipped("drives")
@@ -249,15 +251,23 @@ def trans_type(spec: PdoSpec, direction: pdo.Direction, rpdo_default: int) -> in
 
 
 def mapping_writes(
-    prof: DriveProfile, node_id: int, rpdo_default: int = 1
+    prof: DriveProfile,
+    node_id: int,
+    rpdo_default: int = 1,
+    tpdo_no_rtr: Mapping[int, int] | None = None,
 ) -> tuple[tuple[str, tuple[tuple[int, int, int], ...]], ...]:
     """Per PDO, (step name, the SDO writes that map it) in CiA 301's order: invalidate the
-    COB-ID, transmission type, count 0, the entries, the count, the valid COB-ID."""
+    COB-ID, transmission type, count 0, the entries, the count, the valid COB-ID.
+
+    ``tpdo_no_rtr``: TPDO communication index -> its COB-ID's bit 30 (`PDO_NO_RTR`) as the
+    drive holds it, written back with the COB-ID (absent: 0)."""
     out = []
     for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
         for spec in specs:
             comm, mapping = comm_index(spec, direction), map_index(spec, direction)
             cob = cob_id(spec, direction, node_id)
+            if direction == "tx" and tpdo_no_rtr:
+                cob |= tpdo_no_rtr.get(comm, 0) & PDO_NO_RTR
             writes = [
                 (comm, 1, pdo.PDO_INVALID | cob),
                 (comm, 2, trans_type(spec, direction, rpdo_default)),
@@ -271,11 +281,13 @@ def mapping_writes(
     return tuple(out)
 
 
-def default_mapping(prof: DriveProfile, node_id: int) -> list[tuple[int, int, int]]:
+def default_mapping(
+    prof: DriveProfile, node_id: int, tpdo_no_rtr: Mapping[int, int] | None = None
+) -> list[tuple[int, int, int]]:
     """The object values a drive holds once mapped as the profile says (the emulator's boot
     values): the last value each object gets in `mapping_writes`."""
     final: dict[tuple[int, int], int] = {}
-    for _, writes in mapping_writes(prof, node_id):
+    for _, writes in mapping_writes(prof, node_id, tpdo_no_rtr=tpdo_no_rtr):
         for index, sub, value in writes:
             final[(index, sub)] = value
     return [(i, s, v) for (i, s), v in final.items()]

@@ -19,7 +19,7 @@ from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError
 
 from dedc_hil.config import DriveUnits
-from dedc_hil.fieldbus.cia402 import SdoAbort
+from dedc_hil.fieldbus.cia402 import PDO_INVALID, PDO_NO_RTR, SdoAbort
 from dedc_hil.fieldbus.profile import DEFAULT_EDS, load_profile, resolve_units
 from sim_device.config import build_scenario, default_config
 from sim_device.emulator import Emulator
@@ -141,6 +141,12 @@ def test_sdo_aborts_with_the_cia301_codes(rig):
         node.sdo[0x1A00][0].raw = 3  # 80 bits
     assert info.value.code == SdoAbort.MAPPING_TOO_LONG
     node.sdo[0x1A00][0].raw = 2
+    with pytest.raises(SdoAbortedError) as info:  # this drive's TPDOs take RTRs: fixed
+        node.sdo[0x1800][1].raw = PDO_NO_RTR | 0x182
+    assert info.value.code == SdoAbort.VALUE_INVALID
+    with pytest.raises(SdoAbortedError) as info:  # reserved in an RPDO (CiA 301)
+        node.sdo[0x1400][1].raw = PDO_INVALID | PDO_NO_RTR | 0x202
+    assert info.value.code == SdoAbort.VALUE_INVALID
     node.sdo[0x1800][1].raw = 0x182
     assert emu.by_id[2].tpdos[0].keys == (0x6064, 0x6064)
     # the node is still fine after all that
@@ -227,7 +233,16 @@ def bring_up_profile(net, nodes, profile: str, sync_s: float, wait=_wait) -> Non
         for spec in prof.tpdo:
             assert [v.index for v in node.tpdo[spec.number].map] == [m.index for m in spec.map]
             assert node.tpdo[spec.number].cob_id == 0x80 + 0x100 * spec.number + n
+            # the geared drive takes no RTR, fixed (its EDS): canopen's own remap keeps that
+            assert node.tpdo[spec.number].rtr_allowed is (profile != "geared_velocity")
         assert [v.index for v in node.rpdo[1].map] == [0x6040, 0x6071]
+    if profile == "geared_velocity":
+        node = nodes[1]
+        node.tpdo[1].save()  # canopen: invalidate, remap, validate, with bit 30 as read
+        assert node.sdo[0x1800][1].raw == PDO_NO_RTR | 0x181
+        with pytest.raises(SdoAbortedError) as info:  # what a master that clears it gets
+            node.sdo[0x1800][1].raw = PDO_INVALID | 0x181
+        assert info.value.code == SdoAbort.VALUE_INVALID  # 0x06090030
     if profile == "geared_velocity":
         assert 0x608F not in nodes[1].object_dictionary
         assert (nodes[1].sdo[0x6091][1].raw, nodes[1].sdo[0x6091][2].raw) == (5, 1)
