@@ -10,9 +10,10 @@ the cycle number from the SYNC times (a SYNC the loop never serviced is a skippe
 counted as an overrun as with the Python timer).
 
 Safety budget: the task is armed for ``count`` SYNCs (BCM count mode, ival1 = period,
-ival2 = 0) and re-armed every count/4 periods while the loop cycles (one syscall). A loop that
-stops servicing the bus therefore leaves at most ``count`` periods of SYNCs without commands
-(20 ms at 1 kHz by default, 200 ms at 100 Hz); the drives' own watchdogs (dedc-sim: a fault
+ival2 = 0) and re-armed every count/4 periods while the loop cycles (one syscall), when a SYNC
+opens a cycle. A loop that stops servicing the bus therefore leaves at most ``count`` SYNCs
+it never serviced, ``count + 1`` after its last commands when it stops inside a cycle (21 ms
+at 1 kHz by default, 210 ms at 100 Hz); the drives' own watchdogs (dedc-sim: a fault
 after 10 SYNCs without an RPDO, 0.5 s SYNC timeout; the master heartbeat consumer, 150 ms by
 default, which the kernel's heartbeat task keeps fed while the process lives) stop them in any
 case. The task is deleted (TX_DELETE) on every way out of the loop and with the bus

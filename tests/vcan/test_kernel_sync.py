@@ -3,8 +3,9 @@ SYNC, the loop is woken by it, and a loop that stops servicing the bus stops the
 
 - the BCM task sends exactly its count of SYNCs when nobody re-arms it, then nothing; a
   serviced clock re-arms it; stop() and closing the bus delete it (no SYNC after either);
-- a daemon stopped dead (SIGSTOP) mid-run: the kernel sends at most kernel_sync_periods more
-  SYNCs, then none, and the emulator's drives fault on their SYNC timeout (EMCY 0x8100);
+- a daemon stopped dead (SIGSTOP) mid-run: the kernel sends at most kernel_sync_periods + 1
+  SYNCs after its last RPDO (the SYNC of the cycle it stopped in, then the count), then none,
+  and the emulator's drives fault on their SYNC timeout (EMCY 0x8100);
 - a daemon run with kernel SYNC ends normally, and every SYNC on the bus while it cycled was
   the kernel's: the log's cycles and overruns account for them.
 """
@@ -147,9 +148,11 @@ def test_a_stalled_daemon_leaves_at_most_count_syncs_and_the_drives_stop(tmp_pat
             states=sorted(set(states.values())),
         )
         assert last_rpdo is not None
-        # kernel_sync_periods bounds the SYNCs nobody answers (a re-arm sets the count from
-        # the SYNC it was made at).
-        assert 1 <= after_rpdo <= COUNT, after_rpdo
+        # kernel_sync_periods bounds the SYNCs the loop never serviced; the loop re-arms when
+        # a SYNC opens its cycle, before that cycle's RPDOs, so stopped between the two it
+        # leaves that SYNC and the count re-armed at it without commands: COUNT + 1 (9 seen
+        # in CI, 2026-12-24).
+        assert 1 <= after_rpdo <= COUNT + 1, after_rpdo
         assert sorted(emcy) == [1, 2, 3], (emcy, sim.log_text()[-2000:])
         assert "OPERATION ENABLED" not in states.values(), states
     finally:
