@@ -206,6 +206,8 @@ def test_sigterm_mid_run_ramps_disables_and_exits_0(tmp_path):
         assert wait_for(lambda: daemon.report.cycles > 400)
         os.kill(os.getpid(), signal.SIGTERM)
 
+    signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+    before = {sig: signal.getsignal(sig) for sig in signals}
     run = run_hil(tmp_path, hil_scenario(), duration_s=0, install_signals=True, during=terminate)
     r = run.report
     assert r.exit_code == ExitCode.OK, r.fault
@@ -219,6 +221,5 @@ def test_sigterm_mid_run_ramps_disables_and_exits_0(tmp_path):
     assert run.log.files[0].complete
     c = run.log.cycles
     assert np.array_equal(c.seq, np.arange(len(c.seq)))
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL or callable(
-        signal.getsignal(signal.SIGTERM)
-    )
+    # the daemon's handlers are gone again: each signal's own, as before the run
+    assert {sig: signal.getsignal(sig) for sig in signals} == before

@@ -7,7 +7,6 @@ the integration); tests/unit/test_live.py covers the same path with a simulate r
 
 from __future__ import annotations
 
-import argparse
 import json
 import socket
 import subprocess
@@ -19,17 +18,9 @@ import pytest
 
 pytest.importorskip("foxglove")
 
-from dedc_hil.cli import build_parser  # noqa: E402
 from tests.unit.test_live import FoxgloveClient, log_payloads  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def demo_has_live() -> bool:
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    demo = sub.choices.get("demo")
-    return demo is not None and any("--live" in a.option_strings for a in demo._actions)
 
 
 def free_port() -> int:
@@ -49,7 +40,6 @@ def connect_when_up(port: int, process: subprocess.Popen, timeout_s: float = 20.
             time.sleep(0.05)
 
 
-@pytest.mark.skipif(not demo_has_live(), reason="dedc-hil demo has no --live option yet")
 def test_demo_live_cycles_match_the_log(tmp_path: Path) -> None:
     port = free_port()
     out = tmp_path / "demo.mcap"

@@ -130,7 +130,15 @@ def test_control_socket_and_signals(tmp_path):
                 break
             time.sleep(0.05)
         assert [f["kind"] for f in faults] == ["drop_tpdo", "silent"]
-        assert control.request(sock, {"op": "status"})["nodes"]["2"]["silent"] in (True, False)
+        assert faults[1]["nodes"] == [2]
+        # node 2 goes silent at the emulator's next tick (windows are applied between SYNCs)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            nodes = control.request(sock, {"op": "status"})["nodes"]
+            if nodes["2"]["silent"]:
+                break
+            time.sleep(0.05)
+        assert {n: v["silent"] for n, v in nodes.items()} == {"1": False, "2": True, "3": False}
         p.send_signal(signal.SIGUSR2)
         deadline = time.monotonic() + 5
         while control.request(sock, {"op": "list"})["faults"] and time.monotonic() < deadline:

@@ -180,7 +180,7 @@ def test_margin_sigma_moves_the_desirable_region():
 
 @pytest.mark.parametrize("case", [*sorted(CASES), "eq29"])
 def test_python_control_agrees_on_poles_and_margins(case):
-    control = pytest.importorskip("control")
+    import control  # the test extra's (pyproject.toml): missing, the test fails, not skips
     if case == "eq29":
         design, g_num, g_den = de.paper_eq29_design(), [0.0259], [0.0005, 0.001, 0.0]
     else:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -11,15 +10,9 @@ import pytest
 import yaml
 
 from dedc_hil.analysis.replay import replay_log
-from dedc_hil.cli import build_parser, main
+from dedc_hil.cli import main
 from dedc_hil.recorder.reader import read_log
 from tests.unit.helpers import SCENARIOS
-
-
-def subcommands() -> set[str]:
-    parser = build_parser()
-    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return set(action.choices)
 
 
 def bits(a: np.ndarray) -> np.ndarray:
@@ -72,8 +65,6 @@ def test_drive_units_log_replays_bit_for_bit(tmp_path: Path) -> None:
 
 def test_daemon_lockstep_log_replays_bit_for_bit(tmp_path: Path, capsys) -> None:
     # The daemon against the emulator on a virtual bus, lockstep: what `dedc-hil demo` runs.
-    if "demo" not in subcommands():  # pragma: no cover - before the daemon existed
-        pytest.skip("dedc-hil demo is not registered")
     log = tmp_path / "demo.mcap"
     code = main(["demo", "--out", str(log), "--duration", "0.5"])
     capsys.readouterr()
