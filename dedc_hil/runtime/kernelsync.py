@@ -49,6 +49,7 @@ class KernelSyncClock:
         *,
         now_ns: Callable[[], int] = rt.monotonic_ns,
         wall_ns: Callable[[], int] = time.time_ns,
+        sleep_until: Callable[[int], None] = rt.sleep_until_ns,  # the pacer's, while bus off
     ) -> None:
         self.bus = bus
         self.io = io
@@ -56,6 +57,7 @@ class KernelSyncClock:
         self.count = count
         self._now_ns = now_ns
         self._wall_ns = wall_ns
+        self._sleep_until = sleep_until
         self._task: KernelSync | None = None
         self._on: can.BusABC | None = None
         self._pacer: rt.CycleClock | None = None  # while the bus is off: no SYNC to wait for
@@ -86,7 +88,9 @@ class KernelSyncClock:
             if not self.bus.active:  # recovery paces itself on the Python timer meanwhile
                 self.stop()
                 if self._pacer is None:
-                    self._pacer = rt.CycleClock(self.period_ns, now_ns=self._now_ns)
+                    self._pacer = rt.CycleClock(
+                        self.period_ns, now_ns=self._now_ns, sleep_until=self._sleep_until
+                    )
                 return self._pacer.wait_next()
             self._pacer = None
             if self._task is None or self.bus.raw is not self._on:

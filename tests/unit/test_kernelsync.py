@@ -53,10 +53,21 @@ class FakeIO:
 def clock(monkeypatch):
     FakeTask.made = []
     monkeypatch.setattr(kernelsync, "KernelSync", FakeTask)
-    now = {"mono": 0, "wall": 10**18}
+    now = {"mono": 0, "wall": 10**18, "slept_to": []}
     io = FakeIO()
+
+    def sleep_until(deadline_ns):
+        now["slept_to"].append(deadline_ns)
+        now["mono"] = max(now["mono"], deadline_ns)
+
     c = KernelSyncClock(
-        FakeBus(), io, PERIOD_NS, 8, now_ns=lambda: now["mono"], wall_ns=lambda: now["wall"]
+        FakeBus(),
+        io,
+        PERIOD_NS,
+        8,
+        now_ns=lambda: now["mono"],
+        wall_ns=lambda: now["wall"],
+        sleep_until=sleep_until,
     )
     return c, io, now
 
@@ -127,5 +138,10 @@ def test_the_task_stops_while_the_bus_is_off(clock):
     c.bus.raw = None
     now["mono"] += PERIOD_NS
     c._pacer = None
-    assert c.wait_next().seq >= 0  # paced by the Python timer meanwhile
+    # paced by the Python timer meanwhile: its first cycle due at once, then one a period
+    start_ns = now["mono"]
+    ticks = [c.wait_next() for _ in range(3)]
     assert task.stopped and not c.running
+    assert [t.deadline_ns - start_ns for t in ticks] == [0, PERIOD_NS, 2 * PERIOD_NS]
+    assert now["slept_to"][-3:] == [t.deadline_ns for t in ticks]
+    assert [t.skipped for t in ticks] == [0, 0, 0]
