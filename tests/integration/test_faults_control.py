@@ -77,7 +77,12 @@ def test_frozen_encoder_at_standstill_is_caught_by_the_saturation_time(tmp_path)
     assert r.fault.startswith("drive node 2: current at the limit (5 A) for 251 cycles"), r.fault
     detected = run.log.cycles.seq[-1] + 1
     print(f"\nfreeze at 1800 at standstill: saturation fault at cycle {detected}")
-    assert 1800 < detected < 1800 + 2500
+    assert 1800 < detected < 4000  # after the freeze, before the run's end
+    # the trip is the limit's 251st cycle in a row (0.25 s at 1 kHz, then one more): the log's
+    # last 250 cycles are node 2's run at the limit (the tripping cycle is not logged), and
+    # the cycle before them was not at it
+    sat = run.log.cycles.saturated[:, 1]
+    assert sat[-250:].all() and not sat[-251]
     _assert_replay_trips_as_the_daemon(run)
 
 
