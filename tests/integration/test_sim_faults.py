@@ -19,6 +19,7 @@ from dedc_hil.fieldbus.cia402 import EmcyCode, NmtState, State402
 from sim_device import control
 from sim_device.config import Faults, FaultSpec, default_config
 from sim_device.emulator import Emulator
+from sim_device.fault_effects import FLOOD_BURST_MAX
 from sim_device.minimaster import MasterTimeout, MiniMaster
 from sim_device.truth import McapTruth
 from tests.integration.test_sim_physics import Rig, make_scenario
@@ -237,16 +238,27 @@ def test_wrong_dlc_tpdo():
 def test_flood_at_a_rate():
     spec = {"kind": "flood", "rate_hz": 1000, "can_id": 0x7F0, "from_cycle": 0}
     with Rig(make_scenario(), cfg=cfg_with(spec)) as rig:
-        t0 = time.monotonic()
+        counters = rig.emu.counters
+        while rig.master_bus.recv(0.0) is not None:  # what came before the window
+            pass
+        t0, sent0 = time.monotonic(), counters["flood_sent"]
         n = 0
-        while time.monotonic() - t0 < 0.5:
+        while time.monotonic() - t0 < 1.0:
             msg = rig.master_bus.recv(0.05)
             if msg is not None and msg.arbitration_id == 0x7F0:
                 n += 1
+        t1, sent1 = time.monotonic(), counters["flood_sent"]
+        while (msg := rig.master_bus.recv(0.0)) is not None:  # sent in the window, still queued
+            n += msg.arbitration_id == 0x7F0
         # and the drives still answer while it floods
         rig.master.nmt(0x01)
         rig.master.cycle()
-    assert 300 <= n <= 700
+    # nothing lost between the emulator and the master (a frame sent between the drain and
+    # the first count, or after the last count, is received but not in the difference)
+    assert 0 <= n - (sent1 - sent0) <= 2, (n, sent1 - sent0)
+    # on its absolute schedule it falls behind by at most one burst (then catches up), so the
+    # frames sent in the window are its rate's, give or take FLOOD_BURST_MAX at each end
+    assert abs((sent1 - sent0) - 1000 * (t1 - t0)) <= 2 * FLOOD_BURST_MAX
 
 
 def test_fault_spec_errors_are_one_line():

@@ -195,11 +195,15 @@ def test_realtime_mode_follows_the_clock():
         m.start_and_enable()
         t0, k0 = time.monotonic(), rig.emu.bank.k
         assert k0 < 200  # ... which was the walk's last, not the emulator's start
-        time.sleep(0.2)
-        m.cycle({n: (0x0F, 0) for n in m.node_ids})
+        syncs = 0
+        while time.monotonic() - t0 < 1.0:  # SYNCs as fast as the drives answer them
+            m.cycle({n: (0x0F, 0) for n in m.node_ids})
+            syncs += 1
         t1, k1 = time.monotonic(), rig.emu.bank.k
-    # 1 ms periods, whatever the SYNC rate: one per elapsed ms (give or take a stall's tail)
-    assert abs((k1 - k0) - (t1 - t0) / 0.001) < 60
+    # 1 ms periods, whatever the SYNC rate: one per elapsed ms. Each end may lag by the
+    # emulator's 10 ms tick and a stall of this machine's (tens of ms): 60 periods in all,
+    # whatever the window; over 1 s a clock 6 % off is past it.
+    assert abs((k1 - k0) - (t1 - t0) / 0.001) < 60, (k1 - k0, t1 - t0, syncs)
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
