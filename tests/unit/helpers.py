@@ -63,3 +63,40 @@ def cycle_output(q, q_ref, saturated=(False, False, False), u=None) -> ctl.Cycle
     zero = np.zeros(q.shape)
     u = zero if u is None else np.asarray(u, dtype=float)
     return ctl.CycleOutput(q, zero, q_ref, *[zero] * 5, u, np.asarray(saturated), None)
+
+
+_REALTIME_PROBE = """
+import ctypes, json, os
+out = {}
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    out["fifo"] = True
+except OSError:
+    out["fifo"] = False
+libc = ctypes.CDLL(None, use_errno=True)
+out["mlockall"] = libc.mlockall(3) == 0  # MCL_CURRENT | MCL_FUTURE
+try:
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    out["affinity"] = True
+except OSError:
+    out["affinity"] = False
+print(json.dumps(out))
+"""
+
+
+def realtime_permitted() -> dict[str, bool]:
+    """What this machine lets a process do (SCHED_FIFO, mlockall, CPU affinity), asked of the
+    kernel directly in a child process, not through dedc_hil.runtime.rt: the reference a test
+    of rt's 'applied, or warned where not permitted' holds it to."""
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", _REALTIME_PROBE],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=True,
+    )
+    return json.loads(done.stdout)

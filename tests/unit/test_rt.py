@@ -21,6 +21,7 @@ from dedc_hil.runtime.rt import (
     monotonic_ns,
     sleep_until_ns,
 )
+from tests.unit.helpers import realtime_permitted
 
 PERIOD_NS = 1_000_000
 
@@ -212,7 +213,8 @@ print(json.dumps({"warnings": warnings, "fifo": os.sched_getscheduler(0) == os.S
 
 def test_apply_realtime_for_real_in_a_child_process():
     """Done in a child so the test runner itself never becomes SCHED_FIFO or memory-locked;
-    what is permitted depends on the machine, so each knob is either applied or warned about."""
+    what is permitted depends on the machine (asked of the kernel directly, helpers'
+    `realtime_permitted`): each knob is applied where permitted and warned about where not."""
     done = subprocess.run(
         [sys.executable, "-c", _CHILD],
         cwd=Path(__file__).resolve().parents[2],
@@ -223,10 +225,20 @@ def test_apply_realtime_for_real_in_a_child_process():
     )
     result = json.loads(done.stdout)
     warnings = result["warnings"]
-    assert result["fifo"] or any("SCHED_FIFO" in w for w in warnings)
-    assert result["locked_kb"] > 0 or any("mlockall" in w for w in warnings)
-    assert result["cpus"] == [0] or any("CPU affinity" in w for w in warnings)
-    print(f"\nrealtime in a child: {result}")
+    permitted = realtime_permitted()
+    applied = {
+        "fifo": result["fifo"],
+        "mlockall": result["locked_kb"] > 0,
+        "affinity": result["cpus"] == [0],
+    }
+    warned = {
+        "fifo": any("SCHED_FIFO" in w for w in warnings),
+        "mlockall": any("mlockall" in w for w in warnings),
+        "affinity": any("CPU affinity" in w for w in warnings),
+    }
+    for knob, ok in permitted.items():
+        assert (applied[knob], warned[knob]) == (ok, not ok), (knob, permitted, result)
+    print(f"\nrealtime in a child: {result}; permitted: {permitted}")
 
 
 def test_timer_slack_is_applied_to_the_calling_thread():

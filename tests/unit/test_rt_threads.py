@@ -17,6 +17,7 @@ from dedc_hil.fieldbus.bringup import BusPump
 from dedc_hil.fieldbus.bus import BusSettings, FieldBus
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 from dedc_hil.runtime import rt
+from tests.unit.helpers import realtime_permitted
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux only")
 
@@ -37,11 +38,12 @@ def _as_control_thread(body):
             out["control"] = _policy(threading.get_native_id())
             out.update(body())
 
+    if not realtime_permitted()["fifo"]:  # asked of the kernel, not of rt
+        pytest.skip("SCHED_FIFO not permitted here")
     t = threading.Thread(target=control)
     t.start()
     t.join(30)
-    if out["warnings"]:
-        pytest.skip(f"SCHED_FIFO not allowed here: {out['warnings'][0]}")
+    assert not out["warnings"], out["warnings"]  # permitted, so rt must have applied it
     assert out["control"] == (os.SCHED_FIFO, frozenset({min(all_cpus)}))
     return out, all_cpus
 
