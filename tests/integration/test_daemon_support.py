@@ -101,13 +101,27 @@ def run_hil(
                 install_signals=install_signals,
                 bus_opener=bus_opener,
             )
-            helper = None
+            helper, failed = None, []
             if during is not None:
-                helper = threading.Thread(target=during, args=(d, emu), daemon=True)
+
+                def helping():
+                    # An assertion in this thread would only be a warning of pytest's, and a
+                    # run waiting for what the helper no longer does would never end: the
+                    # failure stops the run and is raised in the test's own thread below.
+                    try:
+                        during(d, emu)
+                    except BaseException as exc:
+                        failed.append(exc)
+                        d.request_stop("test helper failed")
+
+                helper = threading.Thread(target=helping, daemon=True)
                 helper.start()
             report = d.run()
             if helper is not None:
                 helper.join(5.0)
+                if failed:
+                    raise failed[0]
+                assert not helper.is_alive(), "the test's helper thread did not end"
             status = emu.status()
     finally:
         emulator_bus.shutdown()
