@@ -20,6 +20,12 @@ from sim_device.config import FaultSpec
 from tests.integration.test_daemon_support import HIL_FIG9C, hil_scenario, run_hil, wait_for
 
 WATCHDOG_USEC = 100_000  # the daemon pings every 50 ms
+# A ping goes with the first good cycle half of WATCHDOG_USEC after the last one: the median
+# gap is that plus a cycle (under 1 ms in lockstep here) and this receiver's scheduling (the
+# low bound: a ping read late, the next on time). 10 ms for that keeps a daemon that pings too
+# slowly from passing while still well under WATCHDOG_USEC, past which systemd restarts it.
+PING_GAP_MIN_S = WATCHDOG_USEC / 2e6 - 0.01
+PING_GAP_MAX_S = WATCHDOG_USEC / 2e6 + 0.01
 
 
 class FakeSystemd:
@@ -155,7 +161,7 @@ def test_ready_watchdog_status_reload_stopping(tmp_path):
     pings = np.array(systemd.times("WATCHDOG"))
     assert len(pings) >= 10
     gaps = np.diff(pings)
-    assert 0.04 <= float(np.median(gaps)) <= 0.12
+    assert PING_GAP_MIN_S <= float(np.median(gaps)) <= PING_GAP_MAX_S, np.median(gaps)
 
     # STATUS= with cycle count, overruns and drive states, every status interval.
     statuses = [f["STATUS"] for t, f in msgs if "STATUS" in f and t > t_ready]
@@ -208,4 +214,4 @@ def test_watchdog_stops_while_cycles_stall(tmp_path):
     gaps = np.diff(pings)
     assert gaps.max() >= 0.8  # the stall
     assert np.sum(gaps >= 0.5) == 1  # and only the stall
-    assert float(np.median(gaps)) <= 0.12  # healthy cadence around it
+    assert float(np.median(gaps)) <= PING_GAP_MAX_S, np.median(gaps)  # healthy around it

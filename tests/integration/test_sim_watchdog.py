@@ -117,11 +117,15 @@ def test_master_heartbeat_lost(rig):
         master.cycle(cmd)
         time.sleep(0.02)
     assert all(n.state is State402.OPERATION_ENABLED for n in emu.nodes)
-    end = time.monotonic() + 1.5
-    while time.monotonic() < end:  # SYNCs and RPDOs go on, the heartbeat does not
+    # SYNCs and RPDOs go on, the heartbeat does not: until every drive faults (a failure
+    # bound, not the reaction time: tests/vcan/test_master_loss.py measures that)
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and not all(n.state is State402.FAULT for n in emu.nodes):
         master.cycle(cmd)
         time.sleep(0.005)
     assert all(n.state is State402.FAULT for n in emu.nodes)
+    while time.monotonic() < end and len(master.emcy) < len(emu.nodes):  # their EMCYs
+        master.drain(0.02)
     assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}
 
 

@@ -351,8 +351,13 @@ def test_sigkill_drives_stop_within_the_sync_budget_restart_recovers_from_fault(
     a.proc.kill()
     t_kill = time.time_ns()
     assert a.wait(10) == -signal.SIGKILL
-    time.sleep(SYNC_TIMEOUT_S + 0.5)
-    states = {n: v["state"] for n, v in sim.status()["nodes"].items()}
+    # until every drive faulted: a failure bound (the reaction time is the truth's, below)
+    end = time.monotonic() + SYNC_TIMEOUT_S + 10.0
+    while True:
+        states = {n: v["state"] for n, v in sim.status()["nodes"].items()}
+        if set(states.values()) == {"FAULT"} or time.monotonic() > end:
+            break
+        time.sleep(0.05)
     assert set(states.values()) == {"FAULT"}, states
     log_a = a.log()  # cut off by the kill: readable up to its last whole chunk
     assert not log_a.files[0].complete
