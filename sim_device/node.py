@@ -5,7 +5,8 @@ emulator (sim_device.emulator) that owns all nodes of one bus:
 
 - NMT slave: boot-up, PRE-OPERATIONAL / OPERATIONAL / STOPPED, reset node and reset
   communication (back to the EDS defaults of the application or communication objects);
-  heartbeat producer at 0x1017 and a heartbeat consumer of the master at 0x1016.
+  heartbeat producer at 0x1017 and a heartbeat consumer of the master at 0x1016, whose loss
+  is a communication error: 0x1029:01 (CiA 301's default 0) takes it to PRE-OPERATIONAL.
 - SDO server over the object dictionary of the EDS: canopen's `LocalNode`, whose read and
   write hooks here serve the live objects (statusword, position, ...) and check writes
   (modes, PDO mapping) so a master gets the CiA 301 abort code it expects.
@@ -494,8 +495,10 @@ class DriveNode:
                     self.od.stored(0x6007),
                 )
                 self._abort_connection(EmcyCode.HEARTBEAT, Reason.MASTER_HEARTBEAT, emcy=True)
+                self._communication_error(now)
         elif self._master_lost(seen):
             self._bad("master_heartbeat_lost", "master heartbeat lost (drive not enabled)")
+            self._communication_error(now)
         if self._master_timeout_s and self._master_last is not None:
             # Woken at the consumer's deadline, not only at the housekeeping tick: the loss
             # is acted on within a fraction of a millisecond of the consumer time.
@@ -503,6 +506,18 @@ class DriveNode:
             if self._next_heartbeat is None or due < self._next_heartbeat:
                 return due
         return self._next_heartbeat
+
+    def _communication_error(self, now: float) -> None:
+        """CiA 301 0x1029:01, what a communication error (here: the master's heartbeat lost)
+        does to the NMT state: 0 (its default) PRE-OPERATIONAL if OPERATIONAL, 1 no change,
+        2 STOPPED. No PDOs in either: a master must send NMT start again."""
+        if 0x1029 not in self.od.object_dictionary:
+            return
+        behaviour = self.od.stored(0x1029, 1)
+        if behaviour == 0 and self.nmt is NmtState.OPERATIONAL:
+            self.on_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, now)
+        elif behaviour == 2:
+            self.on_nmt(NmtCommand.STOP, now)
 
     def _master_lost(self, seen: float) -> bool:
         """The master's heartbeat overdue at ``seen``: disarmed until its next heartbeat."""
@@ -634,6 +649,9 @@ class DriveNode:
             self._update_torque_limit()
         elif index == 0x6007:
             if value not in (1, 2, 3):  # 0 (no reaction) would leave the current on
+                raise SdoAbortedError(SdoAbort.VALUE_INVALID)
+        elif index == 0x1029:
+            if value not in (0, 1, 2):  # CiA 301's; the rest is the manufacturer's
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
         elif index == 0x1017:
             self._heartbeat_s = value / 1000.0

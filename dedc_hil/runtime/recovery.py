@@ -63,6 +63,10 @@ def recover_bus(
         # send tells, so re-enabling is part of the recovery and is retried with it.
         try:
             with bringup.pump():
+                # A drive whose heartbeat consumer timed out while the bus was off has left
+                # OPERATIONAL (CiA 301 0x1029:01, 0 by default: PRE-OPERATIONAL): no PDOs
+                # until an NMT start, which an OPERATIONAL drive ignores.
+                bringup.start_and_wait_operational()
                 words = bringup.enable()
             break
         except BringupError as exc:

@@ -11,6 +11,7 @@ import can
 from can.interfaces.virtual import VirtualBus
 
 from dedc_hil.config import ExitCode
+from dedc_hil.fieldbus.cia402 import NmtState
 from sim_device.config import Watchdog
 from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
 
@@ -30,6 +31,38 @@ class _LinkDownBus(VirtualBus):
 def _opener(**kwargs):
     kwargs.pop("interface")
     return _LinkDownBus(**kwargs)
+
+
+def test_drives_that_left_operational_while_the_link_was_down_are_started_again(tmp_path):
+    """A drive whose heartbeat consumer times out while the link is down leaves OPERATIONAL
+    (CiA 301 0x1029:01 = 0, the default: PRE-OPERATIONAL, no PDOs); here an NMT enter
+    pre-operational from another node while the daemon's link is down does the same. The
+    recovery starts the drives (NMT start) before the CiA 402 walk, and the run goes on."""
+
+    def inject(daemon, emu):
+        assert wait_for(lambda: daemon.report.cycles > 100)
+        LINK_UP.clear()
+        assert wait_for(lambda: not daemon.bus.active)
+        with can.Bus(interface="virtual", channel=daemon.cfg.bus.channel) as other:
+            other.send(can.Message(arbitration_id=0x000, data=b"\x80\x00", is_extended_id=False))
+            assert wait_for(lambda: all(n.nmt is NmtState.PRE_OPERATIONAL for n in emu.nodes))
+        LINK_UP.set()
+
+    try:
+        run = run_hil(
+            tmp_path,
+            hil_scenario(duration_s=0.4),
+            during=inject,
+            bus_opener=_opener,
+            daemon={"bus.recover_timeout_s": 5.0, "bus.reopen_initial_s": 0.05},
+        )
+    finally:
+        LINK_UP.set()
+    r = run.report
+    assert r.exit_code == ExitCode.OK, r.fault
+    assert r.bus_recoveries == 1
+    assert r.missed_tpdo == 0  # every cycle after the recovery had its TPDOs: OPERATIONAL
+    assert run.log.cycles.seq[-1] == 399
 
 
 def test_link_down_for_half_a_second_then_up_recovers(tmp_path):

@@ -16,11 +16,11 @@ import can
 import numpy as np
 import pytest
 
-from dedc_hil.fieldbus.cia402 import EmcyCode, NmtCommand, State402
+from dedc_hil.fieldbus.cia402 import EmcyCode, NmtCommand, NmtState, State402
 from sim_device.config import default_config
 from sim_device.emcy import Reason
 from sim_device.emulator import Emulator
-from sim_device.minimaster import MiniMaster
+from sim_device.minimaster import MasterTimeout, MiniMaster
 from sim_device.truth import TruthSink
 from tests.integration.test_sim_physics import make_scenario
 
@@ -108,8 +108,22 @@ def test_master_silent_sync_timeout_drops_the_current(rig):
     assert time.monotonic() - t0 < 3.0
 
 
-def test_master_heartbeat_lost(rig):
+# CiA 301 0x1029:01, a communication error's effect on the NMT state: 0 (the default)
+# PRE-OPERATIONAL, 1 none, 2 STOPPED
+AFTER_COMMUNICATION_ERROR = {
+    None: NmtState.PRE_OPERATIONAL,
+    0: NmtState.PRE_OPERATIONAL,
+    1: NmtState.OPERATIONAL,
+    2: NmtState.STOPPED,
+}
+
+
+@pytest.mark.parametrize("behaviour", sorted(AFTER_COMMUNICATION_ERROR, key=str))
+def test_master_heartbeat_lost(rig, behaviour):
     emu, master = rig(master_heartbeat_timeout_ms=400, master_node_id=0x7F, sync_timeout_s=0.0)
+    if behaviour is not None:
+        for n in master.node_ids:
+            master.sdo_download(n, 0x1029, 1, behaviour, 1)
     cmd = enabled_and_pushing(master)
     heartbeat = can.Message(arbitration_id=0x77F, is_extended_id=False, data=b"\x05")
     for _ in range(5):
@@ -121,12 +135,16 @@ def test_master_heartbeat_lost(rig):
     # bound, not the reaction time: tests/vcan/test_master_loss.py measures that)
     end = time.monotonic() + 5.0
     while time.monotonic() < end and not all(n.state is State402.FAULT for n in emu.nodes):
-        master.cycle(cmd)
+        try:
+            master.cycle(cmd)
+        except MasterTimeout:  # no TPDO1: they left OPERATIONAL (below)
+            break
         time.sleep(0.005)
     assert all(n.state is State402.FAULT for n in emu.nodes)
     while time.monotonic() < end and len(master.emcy) < len(emu.nodes):  # their EMCYs
         master.drain(0.02)
     assert {code for _, code, _, _ in master.emcy} == {EmcyCode.HEARTBEAT}
+    assert {n.nmt for n in emu.nodes} == {AFTER_COMMUNICATION_ERROR[behaviour]}
 
 
 def test_nmt_leaving_operational_with_the_power_on_faults_the_drive(rig):
