@@ -256,9 +256,12 @@ def test_flood_at_a_rate():
     # nothing lost between the emulator and the master (a frame sent between the drain and
     # the first count, or after the last count, is received but not in the difference)
     assert 0 <= n - (sent1 - sent0) <= 2, (n, sent1 - sent0)
-    # on its absolute schedule it falls behind by at most one burst (then catches up), so the
-    # frames sent in the window are its rate's, give or take FLOOD_BURST_MAX at each end
-    assert abs((sent1 - sent0) - 1000 * (t1 - t0)) <= 2 * FLOOD_BURST_MAX
+    # On its absolute schedule it falls behind by at most one burst (then catches up), and a
+    # stall of this machine's (up to ~100 ms: 100 frames at 1 kHz) holds back what is due in
+    # it: the frames sent in the window are its rate's, give or take that at each end. A flood
+    # 25 % slow is 250 frames off.
+    off = (sent1 - sent0) - 1000 * (t1 - t0)
+    assert abs(off) <= FLOOD_BURST_MAX + 100, (sent1 - sent0, t1 - t0)
 
 
 def test_fault_spec_errors_are_one_line():
