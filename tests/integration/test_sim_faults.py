@@ -258,7 +258,8 @@ def test_flood_at_a_rate():
     assert 0 <= n - (sent1 - sent0) <= 2, (n, sent1 - sent0)
     # On its absolute schedule it falls behind by at most one burst (then catches up), and a
     # stall of this machine's (up to ~100 ms: 100 frames at 1 kHz) holds back what is due in
-    # it: the frames sent in the window are its rate's, give or take that at each end. A flood
+    # it: the frames sent in the window are its rate's, less what it is behind by at the end
+    # (more by what it was behind at the start: at most a burst, caught up). A flood
     # 25 % slow is 250 frames off.
     off = (sent1 - sent0) - 1000 * (t1 - t0)
     assert abs(off) <= FLOOD_BURST_MAX + 100, (sent1 - sent0, t1 - t0)
