@@ -195,6 +195,14 @@ class DriveNode:
         if s.gear_ratio is not None and 0x6091 in self.od.object_dictionary:
             self.od.store(0x6091, 1, s.gear_ratio[0])
             self.od.store(0x6091, 2, s.gear_ratio[1])
+        if 0x60C2 in self.od.object_dictionary:  # its cycle, as it reports 0x1006 too
+            try:
+                value, index = cia402.interpolation_time(s.period_s)
+            except ValueError:
+                pass  # no whole 0x60C2 period: the EDS default stays
+            else:
+                self.od.store(0x60C2, 1, value)
+                self.od.store(0x60C2, 2, index)
         self.od.store(0x6073, 0, s.max_current_per_mille)
         has_max_torque = 0x6072 in self.od.object_dictionary
         self.state = State402.NOT_READY_TO_SWITCH_ON
@@ -652,6 +660,12 @@ class DriveNode:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
         elif index == 0x1029:
             if value not in (0, 1, 2):  # CiA 301's; the rest is the manufacturer's
+                raise SdoAbortedError(SdoAbort.VALUE_INVALID)
+        elif index == 0x60C2 and subindex == 2:
+            # The index comes last (value x 10^index s): the pair must be this drive's cycle,
+            # or the master runs another period than the physics here.
+            period_s = self.od.stored(0x60C2, 1) * 10.0**value
+            if abs(period_s - self.settings.period_s) > 1e-9:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
         elif index == 0x1017:
             self._heartbeat_s = value / 1000.0

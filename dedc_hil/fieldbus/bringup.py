@@ -95,6 +95,7 @@ class BringupSettings:
     heartbeat_ms: int = 100
     rpdo_transmission_type: int = 1
     sync_window_us: int = 0  # 0x1007 written where the EDS has it; 0 = no window
+    period_s: float | None = None  # the cycle: 0x60C2 interpolation time where the EDS has it
     boot_timeout_s: float = 3.0
     sdo_timeout_s: float = 0.5
     sdo_retries: int = 2
@@ -504,6 +505,17 @@ class Bringup:
         if prof.limits.max_torque_per_mille is not None:
             self.write(n, 0x6072, 0, prof.limits.max_torque_per_mille, "max torque 0x6072")
 
+        od = self.nodes[n].object_dictionary
+        if s.period_s is not None and 0x60C2 in od:
+            # CiA 402's interpolation time period: the cycle a CSx drive interpolates (or
+            # watches) its targets over, value x 10^index s
+            try:
+                value, index = cia402.interpolation_time(s.period_s)
+            except ValueError as exc:
+                log.warning("drive node %d: 0x60C2 not written: %s", n, exc)
+            else:
+                self.write(n, 0x60C2, 1, value, "interpolation time period 0x60C2:01")
+                self.write(n, 0x60C2, 2, index, "interpolation time index 0x60C2:02")
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)

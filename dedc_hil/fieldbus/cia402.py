@@ -279,6 +279,16 @@ PDO_INVALID = 1 << 31  # COB-ID bit 31 of 0x1400/0x1800 sub1: the PDO does not e
 PDO_NO_RTR = 1 << 30
 
 
+def interpolation_time(period_s: float) -> tuple[int, int]:
+    """0x60C2's (time period value u8, time index i8) for a cycle: period = value x 10^index
+    s, the coarsest index from 0 (s) down to -6 (µs) that gives a whole value up to 255."""
+    for index in range(0, -7, -1):
+        value = period_s * 10.0**-index
+        if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
+            return round(value), index
+    raise ValueError(f"{period_s} s is no 0x60C2 time period (1..255 x 10^0..10^-6 s)")
+
+
 @dataclass(frozen=True)
 class Mapped:
     """One object mapped into a PDO: its index, struct code and DBC signal name."""

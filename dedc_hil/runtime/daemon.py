@@ -220,7 +220,7 @@ class Daemon:
             where = self.plan.config_where
             for u in units:
                 settings = bringup_settings(
-                    u.cfg, self.realtime, self.tpdo_wait_s, where, u.profiles
+                    u.cfg, self.realtime, self.tpdo_wait_s, where, u.profiles, self.period_s
                 )
                 u.bringup = Bringup(u.bus, settings)
             infos = buses.each_bus(units, _configure)

@@ -63,6 +63,7 @@ def bringup_settings(
     tpdo_wait_s: float,
     config_where: str,
     profiles: tuple = (),
+    period_s: float | None = None,
 ) -> BringupSettings:
     d = cfg.drives
     return BringupSettings(
@@ -85,6 +86,7 @@ def bringup_settings(
         nmt_timeout_s=d.nmt_timeout_s,
         state_timeout_s=d.state_timeout_s,
         config_where=config_where,
+        period_s=period_s,
         master_node_id=cfg.master.node_id,
         consumer_time_ms=cfg.master.consumer_ms,
         abort_connection_option=ABORT_CONNECTION_OPTION[cfg.master.abort_connection],

@@ -151,3 +151,18 @@ def test_a_refused_realtime_knob_is_one_clear_warning(tmp_path):
     assert run.report.exit_code == ExitCode.OK
     warnings = [t for t in event_texts(run.log) if t.startswith("CPU affinity [4095] not applied")]
     assert len(warnings) == 1
+
+
+def test_the_cycle_is_written_to_0x60c2_and_a_drive_on_another_refuses_it(tmp_path):
+    """Bring-up writes the cycle as CiA 402's interpolation time period (0x60C2, where the EDS
+    has it: config/drive.eds); the emulated drive refuses a period that is not its own."""
+    emulated = hil_scenario(duration_s=0.1)
+    for folder in ("same", "other"):
+        (tmp_path / folder).mkdir()
+    run = run_hil(tmp_path / "same", emulated)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    other = dataclasses.replace(emulated, period_s=0.002)
+    run = run_hil(tmp_path / "other", other, scenario_for_emulator=emulated)
+    assert run.report.exit_code == ExitCode.FAULT
+    assert "interpolation time index 0x60C2:02" in run.report.fault, run.report.fault
+    assert "0x06090030" in run.report.fault

@@ -523,3 +523,27 @@ def test_dbc_nmt_sync_heartbeat(dbc):
         for state in NmtState:
             decoded = hb.decode(cia402.encode_heartbeat(state), decode_choices=False)
             assert decoded == {"nmt_state": int(state), "toggle": 0}
+
+
+@pytest.mark.parametrize(
+    ("period_s", "pair"),
+    [
+        (0.001, (1, -3)),
+        (0.01, (1, -2)),
+        (0.0005, (5, -4)),
+        (0.0025, (25, -4)),
+        (0.000125, (125, -6)),
+        (0.3, (3, -1)),
+        (0.004, (4, -3)),
+    ],
+)
+def test_interpolation_time_is_value_times_ten_to_the_index(period_s, pair):
+    value, index = cia402.interpolation_time(period_s)
+    assert (value, index) == pair
+    assert 1 <= value <= 255 and abs(value * 10.0**index - period_s) < 1e-12
+
+
+@pytest.mark.parametrize("period_s", [0.0000005, 300.0, 0.0012345])
+def test_interpolation_time_refuses_a_period_it_cannot_state(period_s):
+    with pytest.raises(ValueError, match="0x60C2"):
+        cia402.interpolation_time(period_s)
