@@ -33,6 +33,22 @@ def _opener(**kwargs):
     return _LinkDownBus(**kwargs)
 
 
+def _run_with_link_down(tmp_path, inject, duration_s=0.4, recover_timeout_s=5.0, **kwargs):
+    """run_hil on the bus whose sends fail while LINK_UP is clear (``inject`` clears it), the
+    link up again at the end whatever happened."""
+    try:
+        return run_hil(
+            tmp_path,
+            hil_scenario(duration_s=duration_s),
+            during=inject,
+            bus_opener=_opener,
+            daemon={"bus.recover_timeout_s": recover_timeout_s, "bus.reopen_initial_s": 0.05},
+            **kwargs,
+        )
+    finally:
+        LINK_UP.set()
+
+
 def test_drives_that_left_operational_while_the_link_was_down_are_started_again(tmp_path):
     """A drive whose heartbeat consumer times out while the link is down leaves OPERATIONAL
     (CiA 301 0x1029:01 = 0, the default: PRE-OPERATIONAL, no PDOs); here an NMT enter
@@ -48,21 +64,11 @@ def test_drives_that_left_operational_while_the_link_was_down_are_started_again(
             assert wait_for(lambda: all(n.nmt is NmtState.PRE_OPERATIONAL for n in emu.nodes))
         LINK_UP.set()
 
-    try:
-        run = run_hil(
-            tmp_path,
-            hil_scenario(duration_s=0.4),
-            during=inject,
-            bus_opener=_opener,
-            daemon={"bus.recover_timeout_s": 5.0, "bus.reopen_initial_s": 0.05},
-        )
-    finally:
-        LINK_UP.set()
-    r = run.report
+    r = _run_with_link_down(tmp_path, inject).report
     assert r.exit_code == ExitCode.OK, r.fault
     assert r.bus_recoveries == 1
     assert r.missed_tpdo == 0  # every cycle after the recovery had its TPDOs: OPERATIONAL
-    assert run.log.cycles.seq[-1] == 399
+    assert r.cycles == 400
 
 
 def test_link_down_for_half_a_second_then_up_recovers(tmp_path):
@@ -71,18 +77,8 @@ def test_link_down_for_half_a_second_then_up_recovers(tmp_path):
         LINK_UP.clear()
         threading.Timer(0.5, LINK_UP.set).start()
 
-    try:
-        run = run_hil(
-            tmp_path,
-            hil_scenario(duration_s=0.4),
-            during=inject,
-            bus_opener=_opener,
-            daemon={"bus.recover_timeout_s": 5.0, "bus.reopen_initial_s": 0.05},
-            # 0.5 s without SYNC: the drives' own watchdog has faulted them meanwhile
-            sim={"watchdog": Watchdog(sync_timeout_s=0.2)},
-        )
-    finally:
-        LINK_UP.set()
+    # 0.5 s without SYNC: the drives' own watchdog has faulted them meanwhile
+    run = _run_with_link_down(tmp_path, inject, sim={"watchdog": Watchdog(sync_timeout_s=0.2)})
     r = run.report
     assert r.exit_code == ExitCode.OK, r.fault
     assert r.bus_recoveries == 1
@@ -98,17 +94,7 @@ def test_link_that_stays_down_is_a_fault_naming_the_last_attempt(tmp_path):
         assert wait_for(lambda: daemon.report.cycles > 100)
         LINK_UP.clear()
 
-    try:
-        run = run_hil(
-            tmp_path,
-            hil_scenario(duration_s=2.0),
-            during=inject,
-            bus_opener=_opener,
-            daemon={"bus.recover_timeout_s": 0.5, "bus.reopen_initial_s": 0.05},
-        )
-    finally:
-        LINK_UP.set()
-    r = run.report
+    r = _run_with_link_down(tmp_path, inject, duration_s=2.0, recover_timeout_s=0.5).report
     assert r.exit_code == ExitCode.FAULT
     assert r.fault.startswith("CAN bus off (send failed: "), r.fault
     assert "not recovered within 0.5 s (last attempt: drive node 1: " in r.fault, r.fault
