@@ -35,6 +35,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus import eds as eds_mod
+from dedc_hil.fieldbus import pdo as pdo_mod
 from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import PDO_NO_RTR, NmtCommand, NmtState, OpMode, State402
@@ -500,6 +501,7 @@ class Bringup:
         for step, writes in mapping:
             for index, sub, value in writes:
                 self.write(n, index, sub, value, step)
+        self._disable_other_pdos(n, prof)
         for w in prof.startup_sdo:
             self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
         if prof.limits.max_torque_per_mille is not None:
@@ -542,6 +544,23 @@ class Bringup:
             gear_motor_revs=gear_motor,
             gear_shaft_revs=gear_shaft,
         )
+
+    def _disable_other_pdos(self, n: int, prof: DriveProfile) -> None:
+        """Every PDO of the drive's EDS that the profile does not name, made invalid (COB-ID bit
+        31; the rest as the drive holds it): drives ship some valid, and at 1 kHz each costs
+        bus time the cycle's own frames need."""
+        od = self.nodes[n].object_dictionary
+        for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
+            kind = "TPDO" if direction == "tx" else "RPDO"
+            ours = {profile_mod.comm_index(spec, direction) for spec in specs}
+            first = pdo_mod.COMM_INDEX[direction]
+            for comm in range(first, first + 512):
+                if comm in ours or comm not in od:
+                    continue
+                step = f"{kind}{comm - first + 1} 0x{comm:04X} disabled (not in the profile)"
+                raw = self.read(n, comm, 1, step)
+                if not raw & cia402.PDO_INVALID:
+                    self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""

@@ -1,12 +1,12 @@
 """PDO communication and mapping parameters as data, and the rules for changing them by SDO.
 
 A drive keeps one `PdoConfig` per PDO, mirrored from its object dictionary (0x1400/0x1600 for
-RPDO1, 0x1800/0x1A00 for TPDO1). `apply_write` is the SDO write rule of CiA 301 7.5.2.35-38,
-as CANopenNode implements it: the mapping can change only while the PDO is invalid (bit 31 of
-the COB-ID) and its entry count is 0; the COB-ID can change only while the PDO is invalid;
-every mapped object must exist, be mappable in that direction and be byte-aligned, and the
-whole must fit 8 bytes. A rejected write raises `SdoAbortedError` with the code a master
-expects, and leaves the config as it was.
+RPDO1, 0x1800/0x1A00 for TPDO1, one more per PDO after them). `apply_write` is the SDO write
+rule of CiA 301 7.5.2.35-38, as CANopenNode implements it: the mapping can change only while
+the PDO is invalid (bit 31 of the COB-ID) and its entry count is 0; the COB-ID can change only
+while the PDO is invalid; every mapped object must exist, be mappable in that direction and be
+byte-aligned, and the whole must fit 8 bytes. A rejected write raises `SdoAbortedError` with
+the code a master expects, and leaves the config as it was.
 
 A valid PDO is packed and unpacked with one precompiled `struct.Struct` (`Codec`), by the
 drive (the emulator) and by the daemon's cycle alike, built from the same mapping entries.
@@ -154,8 +154,10 @@ class Codec:
 def apply_write(
     od: odict.ObjectDictionary, cfg: PdoConfig, index: int, subindex: int, value: int
 ) -> PdoConfig:
-    """The config after an SDO write of ``value`` to ``index:subindex``, or an abort."""
-    if index == COMM_INDEX[cfg.direction]:
+    """The config after an SDO write of ``value`` to ``index:subindex`` of this PDO's
+    communication or mapping object (any PDO number: the caller picks the PDO), or an abort."""
+    block = index & ~0x1FF  # 0x1400/0x1600/0x1800/0x1A00: the first PDO's of each kind
+    if block == COMM_INDEX[cfg.direction]:
         if subindex == 1:
             if value & EXTENDED_FRAME or (value & 0x7FF) == 0:
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)  # 11-bit ids only
@@ -179,7 +181,7 @@ def apply_write(
         # inhibit time, event timer, SYNC start value: stored, without effect here (they
         # only matter for the event-driven transmission types this drive does not offer).
         return cfg
-    if index == MAP_INDEX[cfg.direction]:
+    if block == MAP_INDEX[cfg.direction]:
         if cfg.valid:
             raise SdoAbortedError(SdoAbort.UNSUPPORTED_ACCESS)
         if subindex == 0:

@@ -4,7 +4,9 @@ profile, bit-identical to `simulate` of the same scenario; the units of CiA 402 
 from __future__ import annotations
 
 import dataclasses
+import uuid
 
+import can
 import numpy as np
 import pytest
 
@@ -12,8 +14,9 @@ from dedc_hil import simulate
 from dedc_hil.config import DriveUnits, ExitCode
 from dedc_hil.fieldbus import cia402, profile
 from sim_device.config import DriveChecks, default_config
+from sim_device.emulator import Emulator
 from sim_device.truth import MemoryTruth
-from tests.integration.test_daemon_support import hil_scenario, run_hil
+from tests.integration.test_daemon_support import hil_scenario, run_hil, wait_for
 from tests.integration.test_sim_physics import Rig, make_scenario
 from tests.unit.helpers import TABLE_II
 
@@ -55,6 +58,27 @@ def test_torque_is_per_mille_of_rated_torque_not_rated_current(tmp_path):
     moving = np.abs(u) > 0.05
     assert moving.sum() > 100
     assert np.array_equal(applied[moving], u[moving])
+
+
+def test_pdos_the_profile_does_not_name_are_disabled_at_bring_up(tmp_path):
+    """rated_torque_mismatch's EDS ships TPDO2 (the statusword on every SYNC) valid, as vendors
+    ship PDOs a profile does not use: bring-up makes it invalid, so no drive sends it while
+    the run cycles; its own TPDO1 and RPDO1 stay."""
+    seen = {}
+
+    def look(daemon, emu):
+        assert wait_for(lambda: daemon.report.cycles > 50)
+        seen.update({n.node_id: [c.valid for c in n.tpdos + n.rpdos] for n in emu.nodes})
+
+    scenario = _on_profile("rated_torque_mismatch", 0.3)
+    with can.Bus(interface="virtual", channel=f"boot-{uuid.uuid4()}") as bus:
+        powered_on = Emulator(default_config(), scenario, bus)  # before a master touched it
+        assert {n.node_id: [c.valid for c in n.tpdos + n.rpdos] for n in powered_on.nodes} == {
+            n: [True, True, True] for n in (1, 2, 3)  # TPDO1, TPDO2, RPDO1
+        }
+    run = run_hil(tmp_path, scenario, during=look)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert seen == {n: [True, False, True] for n in (1, 2, 3)}
 
 
 def test_emulated_drive_limits_torque_in_the_standards_units():
