@@ -24,7 +24,6 @@ seconds) in and sends what the node hands to its `NodeHost`.
 from __future__ import annotations
 
 import logging
-import math
 from collections import Counter
 from dataclasses import dataclass
 from typing import Protocol
@@ -135,13 +134,10 @@ class DriveNode:
         return max(-limit, min(limit, self.target))
 
     def _update_torque_limit(self) -> None:
-        """The largest target torque (per-mille of 0x6076) within both limits: 0x6072 max
-        torque (per-mille of 0x6076) and 0x6073 max current (per-mille of 0x6075), the latter
-        as the torque of that current, ``0x6073 x 0x6075 / full scale``. The tolerance keeps
-        a limit that is a whole number of per-mille in both units from flooring one below."""
         s = self.settings
-        by_current = math.floor(self.max_current * s.rated_current_A / s.full_scale_A + 1e-6)
-        self.torque_limit = min(self.max_torque, by_current)
+        self.torque_limit = cia402.torque_limit_per_mille(
+            self.max_torque, self.max_current, s.rated_current_A, s.full_scale_A
+        )
 
     def tpdos_due(self, sync_index: int) -> tuple[int, ...]:
         """The TPDOs (positions in ``tpdos``) that go out on this SYNC (``sync_index``: SYNCs

@@ -124,6 +124,7 @@ class DriveInfo:
     mode_display: int
     gear_motor_revs: int | None = None  # 0x6091:01, where the profile reads it
     gear_shaft_revs: int | None = None  # 0x6091:02
+    max_torque_per_mille: int | None = None  # 0x6072 as the drive holds it, where it has one
 
     @property
     def unit_objects(self) -> UnitObjects:
@@ -506,6 +507,9 @@ class Bringup:
             self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
         if prof.limits.max_torque_per_mille is not None:
             self.write(n, 0x6072, 0, prof.limits.max_torque_per_mille, "max torque 0x6072")
+        max_torque = None
+        if 0x6072 in self.nodes[n].object_dictionary:
+            max_torque = self.read(n, 0x6072, 0, "max torque 0x6072")
 
         od = self.nodes[n].object_dictionary
         if s.period_s is not None and 0x60C2 in od:
@@ -543,6 +547,7 @@ class Bringup:
             mode_display=mode,
             gear_motor_revs=gear_motor,
             gear_shaft_revs=gear_shaft,
+            max_torque_per_mille=max_torque,
         )
 
     def _disable_other_pdos(self, n: int, prof: DriveProfile) -> None:

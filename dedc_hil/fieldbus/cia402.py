@@ -21,6 +21,7 @@ device side ``COMMANDS`` (controlword mask and value -> command) with ``DEVICE_T
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from enum import Enum, IntEnum
@@ -277,6 +278,18 @@ PDO_INVALID = 1 << 31  # COB-ID bit 31 of 0x1400/0x1800 sub1: the PDO does not e
 # take RTRs aborts a write without it (0x06090030): the bring-up keeps it as the drive holds
 # it. Reserved (0) in an RPDO's 0x1400 sub1.
 PDO_NO_RTR = 1 << 30
+
+
+def torque_limit_per_mille(
+    max_torque: int, max_current: int, rated_current_A: float, full_scale_A: float
+) -> int:
+    """The largest target torque (per-mille of 0x6076) within both of a drive's limits: 0x6072
+    max torque (per-mille of 0x6076) and 0x6073 max current (per-mille of 0x6075), the latter
+    as the torque of that current, ``0x6073 x 0x6075 / full scale`` (``full_scale_A``: the
+    current of target torque 1000). The tolerance keeps a limit that is a whole number of
+    per-mille in both units from flooring one below."""
+    by_current = math.floor(max_current * rated_current_A / full_scale_A + 1e-6)
+    return min(max_torque, by_current)
 
 
 def interpolation_time(period_s: float) -> tuple[int, int]:

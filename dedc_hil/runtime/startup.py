@@ -13,6 +13,8 @@ import numpy as np
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import start, units
+from dedc_hil.control.units import I16_MAX
+from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bringup import Bringup, BringupSettings, DriveInfo
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
@@ -100,23 +102,41 @@ def check_max_current(
     recording: Recording,
 ) -> None:
     """Warn when a drive clips below the controller's limit: the DE would then be fed a
-    current that was not applied. ``info`` and ``names``: each link's drive, in link order."""
+    current that was not applied. ``info`` and ``names``: each link's drive, in link order.
+    Compared in target torque's units (per-mille of 0x6076, as the controller's limit is):
+    0x6073 is per-mille of 0x6075, which is the same only where the drive's full scale is its
+    rated current."""
     n_max = params.per_mille_max
+    if n_max is None:
+        return
     for j, (name, i) in enumerate(zip(names, info, strict=True)):
-        drive_max = i.max_current_per_mille
-        if drive_max is not None and drive_max < n_max[j]:
+        if i.max_current_per_mille is None and i.max_torque_per_mille is None:
+            continue
+        drive_max = cia402.torque_limit_per_mille(
+            I16_MAX if i.max_torque_per_mille is None else i.max_torque_per_mille,
+            I16_MAX if i.max_current_per_mille is None else i.max_current_per_mille,
+            i.rated_current_mA / 1000.0,
+            float(params.rated_current_A[j]),  # the link's full scale (compose)
+        )
+        if drive_max < n_max[j]:
+            held = []
+            if i.max_torque_per_mille is not None:
+                held.append(f"0x6072 max torque {i.max_torque_per_mille}")
+            if i.max_current_per_mille is not None:
+                held.append(f"0x6073 max current {i.max_current_per_mille} per mille of 0x6075")
             recording.early(
                 LogLevel.WARNING,
-                f"{name}: 0x6073 max current {drive_max} per mille is below the "
-                f"controller's limit ({n_max[j]} per mille): larger commands are clipped "
-                "by the drive",
+                f"{name}: its limit, {drive_max} per mille of target torque "
+                f"({', '.join(held)}), is below the controller's ({n_max[j]} per mille): "
+                "larger commands are clipped by the drive",
             )
 
 
 def drive_summary(info: dict[int, DriveInfo]) -> str:
     return "; ".join(
         f"node {d.node_id}: 0x6075 {d.rated_current_mA} mA, 0x6076 {d.rated_torque_mNm} mNm, "
-        f"0x608F {d.encoder_increments}/{d.motor_revolutions}, 0x6073 {d.max_current_per_mille}"
+        f"0x608F {d.encoder_increments}/{d.motor_revolutions}, 0x6073 {d.max_current_per_mille}, "
+        f"0x6072 {d.max_torque_per_mille}"
         for d in info.values()
     )
 

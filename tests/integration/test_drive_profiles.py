@@ -16,7 +16,7 @@ from dedc_hil.fieldbus import cia402, profile
 from sim_device.config import DriveChecks, default_config
 from sim_device.emulator import Emulator
 from sim_device.truth import MemoryTruth
-from tests.integration.test_daemon_support import hil_scenario, run_hil, wait_for
+from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
 from tests.integration.test_sim_physics import Rig, make_scenario
 from tests.unit.helpers import TABLE_II
 
@@ -108,3 +108,33 @@ def test_emulated_drive_limits_torque_in_the_standards_units():
             rig.emu.status()["nodes"]["1"]["error_code"] == cia402.EmcyCode.CONTINUOUS_OVER_CURRENT
         )
         assert rig.emu.status()["nodes"]["2"]["error_code"] == 0
+
+
+@pytest.mark.parametrize(("drive_limit_A", "warned"), [(1.4, True), (1.5, False)])
+def test_a_drive_that_clips_below_the_controller_is_warned_about_in_torque_units(
+    tmp_path, drive_limit_A, warned
+):
+    """rated_torque_mismatch: 0x6073 is per-mille of 0x6075 (2 A), the controller's limit
+    per-mille of target torque (full scale 2.4 A). A drive limited to 1.4 A holds 0x6073 =
+    700, above the controller's 625 (1.5 A) taken as one unit, but clips at 583 per-mille of
+    torque: warned. Limited to the controller's own 1.5 A (0x6073 = 750 = 625 of torque): not."""
+    scenario = _on_profile("rated_torque_mismatch", 0.2)
+    scenario = dataclasses.replace(
+        scenario, controller=dataclasses.replace(scenario.controller, current_limit_A=1.5)
+    )
+    links = tuple(
+        dataclasses.replace(link, current_limit_A=drive_limit_A) for link in scenario.plant.links
+    )
+    emulated = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, links=links))
+    run = run_hil(tmp_path, scenario, scenario_for_emulator=emulated)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    texts = [t for t in event_texts(run.log) if "clipped by the drive" in t]
+    if warned:
+        assert len(texts) == 3, texts
+        assert texts[0] == (
+            "drive node 1: its limit, 583 per mille of target torque (0x6073 max current 700 "
+            "per mille of 0x6075), is below the controller's (625 per mille): larger commands "
+            "are clipped by the drive"
+        )
+    else:
+        assert texts == []
