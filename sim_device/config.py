@@ -4,7 +4,8 @@ The scenario (links, period, disturbances, drive units) is the experiment and co
 scenario file; this file is about the emulated drives as bus devices: node ids, the EDS,
 heartbeat, the command watchdog, fault injection and truth recording. Relative paths in
 the file are relative to the file's own folder, so ``eds: drive.eds`` next to it works from
-any working directory.
+any working directory. `NodeSettings` is what one emulated node is given of all that, with
+its link's units (the emulator builds one per node).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from dedc_hil.config import (
     load_plant_part,
     rule,
 )
+from dedc_hil.fieldbus.profile import DriveProfile
 from dedc_hil.resources import table_ii_plant
 
 Mode = Literal["lockstep", "realtime"]
@@ -66,6 +68,29 @@ class DriveChecks:
     # A change of more than this many increments between two samples is an encoder fault
     # (0x7305); 0 = off. 1024 of 4096 per period is far beyond any real link.
     encoder_max_step_counts: int = rule(0, ge=0)
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """What one node needs to know about its link, its units and its config."""
+
+    node_id: int
+    eds: str
+    heartbeat_ms: int
+    watchdog: Watchdog
+    checks: DriveChecks
+    rated_current_A: float
+    rated_torque_Nm: float
+    # The current of target torque 1000 (0x6076 through the drive's torque constant): target
+    # torque is per-mille of 0x6076, 0x6073 per-mille of 0x6075, so the two limits meet here.
+    full_scale_A: float
+    counts_per_rev: int
+    max_current_per_mille: int  # 0x6073 at boot
+    period_s: float
+    # The profile's PDOs are the drive's default mapping (after boot and reset communication).
+    # None: the EDS's own defaults.
+    profile: DriveProfile | None = None
+    gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
 
 
 @dataclass(frozen=True)

@@ -46,11 +46,11 @@ from dedc_hil.fieldbus.profile import (
 from dedc_hil.fieldbus.virtual import InlineVirtualBus
 from dedc_hil.plant.links import LinkBank
 from sim_device import requests
-from sim_device.config import SimConfig
+from sim_device.config import NodeSettings, SimConfig
 from sim_device.fault_effects import FaultEffects
 from sim_device.faults import FaultInjector
 from sim_device.frames_in import FramesIn
-from sim_device.node import DriveNode, NodeSettings
+from sim_device.node import DriveNode
 from sim_device.receiver import make_receiver
 from sim_device.timing import TICK_S, TIMINGS, Timing
 from sim_device.truth import NullTruth, TruthSink

@@ -23,9 +23,9 @@ seconds) in and sends what the node hands to its `NodeHost`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections import Counter
-from dataclasses import dataclass
 from typing import Protocol
 
 from canopen.sdo import SdoAbortedError
@@ -42,8 +42,7 @@ from dedc_hil.fieldbus.cia402 import (
     SdoAbort,
     State402,
 )
-from dedc_hil.fieldbus.profile import DriveProfile
-from sim_device.config import DriveChecks, Watchdog
+from sim_device.config import NodeSettings
 from sim_device.dictionary import DriveDictionary, PdoChannel, compile_pdo
 from sim_device.emcy import DRIVE_FAULTS, Reason, reason_name
 
@@ -52,29 +51,18 @@ log = logging.getLogger("sim_device")
 MAX_PDOS = 4  # the pre-defined connection set's TPDO1-4 / RPDO1-4, where the EDS has them
 SUPPORTED_MODES = frozenset({OpMode.NO_MODE, OpMode.CYCLIC_SYNC_TORQUE})
 ERROR_HISTORY_LEN = 4  # 0x1003 sub1..4
-
-
-@dataclass(frozen=True)
-class NodeSettings:
-    """What one node needs to know about its link, its units and its config."""
-
-    node_id: int
-    eds: str
-    heartbeat_ms: int
-    watchdog: Watchdog
-    checks: DriveChecks
-    rated_current_A: float
-    rated_torque_Nm: float
-    # The current of target torque 1000 (0x6076 through the drive's torque constant): target
-    # torque is per-mille of 0x6076, 0x6073 per-mille of 0x6075, so the two limits meet here.
-    full_scale_A: float
-    counts_per_rev: int
-    max_current_per_mille: int  # 0x6073 at boot
-    period_s: float
-    # The profile's PDOs are the drive's default mapping (after boot and reset communication).
-    # None: the EDS's own defaults.
-    profile: DriveProfile | None = None
-    gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
+# What an SDO read of these objects gets: the drive's own state (index -> attribute)
+_LIVE_OBJECTS = {
+    0x6041: "statusword",
+    0x6061: "mode_display",
+    0x6060: "mode",
+    0x6040: "controlword",
+    0x6071: "target",
+    0x6073: "max_current",
+    0x6072: "max_torque",
+    0x1001: "error_register",
+    0x603F: "error_code",
+}
 
 
 class NodeHost(Protocol):
@@ -192,11 +180,8 @@ class DriveNode:
             self.od.store(0x6091, 1, s.gear_ratio[0])
             self.od.store(0x6091, 2, s.gear_ratio[1])
         if 0x60C2 in self.od.object_dictionary:  # its cycle, as it reports 0x1006 too
-            try:
+            with contextlib.suppress(ValueError):  # no whole 0x60C2 period: the EDS default
                 value, index = cia402.interpolation_time(s.period_s)
-            except ValueError:
-                pass  # no whole 0x60C2 period: the EDS default stays
-            else:
                 self.od.store(0x60C2, 1, value)
                 self.od.store(0x60C2, 2, index)
         self.od.store(0x6073, 0, s.max_current_per_mille)
@@ -515,9 +500,8 @@ class DriveNode:
         """CiA 301 0x1029:01, what a communication error (here: the master's heartbeat lost)
         does to the NMT state: 0 (its default) PRE-OPERATIONAL if OPERATIONAL, 1 no change,
         2 STOPPED. No PDOs in either: a master must send NMT start again."""
-        if 0x1029 not in self.od.object_dictionary:
-            return
-        behaviour = self.od.stored(0x1029, 1)
+        od = self.od
+        behaviour = od.stored(0x1029, 1) if 0x1029 in od.object_dictionary else 1  # no change
         if behaviour == 0 and self.nmt is NmtState.OPERATIONAL:
             self.on_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, now)
         elif behaviour == 2:
@@ -603,8 +587,9 @@ class DriveNode:
     # -- object dictionary hooks (SDO) ----------------------------------------------------------
 
     def _on_od_read(self, index: int, subindex: int, od) -> int | None:
-        if index == 0x6041:
-            return self.statusword
+        live = _LIVE_OBJECTS.get(index)
+        if live is not None:
+            return getattr(self, live)
         if index == 0x6064:
             return self.host.position_counts(self.node_id)
         if index == 0x606C:
@@ -612,22 +597,6 @@ class DriveNode:
         if index in (0x6077, 0x6078):
             torque, current = self.host.actual_per_mille(self.node_id)
             return torque if index == 0x6077 else current
-        if index == 0x6061:
-            return self.mode_display
-        if index == 0x6060:
-            return self.mode
-        if index == 0x6040:
-            return self.controlword
-        if index == 0x6071:
-            return self.target
-        if index == 0x6073:
-            return self.max_current
-        if index == 0x6072:
-            return self.max_torque
-        if index == 0x1001:
-            return self.error_register
-        if index == 0x603F:
-            return self.error_code
         if index == 0x1003:
             if subindex == 0:
                 return len(self.error_history)
