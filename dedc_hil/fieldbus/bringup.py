@@ -458,6 +458,7 @@ class Bringup:
 
     def configure_drive(self, n: int) -> DriveInfo:
         s = self.settings
+        od = self.nodes[n].object_dictionary
         device_type = self.read(n, 0x1000, 0, "device type 0x1000")
         if device_type != s.device_type:
             raise DriveMismatch(
@@ -485,7 +486,7 @@ class Bringup:
                 f"0x6091 = {gear_motor}:{gear_shaft}: must be positive",
             )
         max_current = None
-        if prof.limits.read_max_current and 0x6073 in self.nodes[n].object_dictionary:
+        if prof.limits.read_max_current and 0x6073 in od:
             max_current = self.read(n, 0x6073, 0, "max current 0x6073")
 
         self.write(n, 0x6060, 0, int(OpMode.CYCLIC_SYNC_TORQUE), "mode of operation 0x6060")
@@ -508,10 +509,9 @@ class Bringup:
         if prof.limits.max_torque_per_mille is not None:
             self.write(n, 0x6072, 0, prof.limits.max_torque_per_mille, "max torque 0x6072")
         max_torque = None
-        if 0x6072 in self.nodes[n].object_dictionary:
+        if 0x6072 in od:
             max_torque = self.read(n, 0x6072, 0, "max torque 0x6072")
 
-        od = self.nodes[n].object_dictionary
         if s.period_s is not None and 0x60C2 in od:
             # CiA 402's interpolation time period: the cycle a CSx drive interpolates (or
             # watches) its targets over, value x 10^index s
@@ -525,7 +525,7 @@ class Bringup:
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)
-        if 0x1007 in self.nodes[n].object_dictionary:
+        if 0x1007 in od:
             # TPDO1 carries no sample number: a drive that answers after the cycle stopped
             # waiting would have its sample taken as the next cycle's. In the window it is not
             # sent at all (CiA 301), and the cycle holds the last value and counts a miss.
