@@ -97,6 +97,9 @@ class DriveDictionary(LocalNode):
         except KeyError:
             return obj.value if obj.value is not None else obj.default
 
+    def writable(self, index: int, subindex: int = 0) -> bool:
+        return self._find_object(index, subindex).writable
+
     def store(self, index: int, subindex: int, value) -> None:
         """Set an object's stored value without the SDO write checks (boot values)."""
         obj = self._find_object(index, subindex)

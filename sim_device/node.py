@@ -220,7 +220,8 @@ class DriveNode:
             }
             mapped = profile_mod.default_mapping(s.profile, self.node_id, no_rtr)
             for index, sub, value in mapped:
-                self.od.store(index, sub, value)
+                if self.od.writable(index, sub):  # a fixed (read-only) mapping is the EDS's
+                    self.od.store(index, sub, value)
         self._pdo_at: dict[int, tuple[pdo.Direction, int]] = {}
         self.tpdos: list[PdoChannel] = []
         self.rpdos: list[PdoChannel] = []

@@ -501,8 +501,14 @@ class Bringup:
             no_rtr[comm] = raw & PDO_NO_RTR
         mapping = profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type, no_rtr)
         for step, writes in mapping:
+            fixed = eds_mod.read_only_targets(od, writes)
             for index, sub, value in writes:
-                self.write(n, index, sub, value, step)
+                if (index, sub) not in fixed:
+                    self.write(n, index, sub, value, step)
+            for (index, sub), wanted in fixed.items():
+                held = self.read(n, index, sub, step)
+                if held != wanted:
+                    raise BringupError(n, step, eds_mod.fixed_mismatch(index, sub, held, wanted))
         self._disable_other_pdos(n, prof)
         for w in prof.startup_sdo:
             self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
@@ -564,8 +570,13 @@ class Bringup:
                     continue
                 step = f"{kind}{comm - first + 1} 0x{comm:04X} disabled (not in the profile)"
                 raw = self.read(n, comm, 1, step)
-                if not raw & cia402.PDO_INVALID:
+                if raw & cia402.PDO_INVALID:
+                    continue
+                if eds_mod.variable(od, comm, 1).writable:
                     self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
+                else:
+                    pdo_name = f"{kind}{comm - first + 1}"
+                    log.warning("drive node %d: %s stays valid: COB-ID read-only", n, pdo_name)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""

@@ -57,6 +57,28 @@ def variable(od: ObjectDictionary, index: int, sub: int = 0) -> ODVariable | Non
         return None
 
 
+def read_only_targets(
+    od: ObjectDictionary, writes: tuple[tuple[int, int, int], ...]
+) -> dict[tuple[int, int], int]:
+    """Of a sequence of SDO writes (index, sub, value), the objects the EDS makes read-only
+    and the value each must already hold: the last the writes give it. For a PDO's mapping
+    writes these are a fixed mapping or transmission type: bring-up writes none of them (as
+    canopen's ``PdoMap.save`` skips them) and checks what the drive holds instead."""
+    out = {}
+    for index, sub, value in writes:
+        var = variable(od, index, sub)
+        if var is not None and not var.writable:  # a missing one: the drive's abort names it
+            out[index, sub] = value
+    return out
+
+
+def fixed_mismatch(index: int, sub: int, held: int, wanted: int) -> str:
+    return (
+        f"{index:#06x}:{sub:02X} is read-only and holds {held:#x}, the profile needs "
+        f"{wanted:#x} (a fixed mapping: write the profile's PDO as the drive has it)"
+    )
+
+
 def default_of(od: ObjectDictionary, index: int, sub: int = 0) -> int | None:
     var = variable(od, index, sub)
     if var is None or var.default is None:

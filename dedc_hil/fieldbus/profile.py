@@ -383,7 +383,10 @@ def resolve_units(d: DriveUnits, where: str) -> DriveUnits:
     if d.resolved:  # bare units, or a profile's already read (a log's effective scenario)
         return d
     prof = load_profile(d.profile)
-    return units_of(prof, eds_unit_objects(prof), f"{profile_file(d.profile)}")
+    units = units_of(prof, eds_unit_objects(prof), f"{profile_file(d.profile)}")
+    # the reference as given (a file, or a shipped name), not the profile's own name field:
+    # the emulator loads the drive's EDS and mapping from it again
+    return dataclasses.replace(units, profile=d.profile)
 
 
 def resolve_scenario(scenario: Scenario, where: str = "scenario") -> Scenario:

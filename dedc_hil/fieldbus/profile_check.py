@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import eds as eds_mod
-from dedc_hil.fieldbus import pdo
+from dedc_hil.fieldbus import pdo, profile
 from dedc_hil.fieldbus.bringup import check_eds, required_objects
 from dedc_hil.fieldbus.profile import (
     TYPE_BITS,
@@ -77,6 +77,24 @@ def _mapping_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> 
     return out
 
 
+def _fixed_problems(prof: DriveProfile, prof_file: str, od) -> list[Problem]:
+    """A read-only mapping or transmission type (`eds.read_only_targets`) whose EDS default
+    is not what the profile needs: bring-up would stop there, on node 1 as on any other."""
+    no_rtr = {
+        comm: eds_mod.default_of(od, comm, 1) or 0
+        for comm in (profile.comm_index(spec, "tx") for spec in prof.tpdo)
+    }
+    out = []
+    for step, writes in profile.mapping_writes(prof, 1, tpdo_no_rtr=no_rtr):
+        for (index, sub), wanted in eds_mod.read_only_targets(od, writes).items():
+            held = eds_mod.default_of(od, index, sub)
+            if held is not None and held != wanted:
+                what = eds_mod.fixed_mismatch(index, sub, held, wanted)
+                out.append(Problem(prof_file, step.split()[0], what))  # obj: TPDO1
+                break  # the first is enough to see the PDO is not the drive's
+    return out
+
+
 def _sdo_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> list[Problem]:
     out = []
     for w in prof.startup_sdo:
@@ -128,6 +146,8 @@ def problems(prof: DriveProfile, prof_file: str, eds_path: str, device_type: int
         if index not in od and index not in mapped | written
     ]
     out += _mapping_problems(prof, prof_file, od, eds_path)
+    if not out:  # every object of the mapping is in the EDS
+        out += _fixed_problems(prof, prof_file, od)
     out += _sdo_problems(prof, prof_file, od, eds_path)
     out += _unit_problems(prof, prof_file)
     if not out:

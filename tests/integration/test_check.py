@@ -17,6 +17,7 @@ from tests.integration.test_daemon_support import HIL_FIG9C, REPO
 
 DEFAULT = yaml.safe_load((REPO / "config" / "drives" / "cst_default.yaml").read_text())
 EDS = str(REPO / "config" / "drive.eds")
+FIXED_EDS = str(REPO / "config" / "drives" / "fixed_mapping.eds")
 
 
 def _profile(tmp_path, name: str, **changes) -> str:
@@ -51,6 +52,11 @@ CASES = {
         "0x6075: startup SDO: read-only (AccessType=ro)",
     ),
     "node with no profile": (None, "node 2: no drive profile: "),
+    # cst_default's TPDO1 (three objects) on a drive whose mapping is fixed at two
+    "fixed mapping not the profile's": (
+        {"eds": FIXED_EDS},
+        "TPDO1: 0x1a00:00 is read-only and holds 0x2, the profile needs 0x3 (a fixed mapping",
+    ),
 }
 
 
@@ -97,7 +103,9 @@ def test_run_refuses_the_same_before_the_bus(tmp_path, capsys, listener, case): 
     assert not (tmp_path / "r.mcap").exists()
 
 
-@pytest.mark.parametrize("profile", ["cst_default", "rated_torque_mismatch", "geared_velocity"])
+@pytest.mark.parametrize(
+    "profile", ["cst_default", "rated_torque_mismatch", "geared_velocity", "fixed_mapping"]
+)
 def test_check_of_each_shipped_profile_passes_with_a_summary(tmp_path, capsys, profile):
     path = tmp_path / "dedc-hil.yaml"
     path.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import uuid
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+import yaml
 
 from dedc_hil import simulate
 from dedc_hil.config import DriveUnits, ExitCode
@@ -20,7 +22,7 @@ from tests.integration.test_daemon_support import event_texts, hil_scenario, run
 from tests.integration.test_sim_physics import Rig, make_scenario
 from tests.unit.helpers import TABLE_II
 
-PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
+PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity", "fixed_mapping"]
 
 
 def _on_profile(name: str, duration_s: float):
@@ -138,3 +140,36 @@ def test_a_drive_that_clips_below_the_controller_is_warned_about_in_torque_units
         )
     else:
         assert texts == []
+
+
+def test_a_fixed_mapping_is_read_not_written_and_a_different_one_stops_bring_up(tmp_path):
+    """fixed_mapping's EDS makes 0x1A00 read-only and maps two objects: the daemon's profile
+    says so. A drive of another firmware holds three there (torque actual too), which no
+    SDO write can change: bring-up stops at that PDO, naming the object, what the drive
+    holds and what the profile needs, before a SYNC is sent."""
+    shipped = profile.load_profile("fixed_mapping")
+    eds = Path(shipped.eds).read_text()
+    other = _with_default(eds, "1A00sub0", "3")
+    other = _with_default(other, "1A00sub3", "0x60770010")
+    (tmp_path / "other.eds").write_text(other)
+    data = yaml.safe_load(Path(profile.profile_file("fixed_mapping")).read_text())
+    (tmp_path / "other.yaml").write_text(yaml.safe_dump({**data, "eds": "other.eds"}))
+    scenario = _on_profile("fixed_mapping", 0.2)
+    emulated = dataclasses.replace(scenario, drive=DriveUnits(profile=str(tmp_path / "other.yaml")))
+    run = run_hil(tmp_path, scenario, scenario_for_emulator=emulated)
+    assert run.report.exit_code != ExitCode.OK
+    assert run.report.fault == (
+        "drive node 1: TPDO1 mapping 0x1800/0x1A00: 0x1a00:00 is read-only and holds 0x3, the "
+        "profile needs 0x2 (a fixed mapping: write the profile's PDO as the drive has it)"
+    )
+    assert run.report.cycles == 0
+
+
+def _with_default(eds: str, section: str, value: str) -> str:
+    head, _, rest = eds.partition(f"[{section}]\n")
+    body, sep, tail = rest.partition("\n\n")
+    body = "\n".join(
+        f"DefaultValue={value}" if line.startswith("DefaultValue=") else line
+        for line in body.splitlines()
+    )
+    return f"{head}[{section}]\n{body}{sep}{tail}"

@@ -216,7 +216,7 @@ def test_emcy_reaches_the_canopen_consumer_and_fault_reset_recovers(rig):
     assert node.sdo[0x1001].raw == 0 and node.emcy.active == []  # the reset EMCY (0x0000)
 
 
-PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
+PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity", "fixed_mapping"]
 
 
 def bring_up_profile(net, nodes, profile: str, sync_s: float, wait=_wait) -> None:
@@ -243,6 +243,15 @@ def bring_up_profile(net, nodes, profile: str, sync_s: float, wait=_wait) -> Non
         with pytest.raises(SdoAbortedError) as info:  # what a master that clears it gets
             node.sdo[0x1800][1].raw = PDO_INVALID | 0x181
         assert info.value.code == SdoAbort.VALUE_INVALID  # 0x06090030
+    if profile == "fixed_mapping":
+        node = nodes[1]
+        with pytest.raises(SdoAbortedError) as info:  # the mapping is read-only, as its EDS says
+            node.sdo[0x1A00][0].raw = 0
+        assert info.value.code == SdoAbort.READ_ONLY  # 0x06010002
+        node.tpdo[1].save()  # canopen's workaround for a fixed map: writes only what it may
+        node.tpdo[1].read()
+        assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x6064]
+        assert node.sdo[0x1800][1].raw == 0x181  # valid again
     if profile == "geared_velocity":
         assert 0x608F not in nodes[1].object_dictionary
         assert (nodes[1].sdo[0x6091][1].raw, nodes[1].sdo[0x6091][2].raw) == (5, 1)

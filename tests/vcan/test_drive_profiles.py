@@ -22,7 +22,7 @@ from tests.vcan.test_faults_support import (
     daemon_config,
 )
 
-PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity"]
+PROFILES = ["cst_default", "rated_torque_mismatch", "geared_velocity", "fixed_mapping"]
 # 2.5 s of hil_fig9c: the move (0-1 s), the hold, the disturbance step at 1.5 s and a second
 # of the DE estimating it, every phase a profile's scaling shows in. test_daemon_e2e runs the
 # whole 5 s twice on the default profile.

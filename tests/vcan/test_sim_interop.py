@@ -131,7 +131,7 @@ def test_canopen_master_brings_the_drives_up_across_processes(rig):
     assert nodes[3].tpdo[1]["Torque actual value"].raw == 300
 
 
-@pytest.mark.parametrize("profile", ["rated_torque_mismatch", "geared_velocity"])
+@pytest.mark.parametrize("profile", ["rated_torque_mismatch", "geared_velocity", "fixed_mapping"])
 def test_canopen_master_brings_up_each_new_profile_across_processes(tmp_path, profile):
     """The profiles besides config/drive.eds's (whose cases are above), across processes."""
     net = canopen.Network()
