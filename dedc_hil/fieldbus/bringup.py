@@ -675,6 +675,8 @@ class Bringup:
             if time.monotonic() >= deadline:
                 emcy = self.watch[n].emcy[-1:] if self._pump else []
                 why = f"; last EMCY {emcy[0][0]:#06x}" if emcy else ""
+                hint = cia402.stuck_hint(sw)
+                why += f"; {hint}" if hint else ""
                 raise BringupError(
                     n,
                     step,

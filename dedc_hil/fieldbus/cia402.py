@@ -489,6 +489,17 @@ def is_fault(sw: int) -> bool:
     return sw & mask == value
 
 
+def stuck_hint(sw: int) -> str:
+    """What a statusword says about why a drive does not follow the controlword ("" when it
+    says nothing): the two causes a lab meets first, both bits of CiA 402's statusword."""
+    if not sw & SW.REMOTE:
+        return "bit 9 (remote) is 0: the drive is under local control and ignores the controlword"
+    state = state_from_statusword(sw)
+    if state in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON) and not sw & SW.VOLTAGE_ENABLED:
+        return "bit 4 (voltage enabled) is 0: the power stage has no supply"
+    return ""
+
+
 class Controlword(IntEnum):
     """Controlword 0x6040 commands (CiA 402 table "command coding"), as a master sends them.
 

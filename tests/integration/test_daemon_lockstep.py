@@ -166,3 +166,31 @@ def test_the_cycle_is_written_to_0x60c2_and_a_drive_on_another_refuses_it(tmp_pa
     assert run.report.exit_code == ExitCode.FAULT
     assert "interpolation time index 0x60C2:02" in run.report.fault, run.report.fault
     assert "0x06090030" in run.report.fault
+
+
+def test_a_drive_under_local_control_stops_bring_up_saying_so(tmp_path, monkeypatch):
+    """Drive 2 switched to local control (its panel or a vendor tool): statusword bit 9
+    (remote) 0, the controlword ignored. Bring-up stops at the first transition it waits for,
+    naming the state and the bit, rather than only a timeout."""
+    from sim_device.node import DriveNode
+
+    words, steps = DriveNode.statusword, DriveNode.on_controlword
+
+    def local_word(node):
+        sw = words.fget(node)
+        return sw & ~cia402.SW.REMOTE if node.node_id == 2 else sw
+
+    def local_step(node, controlword, now):
+        if node.node_id != 2:
+            steps(node, controlword, now)
+
+    monkeypatch.setattr(DriveNode, "statusword", property(local_word))
+    monkeypatch.setattr(DriveNode, "on_controlword", local_step)
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.1), daemon={"drives.state_timeout_s": 0.2})
+    assert run.report.exit_code == ExitCode.FAULT
+    assert run.report.fault == (
+        "drive node 2: CiA 402 SWITCH ON DISABLED -> OPERATION ENABLED: still SWITCH ON "
+        "DISABLED (statusword 0x0040) after 0.2 s; bit 9 (remote) is 0: the drive is under "
+        "local control and ignores the controlword"
+    )
+    assert run.report.cycles == 0

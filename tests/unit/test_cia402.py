@@ -547,3 +547,25 @@ def test_interpolation_time_is_value_times_ten_to_the_index(period_s, pair):
 def test_interpolation_time_refuses_a_period_it_cannot_state(period_s):
     with pytest.raises(ValueError, match="0x60C2"):
         cia402.interpolation_time(period_s)
+
+
+@pytest.mark.parametrize(
+    ("statusword", "hint"),
+    [
+        (0x0040, "bit 9 (remote) is 0"),  # SWITCH ON DISABLED, local control
+        (0x0027 | cia402.SW.VOLTAGE_ENABLED, "bit 9 (remote) is 0"),  # enabled, but not remote
+        (0x0221, "bit 4 (voltage enabled) is 0"),  # READY TO SWITCH ON, no DC bus
+        (0x0223, "bit 4 (voltage enabled) is 0"),  # SWITCHED ON, no DC bus
+        (0x0240, ""),  # SWITCH ON DISABLED, remote: nothing the word says
+        (0x0231, ""),
+        (0x0208, ""),  # FAULT: the EMCY says why
+    ],
+)
+def test_a_stuck_walk_is_explained_by_the_statusword_bits(statusword, hint):
+    assert cia402.stuck_hint(statusword).startswith(hint)
+    assert bool(cia402.stuck_hint(statusword)) == bool(hint)
+
+
+@pytest.mark.parametrize("state", list(State402))
+def test_the_emulated_drives_words_give_no_hint(state):
+    assert cia402.stuck_hint(cia402.STATUSWORD[state] | cia402.SW.REMOTE) == ""
