@@ -65,6 +65,8 @@ cycle:
 faults:                      # quick_stop | disable | ramp (ramp: like a normal stop)
   on_drive_fault: quick_stop # a statusword reports FAULT or a drive leaves OPERATION ENABLED
   on_emcy: quick_stop        # an EMCY other than "error reset"; or log: log it and go on
+                             # (for drives that send EMCYs for warnings: one that faults still
+                             # stops the run, by its statusword, through on_drive_fault)
   on_lost_drive: ramp        # TPDOs missing too long or no heartbeat: ramp the others down
   # Loss of control, whatever the drives say (an encoder that freezes or jumps leaves a drive
   # OPERATION ENABLED with the current pinned at the limit): a position this far from its
