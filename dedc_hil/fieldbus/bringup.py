@@ -25,11 +25,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import can
 import canopen
-from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError, ODRecord, ODVariable
+from canopen.objectdictionary import ObjectDictionaryError
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from dedc_hil.config import ConfigError
@@ -40,33 +39,11 @@ from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.fieldbus.cia402 import PDO_NO_RTR, NmtCommand, NmtState, OpMode, State402
 from dedc_hil.fieldbus.profile import DriveProfile, UnitObjects
+from dedc_hil.fieldbus.profile_check import load_eds
 from dedc_hil.threads import helper_thread
 
 log = logging.getLogger(__name__)
 
-# Objects this daemon reads or writes whatever the profile; an EDS without one of them
-# describes another device. A profile adds its PDOs' and unit objects (`required_objects`).
-REQUIRED_OBJECTS: dict[int, str] = {
-    0x1000: "device type",
-    0x1017: "producer heartbeat time",
-    0x6040: "controlword",
-    0x6041: "statusword",
-    0x6060: "modes of operation",
-    0x6061: "modes of operation display",
-    0x6064: "position actual value",
-    0x6071: "target torque",
-    0x6075: "motor rated current",
-}
-OBJECT_NAMES = {
-    **REQUIRED_OBJECTS,
-    0x606C: "velocity actual value",
-    0x6072: "max torque",
-    0x6073: "max current",
-    0x6076: "motor rated torque",
-    0x6077: "torque actual value",
-    0x608F: "position encoder resolution",
-    0x6091: "gear ratio",
-}
 SDO_TX_FIRST, SDO_TX_LAST = cia402.SDO_TX_BASE + 1, cia402.SDO_TX_BASE + 127
 # What canopen's SDO client raises on an answer it cannot parse (it has no error of its own).
 # canopen decodes an answer of the wrong size for its object with ObjectDictionaryError (e.g. a
@@ -150,56 +127,6 @@ class DriveInfo:
     @property
     def rated_torque_Nm(self) -> float | None:
         return None if self.rated_torque_mNm is None else self.rated_torque_mNm / 1000.0
-
-
-# -- the EDS ----------------------------------------------------------------------------------
-
-
-def required_objects(prof: DriveProfile) -> dict[int, str]:
-    """The objects an EDS must have for this profile: the daemon's own, its PDOs' comm and
-    mapping parameters, its mapped and unit objects."""
-    out = dict(REQUIRED_OBJECTS)
-    for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
-        kind = "TPDO" if direction == "tx" else "RPDO"
-        for s in specs:
-            out[profile_mod.comm_index(s, direction)] = f"{kind}{s.number} communication parameter"
-            out[profile_mod.map_index(s, direction)] = f"{kind}{s.number} mapping"
-    for index in sorted(prof.objects()):
-        out.setdefault(index, OBJECT_NAMES.get(index, "object of the profile"))
-    return out
-
-
-def load_eds(path: str | Path, node_id: int, prof: DriveProfile | None = None) -> ObjectDictionary:
-    """The drive's object dictionary; ConfigError when it is unreadable or another device's."""
-    path = Path(path)
-    od = eds_mod.read(path, node_id)
-    prof = prof or profile_mod.load_profile(profile_mod.DEFAULT_PROFILE)
-    needed = required_objects(prof)
-    missing = [f"{i:#06x} {name}" for i, name in needed.items() if i not in od]
-    if missing:
-        raise ConfigError(
-            f"{path}: not a CiA 402 CST drive EDS: lacks {', '.join(missing[:4])}"
-            + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
-        )
-    return od
-
-
-def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = None) -> None:
-    """The checks done before the bus is opened: readable, complete, the right device type."""
-    prof = prof or profile_mod.load_profile(profile_mod.DEFAULT_PROFILE)
-    od = load_eds(path, 1, prof)
-    obj = od[0x1000]
-    default = getattr(obj, "default", None) if isinstance(obj, ODVariable) else None
-    if default is not None and int(default) != device_type:
-        raise ConfigError(
-            f"{path}: 0x1000 device type: EDS says {int(default):#010x}, "
-            f"the config expects {device_type:#010x}"
-        )
-    records = [i for i in required_objects(prof) if 0x1400 <= i <= 0x1BFF]
-    records += [i for i in (0x608F, 0x6091) if i in prof.unit_objects()]
-    for index in records:
-        if not isinstance(od[index], ODRecord):
-            raise ConfigError(f"{path}: {index:#06x}: expected a record with sub-indices")
 
 
 # -- the pump: bus -> canopen during bring-up ------------------------------------------------

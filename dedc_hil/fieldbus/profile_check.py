@@ -7,12 +7,14 @@ Each problem is (file, object, what is wrong); the caller adds the nodes that us
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import NamedTuple
+
+from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 
 from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import eds as eds_mod
 from dedc_hil.fieldbus import pdo, profile
-from dedc_hil.fieldbus.bringup import check_eds, required_objects
 from dedc_hil.fieldbus.profile import (
     TYPE_BITS,
     DriveProfile,
@@ -21,6 +23,86 @@ from dedc_hil.fieldbus.profile import (
 )
 
 PDO_MAX_BITS = pdo.MAX_BITS  # 8 bytes
+
+# Objects this daemon reads or writes whatever the profile; an EDS without one of them
+# describes another device. A profile adds its PDOs' and unit objects (`required_objects`).
+REQUIRED_OBJECTS: dict[int, str] = {
+    0x1000: "device type",
+    0x1017: "producer heartbeat time",
+    0x6040: "controlword",
+    0x6041: "statusword",
+    0x6060: "modes of operation",
+    0x6061: "modes of operation display",
+    0x6064: "position actual value",
+    0x6071: "target torque",
+    0x6075: "motor rated current",
+}
+OBJECT_NAMES = {
+    **REQUIRED_OBJECTS,
+    0x606C: "velocity actual value",
+    0x6072: "max torque",
+    0x6073: "max current",
+    0x6076: "motor rated torque",
+    0x6077: "torque actual value",
+    0x608F: "position encoder resolution",
+    0x6091: "gear ratio",
+}
+
+
+# -- the EDS bring-up loads: complete, the right device, the shapes it reads ------------
+
+
+def required_objects(prof: DriveProfile) -> dict[int, str]:
+    """The objects an EDS must have for this profile: the daemon's own, its PDOs' comm and
+    mapping parameters, its mapped and unit objects."""
+    out = dict(REQUIRED_OBJECTS)
+    for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
+        kind = "TPDO" if direction == "tx" else "RPDO"
+        for s in specs:
+            out[profile.comm_index(s, direction)] = f"{kind}{s.number} communication parameter"
+            out[profile.map_index(s, direction)] = f"{kind}{s.number} mapping"
+    for index in sorted(prof.objects()):
+        out.setdefault(index, OBJECT_NAMES.get(index, "object of the profile"))
+    return out
+
+
+def load_eds(path: str | Path, node_id: int, prof: DriveProfile | None = None) -> ObjectDictionary:
+    """The drive's object dictionary; ConfigError when it is unreadable or another device's."""
+    path = Path(path)
+    od = eds_mod.read(path, node_id)
+    prof = prof or profile.load_profile(profile.DEFAULT_PROFILE)
+    needed = required_objects(prof)
+    missing = [f"{i:#06x} {name}" for i, name in needed.items() if i not in od]
+    if missing:
+        raise ConfigError(
+            f"{path}: not a CiA 402 CST drive EDS: lacks {', '.join(missing[:4])}"
+            + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+        )
+    return od
+
+
+def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = None) -> None:
+    """The checks done before the bus is opened: readable, complete, the right device type."""
+    prof = prof or profile.load_profile(profile.DEFAULT_PROFILE)
+    od = load_eds(path, 1, prof)
+    obj = od[0x1000]
+    default = getattr(obj, "default", None) if isinstance(obj, ODVariable) else None
+    if default is not None and int(default) != device_type:
+        raise ConfigError(
+            f"{path}: 0x1000 device type: EDS says {int(default):#010x}, "
+            f"the config expects {device_type:#010x}"
+        )
+    # CiA 301 makes the PDO parameters RECORDs and CiA 402 0x608F / 0x6091 ARRAYs; vendors'
+    # EDS files use either for any of them, and the SDO access is the same: sub-indices.
+    with_subs = [i for i in required_objects(prof) if 0x1400 <= i <= 0x1BFF]
+    with_subs += [i for i in (0x608F, 0x6091) if i in prof.unit_objects()]
+    for index in with_subs:
+        if not isinstance(od[index], ODRecord | ODArray):
+            raise ConfigError(
+                f"{path}: {index:#06x}: expected a record or an array with sub-indices"
+            )
+
+
 
 
 class Problem(NamedTuple):

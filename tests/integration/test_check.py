@@ -136,3 +136,70 @@ def test_check_refuses_a_bus_load_over_100_percent_naming_the_bus(tmp_path, caps
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 1, lines
     assert "bus socketcan can1: the cyclic frames do not fit: bus load" in lines[0]
+
+
+def _eds_with_608f(tmp_path, section: str) -> str:
+    """drive.eds with its 0x608F (an ARRAY, as CiA 402 has it) written as ``section``."""
+    text = (REPO / "config" / "drive.eds").read_text()
+    start = text.index("[608F]\n")
+    end = text.index("[60C2]\n")
+    path = tmp_path / "encoder.eds"
+    path.write_text(text[:start] + section + "\n" + text[end:])
+    return str(path)
+
+
+_608F_SUBS = """[608Fsub0]
+ParameterName=Highest sub-index supported
+ObjectType=0x7
+DataType=0x0005
+AccessType=ro
+DefaultValue=2
+PDOMapping=0
+
+[608Fsub1]
+ParameterName=Encoder increments
+ObjectType=0x7
+DataType=0x0007
+AccessType=ro
+DefaultValue=4096
+PDOMapping=0
+
+[608Fsub2]
+ParameterName=Motor revolutions
+ObjectType=0x7
+DataType=0x0007
+AccessType=ro
+DefaultValue=1
+PDOMapping=0
+"""
+
+
+@pytest.mark.parametrize(
+    ("object_type", "refused"), [("0x8", False), ("0x9", False), ("0x7", True)]
+)
+def test_the_encoder_resolution_may_be_an_array_or_a_record_not_a_variable(
+    tmp_path, capsys, object_type, refused
+):
+    """0x608F is an ARRAY in CiA 402 (Kollmorgen's and AMK's manuals list it so), a RECORD in
+    some vendors' EDS files: both are sub-indices to bring-up. A VAR is another object."""
+    if object_type == "0x7":
+        section = (
+            "[608F]\nParameterName=Position encoder resolution\nObjectType=0x7\n"
+            "DataType=0x0007\nAccessType=ro\nDefaultValue=4096\nPDOMapping=0\n"
+        )
+    else:
+        section = (
+            f"[608F]\nParameterName=Position encoder resolution\nObjectType={object_type}\n"
+            f"SubNumber=3\n\n{_608F_SUBS}"
+        )
+    eds = _eds_with_608f(tmp_path, section)
+    config = tmp_path / "dedc-hil.yaml"
+    profile = _profile(tmp_path, "encoder", eds=eds)
+    config.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))
+    code = cli_main(["check", "--config", str(config)])
+    err = capsys.readouterr().err
+    if refused:  # the unit check reads its two sub-indices first, and finds none
+        assert code == 2
+        assert "units: 0x608F encoder resolution: needs two positive values" in err, err
+    else:
+        assert code == 0, err
