@@ -149,12 +149,16 @@ def effective_scenario(
     where = plan.scenario_where
     names = names or [f"drive node {i.node_id}" for i in info]
     profiles = plan.profiles or node_profiles(plan.cfg, plan.scenario)
+    refs = node_profile_names(plan.cfg, plan.scenario)  # what each was loaded from
     measured = []
-    for i, name, prof in zip(info, names, profiles, strict=True):
+    for i, name, prof, ref in zip(info, names, profiles, refs, strict=True):
         try:
-            measured.append(units_of(prof, i.unit_objects, name))
+            units = units_of(prof, i.unit_objects, name)
         except ConfigError as exc:
             raise DriveMismatch(f"{where}: drive: {exc}") from None
+        # the log's scenario names the profile file, as `resolve_units` does: the emulator
+        # reloads a drive's EDS and mapping from it, and a name could be the shipped one
+        measured.append(dataclasses.replace(units, profile=ref))
     stated = plan.scenario.drive_units()
     if stated is None:
         return dataclasses.replace(plan.scenario, drive=tuple(measured))

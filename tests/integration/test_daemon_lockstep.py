@@ -90,6 +90,24 @@ def test_units_come_from_the_drives_when_the_scenario_has_none(tmp_path):
     assert np.array_equal(run.log.cycles.u, _simulated_u(emulated, emulated.n_cycles))
 
 
+def test_the_logs_units_name_the_profile_file_the_drives_were_run_with(tmp_path):
+    """The config names a profile by its file (a lab's own, here a copy of cst_default), the
+    scenario none: the log's scenario keeps that file, not the name inside it, so a rerun
+    of the emulator from the log loads that drive and not the shipped one of the same name."""
+    own = tmp_path / "own.yaml"
+    data = yaml.safe_load((REPO / "config" / "drives" / "cst_default.yaml").read_text())
+    own.write_text(yaml.safe_dump({**data, "eds": str(REPO / "config" / "drive.eds")}))
+    fig9c = load_scenario(REPO / "config" / "scenarios" / "fig9c_consensus_de.yaml")
+    fig9c = dataclasses.replace(fig9c, duration_s=0.1)
+    emulated = dataclasses.replace(fig9c, drive=DriveUnits(profile=str(own)))
+    run = run_hil(
+        tmp_path, fig9c, scenario_for_emulator=emulated, daemon={"drives.profile": str(own)}
+    )
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    meta = yaml.safe_load(run.log.metadata["config"])
+    assert [d["profile"] for d in meta["drive"]] == [str(own)] * 3
+
+
 def test_metadata_scenario_round_trips(tmp_path):
     scenario = hil_scenario(duration_s=0.1)
     assert from_mapping(Scenario, yaml.safe_load(scenario_yaml(scenario))) == scenario
