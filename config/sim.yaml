@@ -11,6 +11,8 @@ mode: lockstep               # lockstep: one period per SYNC; realtime: CLOCK_MO
 interface: socketcan         # python-can interface; --interface overrides
 channel: vcan0               # --channel overrides
 heartbeat_ms: 100            # 0x1017 at boot (0 = no heartbeat)
+boot_mapping: profile        # PDOs at power-on: the drive profile's (stored before), or
+                             # eds: the EDS's DefaultValues (out of the box)
 
 scenario: null               # e.g. scenarios/fig9c_consensus_de.yaml
 period_s: 0.001              # without a scenario

@@ -166,6 +166,9 @@ class SimConfig:
     interface: str = "virtual"
     channel: str = "vcan0"
     heartbeat_ms: int = rule(100, ge=0, le=0xFFFF)  # 0x1017 at boot; 0 = no heartbeat
+    # The PDOs at power-on and after a reset: the drive profile's (a drive mapped and stored
+    # before, 0x1010) or the EDS's DefaultValues (out of the box: the master must map it).
+    boot_mapping: Literal["profile", "eds"] = "profile"
     scenario: str | None = None  # a scenario file; None = period_s + plant below, no loads
     period_s: float = rule(0.001, gt=0, le=1.0)  # used without a scenario
     plant: Plant | None = None  # used without a scenario; None = Table II (table_ii_plant)

@@ -140,7 +140,7 @@ class Emulator:
                 counts_per_rev=d.encoder_counts_per_rev,
                 max_current_per_mille=max_pm,
                 period_s=scenario.period_s,
-                profile=prof,
+                profile=prof if cfg.boot_mapping == "profile" else None,
                 gear_ratio=gear_fraction(d.gear_ratio),
             )
             self.nodes.append(DriveNode(settings, self, self.counters))

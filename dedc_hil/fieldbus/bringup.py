@@ -428,14 +428,7 @@ class Bringup:
             no_rtr[comm] = raw & PDO_NO_RTR
         mapping = profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type, no_rtr)
         for step, writes in mapping:
-            fixed = eds_mod.read_only_targets(od, writes)
-            for index, sub, value in writes:
-                if (index, sub) not in fixed:
-                    self.write(n, index, sub, value, step)
-            for (index, sub), wanted in fixed.items():
-                held = self.read(n, index, sub, step)
-                if held != wanted:
-                    raise BringupError(n, step, eds_mod.fixed_mismatch(index, sub, held, wanted))
+            self._map_pdo(n, step, writes)
         self._disable_other_pdos(n, prof)
         for w in prof.startup_sdo:
             self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
@@ -482,6 +475,39 @@ class Bringup:
             gear_shaft_revs=gear_shaft,
             max_torque_per_mille=max_torque,
         )
+
+    def _map_pdo(self, n: int, step: str, writes: tuple[tuple[int, int, int], ...]) -> None:
+        """One PDO's mapping writes, where the drive does not hold their result already.
+
+        Read first: a drive mapped before (stored, 0x1010) needs no write, and neither does one
+        whose firmware fixes a mapping its EDS calls rw. Objects the EDS makes read-only are
+        never written (as canopen's ``PdoMap.save``); where one of them holds another value,
+        or locks a mapping that differs (a read-only COB-ID or count: CiA 301 changes a
+        mapping only while the PDO is invalid and its count 0), bring-up stops, naming it."""
+        wanted = {(index, sub): value for index, sub, value in writes}  # the last value wins
+        held = {key: self.read(n, *key, step) for key in wanted}
+        if held == wanted:
+            return
+        fixed = eds_mod.read_only_targets(self.nodes[n].object_dictionary, writes)
+        for key in fixed:
+            if held[key] != wanted[key]:
+                raise BringupError(n, step, eds_mod.fixed_mismatch(*key, held[key], wanted[key]))
+        comm, mapping = writes[0][0], writes[2][0]  # mapping_writes: comm :01 first, count third
+        locks = [key for key in ((comm, 1), (mapping, 0)) if key in fixed]
+        differs = [key for key in wanted if held[key] != wanted[key] and key[0] == mapping]
+        if locks and differs:
+            index, sub = differs[0]
+            raise BringupError(
+                n,
+                step,
+                f"{index:#06x}:{sub:02X} holds {held[differs[0]]:#x}, the profile needs "
+                f"{wanted[differs[0]]:#x}, and {locks[0][0]:#06x}:{locks[0][1]:02X} is "
+                "read-only: the mapping cannot change (a fixed mapping: write the profile's "
+                "PDO as the drive has it)",
+            )
+        for index, sub, value in writes:
+            if (index, sub) not in fixed:
+                self.write(n, index, sub, value, step)
 
     def _disable_other_pdos(self, n: int, prof: DriveProfile) -> None:
         """Every PDO of the drive's EDS that the profile does not name, made invalid (COB-ID bit

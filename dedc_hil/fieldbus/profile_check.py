@@ -159,22 +159,32 @@ def _mapping_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> 
     return out
 
 
-def _fixed_problems(prof: DriveProfile, prof_file: str, od) -> list[Problem]:
-    """A read-only mapping or transmission type (`eds.read_only_targets`) whose EDS default
-    is not what the profile needs: bring-up would stop there, on node 1 as on any other."""
-    no_rtr = {
-        comm: eds_mod.default_of(od, comm, 1) or 0
-        for comm in (profile.comm_index(spec, "tx") for spec in prof.tpdo)
-    }
-    out = []
-    for step, writes in profile.mapping_writes(prof, 1, tpdo_no_rtr=no_rtr):
-        for (index, sub), wanted in eds_mod.read_only_targets(od, writes).items():
-            held = eds_mod.default_of(od, index, sub)
-            if held is not None and held != wanted:
-                what = eds_mod.fixed_mismatch(index, sub, held, wanted)
-                out.append(Problem(prof_file, step.split()[0], what))  # obj: TPDO1
-                break  # the first is enough to see the PDO is not the drive's
-    return out
+def _fixed_problems(
+    prof: DriveProfile, prof_file: str, eds_path: str, nodes: tuple[int, ...], rpdo_type: int
+) -> list[Problem]:
+    """A read-only mapping, COB-ID or transmission type (`eds.read_only_targets`) whose EDS
+    default is not what the profile needs (a COB-ID's default may name $NODEID, so each node
+    is asked): bring-up would stop there. One problem per PDO, naming the first node it
+    fails on where it does not fail on all."""
+    failing: dict[str, list[tuple[int, str]]] = {}
+    for n in nodes:
+        od = eds_mod.read(eds_path, n)
+        no_rtr = {
+            comm: eds_mod.default_of(od, comm, 1) or 0
+            for comm in (profile.comm_index(spec, "tx") for spec in prof.tpdo)
+        }
+        for step, writes in profile.mapping_writes(prof, n, rpdo_type, no_rtr):
+            for (index, sub), wanted in eds_mod.read_only_targets(od, writes).items():
+                held = eds_mod.default_of(od, index, sub)
+                if held is not None and held != wanted:
+                    what = eds_mod.fixed_mismatch(index, sub, held, wanted)
+                    failing.setdefault(step.split()[0], []).append((n, what))  # TPDO1: ...
+                    break  # the first is enough to see the PDO is not the drive's
+    return [
+        Problem(prof_file, name, what if len(fails) == len(nodes) else f"node {n}: {what}")
+        for name, fails in failing.items()
+        for n, what in fails[:1]
+    ]
 
 
 def _sdo_problems(prof: DriveProfile, prof_file: str, od, eds_name: str) -> list[Problem]:
@@ -214,8 +224,16 @@ def _unit_problems(prof: DriveProfile, prof_file: str) -> list[Problem]:
     return out
 
 
-def problems(prof: DriveProfile, prof_file: str, eds_path: str, device_type: int) -> list[Problem]:
-    """Everything wrong with running ``prof`` on a drive described by ``eds_path``."""
+def problems(
+    prof: DriveProfile,
+    prof_file: str,
+    eds_path: str,
+    device_type: int,
+    nodes: tuple[int, ...] = (1,),
+    rpdo_type: int = 1,
+) -> list[Problem]:
+    """Everything wrong with running ``prof`` on the ``nodes`` described by ``eds_path``, the
+    RPDOs with transmission type ``rpdo_type`` (the config's, by the cycle's mode)."""
     try:
         od = eds_mod.read(eds_path)
     except ConfigError as exc:
@@ -229,7 +247,7 @@ def problems(prof: DriveProfile, prof_file: str, eds_path: str, device_type: int
     ]
     out += _mapping_problems(prof, prof_file, od, eds_path)
     if not out:  # every object of the mapping is in the EDS
-        out += _fixed_problems(prof, prof_file, od)
+        out += _fixed_problems(prof, prof_file, eds_path, nodes, rpdo_type)
     out += _sdo_problems(prof, prof_file, od, eds_path)
     out += _unit_problems(prof, prof_file)
     if not out:

@@ -110,7 +110,15 @@ def _check_bus(
             continue
         loaded[name] = prof
         eds = cfg.drives.eds or prof.eds
-        for p in profile_check.problems(prof, profile_file(name), eds, cfg.drives.device_type):
+        found = profile_check.problems(
+            prof,
+            profile_file(name),
+            eds,
+            cfg.drives.device_type,
+            tuple(nodes),
+            cfg.drives.rpdo_type(cfg.cycle.mode == "realtime"),
+        )
+        for p in found:
             obj = "" if p.obj == "EDS" else f"{p.obj}: "
             problems.append(f"{p.file}: {obj}{p.what} ({_nodes(nodes)})")
     profiles = tuple(loaded.get(name) for name in names)

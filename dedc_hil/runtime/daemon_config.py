@@ -96,6 +96,12 @@ class DrivesCfg:
             return ("profile", f"has {len(self.profile)} entries for {len(self.node_ids)} nodes")
         return None
 
+    def rpdo_type(self, realtime: bool) -> int:
+        """0x1400:02 as bring-up writes it (the default by the cycle's mode)."""
+        if self.rpdo_transmission_type is not None:
+            return self.rpdo_transmission_type
+        return 255 if realtime else 1
+
 
 @dataclass(frozen=True)
 class CycleCfg:

@@ -74,11 +74,7 @@ def bringup_settings(
         profiles=profiles,
         device_type=d.device_type,
         heartbeat_ms=d.heartbeat_ms,
-        rpdo_transmission_type=(
-            d.rpdo_transmission_type
-            if d.rpdo_transmission_type is not None
-            else (255 if realtime else 1)
-        ),
+        rpdo_transmission_type=d.rpdo_type(realtime),
         sync_window_us=(
             d.sync_window_us if d.sync_window_us is not None else max(1, round(tpdo_wait_s * 1e6))
         ),

@@ -203,3 +203,52 @@ def test_the_encoder_resolution_may_be_an_array_or_a_record_not_a_variable(
         assert "units: 0x608F encoder resolution: needs two positive values" in err, err
     else:
         assert code == 0, err
+
+
+def _check_lines(tmp_path, capsys, eds_text: str, **config) -> tuple[int, list[str]]:
+    """`dedc-hil check` of cst_default's profile on this EDS text: exit code, stderr lines."""
+    (tmp_path / "ro.eds").write_text(eds_text)
+    path = tmp_path / "dedc-hil.yaml"
+    profile = _profile(tmp_path, "ro", eds=str(tmp_path / "ro.eds"))
+    data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}
+    path.write_text(yaml.safe_dump({**data, **config}))
+    code = cli_main(["check", "--config", str(path)])
+    return code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+
+
+def test_a_read_only_cob_id_is_checked_for_every_node(tmp_path, capsys):
+    """A literal read-only COB-ID (0x181, no $NODEID) fits node 1 only: refused, naming the
+    first node it does not fit; with $NODEID+0x180 it fits all three."""
+    from tests.integration.test_drive_profiles import DRIVE_EDS, _with
+
+    ro = _with(DRIVE_EDS, "1800sub1", "ro", key="AccessType")
+    code, lines = _check_lines(tmp_path, capsys, _with(ro, "1800sub1", "0x181"))
+    assert code == 2
+    assert lines == [
+        f"{tmp_path / 'ro.yaml'}: TPDO1: node 2: 0x1800:01 is read-only and holds 0x181, the "
+        "profile needs 0x182 (a fixed mapping: write the profile's PDO as the drive has it) "
+        "(nodes 1, 2, 3)"
+    ]
+    code, lines = _check_lines(tmp_path, capsys, ro)
+    assert (code, lines) == (0, [])
+
+
+@pytest.mark.parametrize(("mode", "refused"), [("lockstep", False), ("realtime", True)])
+def test_a_read_only_rpdo_transmission_type_is_checked_for_the_runs_mode(
+    tmp_path, capsys, mode, refused
+):
+    """0x1400:02 read-only at 1 (act at the next SYNC): lockstep's default; realtime's is 255
+    (act on arrival), which that drive cannot take."""
+    from tests.integration.test_drive_profiles import DRIVE_EDS, _with
+
+    eds = _with(DRIVE_EDS, "1400sub2", "ro", key="AccessType")
+    code, lines = _check_lines(tmp_path, capsys, eds, cycle={"mode": mode})
+    if refused:
+        assert code == 2
+        assert lines == [
+            f"{tmp_path / 'ro.yaml'}: RPDO1: 0x1400:02 is read-only and holds 0x1, the profile "
+            "needs 0xff (a fixed mapping: write the profile's PDO as the drive has it) "
+            "(nodes 1, 2, 3)"
+        ]
+    else:
+        assert (code, lines) == (0, [])

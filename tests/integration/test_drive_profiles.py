@@ -18,7 +18,13 @@ from dedc_hil.fieldbus import cia402, profile
 from sim_device.config import DriveChecks, default_config
 from sim_device.emulator import Emulator
 from sim_device.truth import MemoryTruth
-from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
+from tests.integration.test_daemon_support import (
+    REPO,
+    event_texts,
+    hil_scenario,
+    run_hil,
+    wait_for,
+)
 from tests.integration.test_sim_physics import Rig, make_scenario
 from tests.unit.helpers import TABLE_II
 
@@ -149,8 +155,8 @@ def test_a_fixed_mapping_is_read_not_written_and_a_different_one_stops_bring_up(
     holds and what the profile needs, before a SYNC is sent."""
     shipped = profile.load_profile("fixed_mapping")
     eds = Path(shipped.eds).read_text()
-    other = _with_default(eds, "1A00sub0", "3")
-    other = _with_default(other, "1A00sub3", "0x60770010")
+    other = _with(eds, "1A00sub0", "3")
+    other = _with(other, "1A00sub3", "0x60770010")
     (tmp_path / "other.eds").write_text(other)
     data = yaml.safe_load(Path(profile.profile_file("fixed_mapping")).read_text())
     (tmp_path / "other.yaml").write_text(yaml.safe_dump({**data, "eds": "other.eds"}))
@@ -165,11 +171,108 @@ def test_a_fixed_mapping_is_read_not_written_and_a_different_one_stops_bring_up(
     assert run.report.cycles == 0
 
 
-def _with_default(eds: str, section: str, value: str) -> str:
+def _with(eds: str, section: str, value: str, key: str = "DefaultValue") -> str:
+    """The EDS text with ``key`` of ``[section]`` set to ``value``."""
     head, _, rest = eds.partition(f"[{section}]\n")
+    assert _, section
     body, sep, tail = rest.partition("\n\n")
     body = "\n".join(
-        f"DefaultValue={value}" if line.startswith("DefaultValue=") else line
-        for line in body.splitlines()
+        f"{key}={value}" if line.startswith(f"{key}=") else line for line in body.splitlines()
     )
     return f"{head}[{section}]\n{body}{sep}{tail}"
+
+
+def _own_profile(tmp_path, name: str, eds: str, **changes) -> str:
+    """A profile file of cst_default's with its own EDS text (a lab's drive)."""
+    (tmp_path / f"{name}.eds").write_text(eds)
+    data = yaml.safe_load(Path(profile.profile_file("cst_default")).read_text())
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump({**data, "name": name, "eds": f"{name}.eds", **changes}))
+    return str(path)
+
+
+DRIVE_EDS = (REPO / "config" / "drive.eds").read_text()
+TPDO1_STATUS_POSITION = [
+    {"number": 1, "map": [{"index": 0x6041, "type": "u16"}, {"index": 0x6064, "type": "i32"}]}
+]
+
+
+def _mapping_writes_counted(monkeypatch) -> list[tuple[int, int, int]]:
+    """Every SDO write an emulated drive takes to a PDO's mapping or communication object."""
+    from sim_device.node import DriveNode
+
+    seen: list[tuple[int, int, int]] = []
+    take = DriveNode._on_od_write
+
+    def counted(node, index, subindex, od, data):
+        if 0x1400 <= index <= 0x1BFF:
+            seen.append((node.node_id, index, subindex))
+        return take(node, index, subindex, od, data)
+
+    monkeypatch.setattr(DriveNode, "_on_od_write", counted)
+    return seen
+
+
+def test_a_drive_that_holds_the_profiles_mapping_is_not_written(tmp_path, monkeypatch):
+    """Bring-up reads each PDO first: the emulated drives boot with the profile's mapping (as
+    drives mapped and stored before), so no SDO write touches a PDO object."""
+    writes = _mapping_writes_counted(monkeypatch)
+    run = run_hil(tmp_path, _on_profile("cst_default", 0.1))
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert writes == []
+
+
+def test_a_drive_out_of_the_box_is_remapped_in_cia301s_order(tmp_path, monkeypatch):
+    """Drives booting with their EDS's mapping (TPDO1 = statusword, position, torque) run with
+    a profile of TPDO1 = statusword, position: bring-up writes the mapping (COB-ID invalid,
+    transmission type, count 0, the entries, the count, COB-ID valid) and the run is
+    bit-identical to simulate."""
+    writes = _mapping_writes_counted(monkeypatch)
+    own = _own_profile(tmp_path, "own", DRIVE_EDS, tpdo=TPDO1_STATUS_POSITION)
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.3), drive=DriveUnits(profile=own))
+    run = run_hil(tmp_path, scenario, sim={"boot_mapping": "eds"})
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    node_1 = [(i, s) for n, i, s in writes if n == 1]
+    assert node_1 == [(0x1800, 1), (0x1800, 2), (0x1A00, 0), (0x1A00, 1), (0x1A00, 2)] + [
+        (0x1A00, 0),
+        (0x1800, 1),
+    ]  # RPDO1 is the drive's already: not written
+    assert {n for n, _, _ in writes} == {1, 2, 3}
+    assert np.array_equal(run.log.cycles.u, simulate.run(scenario, keep_trace=True).cycle["u"])
+
+
+def test_a_read_only_cob_id_locks_a_mapping_that_differs(tmp_path):
+    """CiA 301 changes a mapping only while its PDO is invalid: with TPDO1's COB-ID read-only
+    (and its mapping writable) a drive holding the profile's mapping runs, one holding
+    another stops at bring-up naming both objects."""
+    eds = _with(DRIVE_EDS, "1800sub1", "ro", key="AccessType")
+    same = _own_profile(tmp_path, "same", eds)
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.1), drive=DriveUnits(profile=same))
+    (tmp_path / "same").mkdir()
+    run = run_hil(tmp_path / "same", scenario, sim={"boot_mapping": "eds"})
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    other = _own_profile(tmp_path, "other", eds, tpdo=TPDO1_STATUS_POSITION)
+    scenario = dataclasses.replace(scenario, drive=DriveUnits(profile=other))
+    run = run_hil(tmp_path, scenario, sim={"boot_mapping": "eds"})  # TPDO1: three objects
+    assert run.report.fault == (
+        "drive node 1: TPDO1 mapping 0x1800/0x1A00: 0x1a00:00 holds 0x3, the profile needs "
+        "0x2, and 0x1800:01 is read-only: the mapping cannot change (a fixed mapping: write "
+        "the profile's PDO as the drive has it)"
+    )
+    assert run.report.cycles == 0
+
+
+def test_a_pdo_not_in_the_profile_with_a_read_only_cob_id_stays_valid_warned(tmp_path, caplog):
+    """rated_torque_mismatch ships TPDO2 valid; with its COB-ID read-only bring-up cannot make
+    it invalid: it says so and the run goes on."""
+    shipped = profile.load_profile("rated_torque_mismatch")
+    eds = _with(Path(shipped.eds).read_text(), "1801sub1", "ro", key="AccessType")
+    (tmp_path / "ro.eds").write_text(eds)
+    data = yaml.safe_load(Path(profile.profile_file("rated_torque_mismatch")).read_text())
+    (tmp_path / "ro.yaml").write_text(yaml.safe_dump({**data, "eds": "ro.eds"}))
+    scenario = _on_profile(str(tmp_path / "ro.yaml"), 0.1)
+    with caplog.at_level("WARNING", logger="dedc_hil.fieldbus.bringup"):
+        run = run_hil(tmp_path, scenario)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    warned = [r.getMessage() for r in caplog.records if "stays valid" in r.getMessage()]
+    assert warned == [f"drive node {n}: TPDO2 stays valid: COB-ID read-only" for n in (1, 2, 3)]
