@@ -440,14 +440,20 @@ class Bringup:
 
         if s.period_s is not None and 0x60C2 in od:
             # CiA 402's interpolation time period: the cycle a CSx drive interpolates (or
-            # watches) its targets over, value x 10^index s
+            # watches) its targets over, value x 10^index s. Some drives fix the index (Elmo:
+            # read-only, -3, ms): the value is then given in the drive's own index.
+            step = "interpolation time index 0x60C2:02"
+            fixed = None
+            if not eds_mod.variable(od, 0x60C2, 2).writable:
+                fixed = self.read(n, 0x60C2, 2, step)
             try:
-                value, index = cia402.interpolation_time(s.period_s)
+                value, index = cia402.interpolation_time(s.period_s, fixed)
             except ValueError as exc:
                 log.warning("drive node %d: 0x60C2 not written: %s", n, exc)
             else:
                 self.write(n, 0x60C2, 1, value, "interpolation time period 0x60C2:01")
-                self.write(n, 0x60C2, 2, index, "interpolation time index 0x60C2:02")
+                if fixed is None:
+                    self.write(n, 0x60C2, 2, index, step)
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)

@@ -292,14 +292,16 @@ def torque_limit_per_mille(
     return min(max_torque, by_current)
 
 
-def interpolation_time(period_s: float) -> tuple[int, int]:
+def interpolation_time(period_s: float, index: int | None = None) -> tuple[int, int]:
     """0x60C2's (time period value u8, time index i8) for a cycle: period = value x 10^index
-    s, the coarsest index from 0 (s) down to -6 (µs) that gives a whole value up to 255."""
-    for index in range(0, -7, -1):
-        value = period_s * 10.0**-index
+    s, the coarsest index from 0 (s) down to -6 (µs) that gives a whole value up to 255; or
+    with ``index`` given (a drive whose 0x60C2:02 is fixed), the value for that index."""
+    for i in range(0, -7, -1) if index is None else (index,):
+        value = period_s * 10.0**-i
         if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
-            return round(value), index
-    raise ValueError(f"{period_s} s is no 0x60C2 time period (1..255 x 10^0..10^-6 s)")
+            return round(value), i
+    at = "" if index is None else f" at index {index}"
+    raise ValueError(f"{period_s} s is no 0x60C2 time period{at} (1..255 x 10^0..10^-6 s)")
 
 
 @dataclass(frozen=True)

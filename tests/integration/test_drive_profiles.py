@@ -276,3 +276,13 @@ def test_a_pdo_not_in_the_profile_with_a_read_only_cob_id_stays_valid_warned(tmp
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     warned = [r.getMessage() for r in caplog.records if "stays valid" in r.getMessage()]
     assert warned == [f"drive node {n}: TPDO2 stays valid: COB-ID read-only" for n in (1, 2, 3)]
+
+
+def test_a_fixed_interpolation_time_index_is_read_and_the_value_given_in_it(tmp_path):
+    """Elmo's 0x60C2:02 is read-only (-3: the period in ms): bring-up reads it and writes only
+    0x60C2:01, the cycle in the drive's own index (1 at 1 kHz); the emulated drive checks it."""
+    eds = _with(DRIVE_EDS, "60C2sub2", "ro", key="AccessType")
+    own = _own_profile(tmp_path, "elmo_like", eds)
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own))
+    run = run_hil(tmp_path, scenario)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault

@@ -569,3 +569,16 @@ def test_a_stuck_walk_is_explained_by_the_statusword_bits(statusword, hint):
 @pytest.mark.parametrize("state", list(State402))
 def test_the_emulated_drives_words_give_no_hint(state):
     assert cia402.stuck_hint(cia402.STATUSWORD[state] | cia402.SW.REMOTE) == ""
+
+
+@pytest.mark.parametrize(
+    ("period_s", "index", "expected"),
+    [(0.001, None, (1, -3)), (0.002, -3, (2, -3)), (0.001, -4, (10, -4)), (0.0005, -4, (5, -4))],
+)
+def test_interpolation_time_in_a_given_index(period_s, index, expected):
+    assert cia402.interpolation_time(period_s, index) == expected
+
+
+def test_interpolation_time_that_the_fixed_index_cannot_give():
+    with pytest.raises(ValueError, match="at index -3"):
+        cia402.interpolation_time(0.0005, -3)  # 0.5 ms in ms
