@@ -80,10 +80,14 @@ def fixed_mismatch(index: int, sub: int, held: int, wanted: int) -> str:
 
 
 def default_of(od: ObjectDictionary, index: int, sub: int = 0) -> int | None:
+    """What a drive of this file holds before a master writes: a DCF's ParameterValue (the
+    configured value) where it has one, else the DefaultValue; as canopen's LocalNode, the
+    emulator's dictionary, reads it."""
     var = variable(od, index, sub)
-    if var is None or var.default is None:
+    if var is None:
         return None
-    return int(var.default)
+    held = var.value if var.value is not None else var.default
+    return None if held is None else int(held)
 
 
 def value_fits(var: ODVariable, value: int) -> bool:

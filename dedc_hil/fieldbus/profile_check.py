@@ -18,6 +18,7 @@ from dedc_hil.fieldbus import pdo, profile
 from dedc_hil.fieldbus.profile import (
     TYPE_BITS,
     DriveProfile,
+    UnitObjects,
     eds_unit_objects,
     units_of,
 )
@@ -217,11 +218,29 @@ def _unit_problems(prof: DriveProfile, prof_file: str) -> list[Problem]:
     ]
     if out:
         return out
+    defaults = eds_unit_objects(prof)
+    if not _all_given(prof, defaults):
+        # read from the drive at bring-up: an EDS may leave them to the motor's nameplate
+        # (Elmo: 0x6075 / 0x6076 rw, default 0). Only a scenario that names the profile for
+        # simulate or the emulator needs them, and its resolution says so.
+        return out
     try:  # the values the drive holds by default, through the one conversion of the run
-        units_of(prof, eds_unit_objects(prof), prof_file)
+        units_of(prof, defaults, prof_file)
     except ConfigError as exc:
         out.append(Problem(prof_file, "units", str(exc).removeprefix(f"{prof_file}: ")))
     return out
+
+
+def _all_given(prof: DriveProfile, obj: UnitObjects) -> bool:
+    """Whether the EDS gives every unit object the profile reads from the drive (positive)."""
+    read = [obj.rated_current_mA]
+    if prof.position.counts_per_rev == "drive":
+        read += [obj.encoder_increments, obj.motor_revolutions]
+    if prof.position.gear_ratio == "drive":
+        read += [obj.gear_motor_revs, obj.gear_shaft_revs]
+    if prof.torque.rated_torque == "drive" and prof.torque.torque_constant_Nm_per_A is not None:
+        read.append(obj.rated_torque_mNm)
+    return all(v is not None and v > 0 for v in read)
 
 
 def problems(

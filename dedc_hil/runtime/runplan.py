@@ -65,6 +65,14 @@ def check_setup(
     first)."""
     scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
     check_against_scenario(cfg, scenario, config_where)
+    try:  # a drive section naming a profile takes its numbers from the EDS's DefaultValues
+        resolve_scenario(scenario)
+    except ConfigError as exc:
+        raise ConfigError(
+            f"scenario {scenario.name}: drive: {exc} (its profile's EDS gives the numbers "
+            "simulate and the emulator use, and the daemon checks the drives against: state "
+            "them in the scenario, or name the profile in the config's drives.profile only)"
+        ) from None
     return scenario, check_drives(cfg, scenario, config_where)
 
 

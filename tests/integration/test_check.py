@@ -198,9 +198,9 @@ def test_the_encoder_resolution_may_be_an_array_or_a_record_not_a_variable(
     config.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))
     code = cli_main(["check", "--config", str(config)])
     err = capsys.readouterr().err
-    if refused:  # the unit check reads its two sub-indices first, and finds none
+    if refused:
         assert code == 2
-        assert "units: 0x608F encoder resolution: needs two positive values" in err, err
+        assert "0x608f: expected a record or an array with sub-indices" in err, err
     else:
         assert code == 0, err
 
@@ -252,3 +252,29 @@ def test_a_read_only_rpdo_transmission_type_is_checked_for_the_runs_mode(
         ]
     else:
         assert (code, lines) == (0, [])
+
+
+def test_an_eds_that_leaves_the_motor_data_to_the_nameplate_is_checked_as_read_at_bring_up(
+    tmp_path, capsys
+):
+    """Elmo's EDS gives 0x6075 and 0x6076 rw with default 0 (set from the motor's nameplate):
+    the daemon reads them at bring-up, so `check` takes the file; a scenario that names the
+    profile for its numbers (simulate, the emulator) is refused, saying why."""
+    from tests.integration.test_drive_profiles import DRIVE_EDS, _with
+
+    eds = DRIVE_EDS
+    for section in ("6075", "6076"):
+        eds = _with(_with(eds, section, "0"), section, "rw", key="AccessType")
+    code, lines = _check_lines(tmp_path, capsys, eds)
+    assert (code, lines) == (0, [])
+    scenario = yaml.safe_load(HIL_FIG9C.read_text())
+    scenario["drive"] = {"profile": str(tmp_path / "ro.yaml")}
+    (tmp_path / "named.yaml").write_text(yaml.safe_dump(scenario))
+    code, lines = _check_lines(tmp_path, capsys, eds, scenario=str(tmp_path / "named.yaml"))
+    assert code == 2
+    assert lines == [
+        f"dedc-hil check: scenario hil_fig9c: drive: {tmp_path / 'ro.yaml'}: 0x6075, counts "
+        "per revolution and gear must be positive (its profile's EDS gives the numbers "
+        "simulate and the emulator use, and the daemon checks the drives against: state them "
+        "in the scenario, or name the profile in the config's drives.profile only)"
+    ]

@@ -286,3 +286,21 @@ def test_a_fixed_interpolation_time_index_is_read_and_the_value_given_in_it(tmp_
     scenario = dataclasses.replace(hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own))
     run = run_hil(tmp_path, scenario)
     assert run.report.exit_code == ExitCode.OK, run.report.fault
+
+
+def test_a_dcfs_parameter_value_is_what_the_drive_holds_for_simulate_and_the_emulator(tmp_path):
+    """A DCF (an EDS with the values configured: ParameterValue) for 0x608F:01 = 16384: the
+    scenario's units resolve to what the emulated drive of that file reports, so the daemon
+    finds no mismatch and the run is bit-identical to simulate."""
+    eds = DRIVE_EDS.replace(
+        "[608Fsub1]\nParameterName=Encoder increments\n",
+        "[608Fsub1]\nParameterName=Encoder increments\nParameterValue=16384\n",
+    )
+    assert eds != DRIVE_EDS
+    own = _own_profile(tmp_path, "dcf", eds)
+    units = profile.resolve_units(DriveUnits(profile=own), "test")
+    assert units.encoder_counts_per_rev == 16384
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.2), drive=DriveUnits(profile=own))
+    run = run_hil(tmp_path, scenario)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert np.array_equal(run.log.cycles.u, simulate.run(scenario, keep_trace=True).cycle["u"])
