@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from canopen import LocalNode, Network
+from canopen.sdo import SdoAbortedError
 
 from dedc_hil.fieldbus import cia402, pdo
 
@@ -96,6 +97,47 @@ class DriveDictionary(LocalNode):
             return obj.decode_raw(self.data_store[index][subindex])
         except KeyError:
             return obj.value if obj.value is not None else obj.default
+
+    def has(self, index: int, subindex: int = 0) -> bool:
+        """Whether the EDS has the object (CiA 301 / 402 make many optional)."""
+        try:
+            self._find_object(index, subindex)
+        except SdoAbortedError:
+            return False
+        return True
+
+    def held(self, index: int, subindex: int = 0, absent=None):
+        """`stored`, or ``absent`` where the EDS lacks the object or gives it no value (vendors'
+        files leave DefaultValue out: Kollmorgen's 0x1000 / 0x1005)."""
+        if not self.has(index, subindex):
+            return absent
+        value = self.stored(index, subindex)
+        return absent if value is None else value
+
+    def store_present(self, index: int, subindex: int, value) -> None:
+        """`store` where the EDS has the object; an optional one it lacks is left out."""
+        if self.has(index, subindex):
+            self.store(index, subindex, value)
+
+    def fill(self, index: int, subindex: int, value) -> None:
+        """Give an object the EDS has without a value this one, so a master reads something."""
+        if self.has(index, subindex) and self.stored(index, subindex) is None:
+            self.store(index, subindex, value)
+
+    def fill_communication(self, node_id: int) -> None:
+        """CiA 301's values where a vendor's EDS has an object without a DefaultValue: the
+        device type, the SYNC COB-ID, each PDO of the pre-defined set (valid, on every SYNC
+        for a TPDO, on arrival for an RPDO, nothing mapped)."""
+        self.fill(0x1000, 0, cia402.DEVICE_TYPE_SERVO_402)
+        self.fill(0x1005, 0, cia402.SYNC_ID)
+        for direction, base in (("tx", 0x180), ("rx", 0x200)):
+            for number in range(4):  # the PDOs the emulated drive runs (node.MAX_PDOS)
+                comm = pdo.COMM_INDEX[direction] + number
+                if not self.has(comm):
+                    continue
+                self.fill(comm, 1, base + 0x100 * number + node_id)
+                self.fill(comm, 2, 1 if direction == "tx" else 255)
+                self.fill(pdo.MAP_INDEX[direction] + number, 0, 0)
 
     def writable(self, index: int, subindex: int = 0) -> bool:
         return self._find_object(index, subindex).writable

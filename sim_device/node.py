@@ -172,7 +172,7 @@ class DriveNode:
         s = self.settings
         self.od.reset_range(0x2000, 0xFFFF)
         self.od.store(0x6075, 0, round(s.rated_current_A * 1000))
-        self.od.store(0x6076, 0, round(s.rated_torque_Nm * 1000))
+        self.od.store_present(0x6076, 0, round(s.rated_torque_Nm * 1000))
         if 0x608F in self.od.object_dictionary:
             self.od.store(0x608F, 1, s.counts_per_rev)
             self.od.store(0x608F, 2, 1)
@@ -184,14 +184,15 @@ class DriveNode:
                 value, index = cia402.interpolation_time(s.period_s)
                 self.od.store(0x60C2, 1, value)
                 self.od.store(0x60C2, 2, index)
-        self.od.store(0x6073, 0, s.max_current_per_mille)
+        self.od.store_present(0x6073, 0, s.max_current_per_mille)
         has_max_torque = 0x6072 in self.od.object_dictionary
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._decided: State402 | None = None
         self.controlword = 0
         self.target = 0
-        self.mode = int(self.od.stored(0x6060))
-        self.max_current = int(self.od.stored(0x6073))
+        self.od.fill(0x6060, 0, 0)
+        self.mode = int(self.od.held(0x6060, absent=0))
+        self.max_current = int(self.od.held(0x6073, absent=s.max_current_per_mille))
         self.max_torque = int(self.od.stored(0x6072)) if has_max_torque else I16_MAX
         self._update_torque_limit()
         self.error_code = 0
@@ -208,13 +209,14 @@ class DriveNode:
         s = self.settings
         self.od.reset_range(0x1000, 0x1FFF)
         self.od.store(0x1017, 0, s.heartbeat_ms)
-        self.od.store(0x1006, 0, round(s.period_s * 1e6))
+        self.od.store_present(0x1006, 0, round(s.period_s * 1e6))
         wd = s.watchdog
-        self.od.store(0x1016, 1, wd.master_node_id << 16 | wd.master_heartbeat_timeout_ms)
+        self.od.store_present(0x1016, 1, wd.master_node_id << 16 | wd.master_heartbeat_timeout_ms)
+        self.od.fill_communication(self.node_id)
         if s.profile is not None:
             # the EDS's bit 30 of each TPDO COB-ID: whether this drive takes RTRs, fixed
             no_rtr = {
-                comm: self.od.stored(comm, 1)
+                comm: self.od.held(comm, 1, 0)
                 for comm in range(pdo.COMM_INDEX["tx"], pdo.COMM_INDEX["tx"] + MAX_PDOS)
                 if comm in self.od.object_dictionary
             }
@@ -236,10 +238,10 @@ class DriveNode:
         self._pdos_changed()
         self._heartbeat_s = s.heartbeat_ms / 1000.0
         self._next_heartbeat: float | None = None
-        self._set_consumer(self.od.stored(0x1016, 1))
-        self.sync_cob_id = self.od.stored(0x1005) & 0x7FF
-        self.sync_overflow = self.od.stored(0x1019) or cia402.SYNC_COUNTER_MAX
-        self.sync_window_s = self._sync_window(self.od.stored(0x1007))
+        self._set_consumer(self.od.held(0x1016, 1, 0))
+        self.sync_cob_id = self.od.held(0x1005, absent=cia402.SYNC_ID) & 0x7FF
+        self.sync_overflow = self.od.held(0x1019, absent=0) or cia402.SYNC_COUNTER_MAX
+        self.sync_window_s = self._sync_window(self.od.held(0x1007, absent=0))
 
     def _sync_window(self, us: int) -> float | None:
         return us / 1e6 if us else None
@@ -249,10 +251,11 @@ class DriveNode:
         mapping = pdo.MAP_INDEX[direction] + number
         return pdo.PdoConfig(
             direction=direction,
-            cob_raw=self.od.stored(comm, 1),
-            trans_type=self.od.stored(comm, 2),
-            count=self.od.stored(mapping, 0),
-            raw_entries=tuple(self.od.stored(mapping, i) for i in range(1, pdo.MAX_ENTRIES + 1)),
+            cob_raw=self.od.held(comm, 1, cia402.PDO_INVALID),
+            trans_type=self.od.held(comm, 2, 1),
+            count=self.od.held(mapping, 0, 0),
+            # vendors' records stop at the entries they have (Festo: 4, Trinamic: 3)
+            raw_entries=tuple(self.od.held(mapping, i, 0) for i in range(1, pdo.MAX_ENTRIES + 1)),
         )
 
     def _compile(self, cfg: pdo.PdoConfig) -> PdoChannel:
@@ -328,11 +331,11 @@ class DriveNode:
         once. A quick stop ends as 0x605A says: 5..8 stay in QUICK STOP ACTIVE, 1..4 go on to
         SWITCH ON DISABLED (the ramp itself takes no time here: the stage opens).
         ``emcy``: announce the cause (a fault announces itself)."""
-        option = self.od.stored(0x6007)
+        option = self.od.held(0x6007, absent=1)  # CiA 402's default: fault signal
         if option == 2:
             self.state = State402.SWITCH_ON_DISABLED
         elif option == 3:
-            stays = self.od.stored(0x605A) in (5, 6, 7, 8)
+            stays = self.od.held(0x605A, absent=2) in (5, 6, 7, 8)
             self.state = State402.QUICK_STOP_ACTIVE if stays else State402.SWITCH_ON_DISABLED
         else:
             self.raise_fault(code, ErrorRegister.COMMUNICATION, reason)
@@ -482,7 +485,7 @@ class DriveNode:
                     self.node_id,
                     (seen - self._master_last_seen) * 1000.0,
                     self._master_timeout_s * 1000.0,
-                    self.od.stored(0x6007),
+                    self.od.held(0x6007, absent=1),
                 )
                 self._abort_connection(EmcyCode.HEARTBEAT, Reason.MASTER_HEARTBEAT, emcy=True)
                 self._communication_error(now)

@@ -4,6 +4,7 @@ profile, bit-identical to `simulate` of the same scenario; the units of CiA 402 
 from __future__ import annotations
 
 import dataclasses
+import re
 import uuid
 from pathlib import Path
 
@@ -304,3 +305,52 @@ def test_a_dcfs_parameter_value_is_what_the_drive_holds_for_simulate_and_the_emu
     run = run_hil(tmp_path, scenario)
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     assert np.array_equal(run.log.cycles.u, simulate.run(scenario, keep_trace=True).cycle["u"])
+
+
+def _drop(eds: str, index: str) -> str:
+    """The EDS text without object ``index`` (its sections and its line in the object lists)."""
+    eds = re.sub(rf"^\[{index}(sub[0-9A-F]+)?\]\n(?:[^\n]+\n)*\n?", "", eds, flags=re.M)
+    return re.sub(rf"^\d+=0x{index}\n", "", eds, flags=re.M)
+
+
+def _no_default(eds: str, section: str) -> str:
+    head, _, rest = eds.partition(f"[{section}]\n")
+    assert _, section
+    body, sep, tail = rest.partition("\n\n")
+    body = "\n".join(ln for ln in body.splitlines() if not ln.startswith("DefaultValue="))
+    return f"{head}[{section}]\n{body}{sep}{tail}"
+
+
+def _mapping_of_four(eds: str) -> str:
+    for pdo_map in ("1600", "1A00"):
+        for sub in range(5, 9):
+            eds = re.sub(rf"^\[{pdo_map}sub{sub}\]\n(?:[^\n]+\n)*\n?", "", eds, flags=re.M)
+        eds = _with(eds, pdo_map, "5", key="SubNumber")
+    return eds
+
+
+# Shapes of vendors' EDS files that canopen reads and the emulated drive must run as well:
+# CiA 301 / 402 make these objects optional, and manuals list them without DefaultValue.
+VENDOR_SHAPES = {
+    "mapping records of four entries (Festo CMMP, Trinamic)": _mapping_of_four,
+    "no DefaultValue on 0x1000, 0x1001, 0x1005 (Kollmorgen S300/S700)": lambda e: _no_default(
+        _no_default(_no_default(e, "1000"), "1001"), "1005"
+    ),
+    "no DefaultValue on 0x6060 and TPDO1's COB-ID": lambda e: _no_default(
+        _no_default(e, "6060"), "1800sub1"
+    ),
+    "no 0x1006, 0x1007, 0x1016, 0x1019, 0x6073": lambda e: _drop(
+        _drop(_drop(_drop(_drop(e, "1006"), "1007"), "1016"), "1019"), "6073"
+    ),
+}
+
+
+@pytest.mark.parametrize("shape", list(VENDOR_SHAPES))
+def test_the_emulated_drive_runs_vendors_eds_shapes(tmp_path, shape):
+    eds = VENDOR_SHAPES[shape](DRIVE_EDS)
+    assert eds != DRIVE_EDS
+    own = _own_profile(tmp_path, "vendor", eds)
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own))
+    run = run_hil(tmp_path, scenario)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert run.report.cycles == scenario.n_cycles
