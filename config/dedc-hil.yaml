@@ -10,7 +10,9 @@ log_level: info                      # debug | info | warning | error (journald 
 bus:
   interface: socketcan       # any python-can interface (socketcan, virtual, pcan, ...); --interface
   channel: vcan0             # can0 on a lab bench; --channel
-  bitrate: null              # null: leave the interface as configured (ip link ... bitrate)
+  bitrate: null              # the link's bit rate, for the bus-load check (null: 1 Mbit/s
+                             # assumed); SocketCAN takes it from ip link, not from here;
+                             # other python-can interfaces are opened with it
   reopen_initial_s: 0.1      # after a bus-off: first reopen attempt after this ...
   reopen_max_s: 2.0          # ... then doubling up to this
   recover_timeout_s: 10.0    # no working bus within this -> fault (exit 1); 0 = fault at once

@@ -50,7 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--links", help="serve only these links of the scenario, FIRST-LAST (1-based): one bus's"
     )
     p.add_argument("--node-ids", help="the emulated node ids, comma-separated (default: config's)")
-    p.add_argument("-v", "--verbose", action="count", default=0, help="more log (-vv: debug)")
+    p.add_argument(
+        "-v", "--verbose", action="count", default=0, help="debug log, with canopen's SDO transfers"
+    )
     return p
 
 
@@ -134,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr
     )
+    if not args.verbose:  # canopen's SDO server logs every transfer at INFO: ~100 lines a boot
+        logging.getLogger("canopen").setLevel(logging.WARNING)
     try:
         cfg, scenario = _load(args)
     except ConfigError as exc:

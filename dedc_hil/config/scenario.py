@@ -3,6 +3,7 @@ disturbances, drive units, start), composed of the parts its readers take."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -430,8 +431,26 @@ class Scenario:
 
 
 def load_scenario(path: str | Path, parts: tuple[str, ...] = (CONTROLLER, PLANT)) -> Scenario:
-    """A scenario file with the parts its reader needs (by default every part)."""
-    return load(Scenario, path, parts=parts)
+    """A scenario file with the parts its reader needs (by default every part). A drive
+    profile named by a relative file (``x.yaml``) is the file next to the scenario, as a
+    config's are next to the config; names (shipped, or the config's folder) stay names."""
+    scenario = load(Scenario, path, parts=parts)
+    per_link = scenario.drive_units()
+    if per_link is None:
+        return scenario
+    here = Path(path).resolve().parent
+
+    def beside(d: DriveUnits) -> DriveUnits:
+        p = d.profile
+        if p is None or not p.endswith((".yaml", ".yml")) or Path(p).expanduser().is_absolute():
+            return d
+        return dataclasses.replace(d, profile=str(here / p))
+
+    found = tuple(beside(d) for d in per_link)
+    if found == per_link:
+        return scenario
+    drive = found if isinstance(scenario.drive, tuple) else found[0]
+    return dataclasses.replace(scenario, drive=drive)
 
 
 def load_controller_part(path: str | Path) -> Scenario:

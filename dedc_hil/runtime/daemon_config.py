@@ -28,7 +28,8 @@ Reaction = Literal["quick_stop", "disable", "ramp"]
 class BusCfg:
     interface: str = "socketcan"  # any python-can interface name (socketcan, virtual, pcan...)
     channel: str = "vcan0"
-    bitrate: int | None = rule(None, gt=0)  # None: leave the interface's setting
+    # The bus-load check's bit rate; passed to python-can (SocketCAN ignores it: ip link)
+    bitrate: int | None = rule(None, gt=0)
     reopen_initial_s: float = rule(0.1, gt=0)  # first reopen this long after a bus-off
     reopen_max_s: float = rule(2.0, gt=0)  # backoff doubles up to this
     recover_timeout_s: float = rule(10.0, ge=0)  # give up (fault) after this; 0 = never reopen

@@ -25,9 +25,9 @@ import yaml
 from dedc_hil.analysis.metrics import ControlMetrics
 from dedc_hil.config import DriveUnits, Scenario, from_mapping, load_scenario
 from dedc_hil.fieldbus.bus import BusOpenError
+from dedc_hil.fieldbus.profile import resolve_units
 from dedc_hil.fieldbus.virtual import InlineVirtualBus, QuickVirtualBus
 from dedc_hil.recorder.reader import read_log
-from dedc_hil.resources import shipped
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import DaemonConfig, load_config, with_overrides
 from dedc_hil.runtime.report import Report
@@ -37,7 +37,6 @@ log = logging.getLogger("dedc_hil.demo")
 
 DEMO_DRIVE_UNITS = DriveUnits(encoder_counts_per_rev=1 << 20, rated_current_A=2.0)
 DEMO_CHANNEL = "dedc-hil-demo"
-DEFAULT_EDS = shipped("drive.eds")
 
 # fig9c_consensus_de, verbatim in its values (tests/integration/test_daemon_demo.py checks).
 EMBEDDED_FIG9C = """
@@ -87,7 +86,7 @@ def demo_config(
     mode: str,
     interface: str,
     channel: str,
-    eds: str | Path = DEFAULT_EDS,
+    eds: str | Path | None = None,
     base: DaemonConfig | None = None,
 ) -> DaemonConfig:
     """The daemon's settings for one process holding both ends of the bus.
@@ -100,9 +99,10 @@ def demo_config(
     master's heartbeat is a Python thread, and a stall of the shared interpreter under load
     (200 ms seen) is no dead master here, where master and drives live and die together.
     """
-    if base is None:
+    if base is None:  # each node's EDS its profile's (drive.eds for cst_default), or ``eds``
         cfg = load_config(None)
-        cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, eds=str(eds)))
+        eds = None if eds is None else str(eds)
+        cfg = dataclasses.replace(cfg, drives=dataclasses.replace(cfg.drives, eds=eds))
     else:
         cfg = base
     overrides = {
@@ -148,7 +148,7 @@ def run_demo(
     plan = dataclasses.replace(plan, scenario_where=where)
     sim_cfg = dataclasses.replace(
         default_config(),
-        eds=str(cfg.drives.eds),
+        eds=cfg.drives.eds,  # None: each link's profile's, as the daemon's
         node_ids=cfg.drives.node_ids,
         interface=interface,
         channel=channel,
@@ -170,7 +170,7 @@ def run_demo(
             ).run()
     finally:
         emulator_bus.shutdown()
-    return report, summary(report, scenario, mode, interface, channel)
+    return report, summary(report, plan.scenario, mode, interface, channel)
 
 
 def summary(report: Report, scenario: Scenario, mode: str, interface: str, channel: str) -> str:
@@ -204,7 +204,7 @@ def summary(report: Report, scenario: Scenario, mode: str, interface: str, chann
             f"t = {d.worst_t_s:.3f} s"
         )
         lines.append("  final D_hat per link (A): " + "  ".join(f"{v:+.5f}" for v in m.d_hat_final))
-    d = scenario.drive_units()[0]  # the demo's drives share one profile
+    d = resolve_units(scenario.drive_units()[0], "demo")  # the drives share one profile
     step_rad = 2 * np.pi / d.counts_per_link_rev
     lines.append(
         f"  the bus quantises: positions to {d.counts_per_link_rev:.0f} increments/rev "

@@ -65,6 +65,9 @@ def check_setup(
     first)."""
     scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
     check_against_scenario(cfg, scenario, config_where)
+    for d in scenario.drive_units() or ():
+        if d.profile is not None and not d.resolved:
+            load_profile(d.profile)  # a missing or broken file says so, as itself
     try:  # a drive section naming a profile takes its numbers from the EDS's DefaultValues
         resolve_scenario(scenario)
     except ConfigError as exc:

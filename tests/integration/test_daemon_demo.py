@@ -84,3 +84,26 @@ def test_demo_bad_out_folder_is_exit_2(tmp_path, capsys):
     code = cli_main(["demo", "--out", str(tmp_path / "nope" / "demo.mcap")])
     assert code == 2
     assert "--out: folder" in capsys.readouterr().err
+
+
+def test_demo_of_a_scenario_naming_a_profile_file_runs_its_drive(tmp_path, capsys):
+    """A lab tries its own drive: the scenario's drive section names a profile file, whose
+    EDS is the emulated drives' and the daemon's both (rated_torque_mismatch's: 0x608F 2^20,
+    0x6076 120 mN·m, K_t 0.05 N·m/A: 1000 per-mille is 2.4 A), and the summary gives that
+    drive's units. It crashed on them, and ran drive.eds in place of the profile's."""
+    import yaml
+
+    scenario = yaml.safe_load((SCENARIOS / "hil_fig9c.yaml").read_text())
+    own = REPO / "config" / "drives" / "rated_torque_mismatch.yaml"
+    scenario["drive"] = {"profile": str(own)}
+    (tmp_path / "own.yaml").write_text(yaml.safe_dump(scenario))
+    out = tmp_path / "own.mcap"
+    argv = ["demo", "--scenario", str(tmp_path / "own.yaml"), "--out", str(out)]
+    code = cli_main([*argv, "--duration", "0.3"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "cycles: 300" in text
+    assert "positions to 1048576 increments/rev" in text
+    assert "currents to 0.1 % of 2.4 A" in text
+    drives = yaml.safe_load(read_log(out).metadata["config"])["drive"]
+    assert [d["profile"] for d in drives] == [str(own)] * 3

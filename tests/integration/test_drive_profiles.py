@@ -354,3 +354,21 @@ def test_the_emulated_drive_runs_vendors_eds_shapes(tmp_path, shape):
     run = run_hil(tmp_path, scenario)
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     assert run.report.cycles == scenario.n_cycles
+
+
+def test_a_scenarios_profile_file_is_found_next_to_the_scenario(tmp_path, monkeypatch):
+    """`drive: {profile: ../drives/own.yaml}` in etc/scenarios/x.yaml means etc/drives/own.yaml,
+    from whatever folder the command runs (as a config's profile files are the config's)."""
+    from dedc_hil.config import load_scenario
+
+    (tmp_path / "etc" / "drives").mkdir(parents=True)
+    (tmp_path / "etc" / "scenarios").mkdir()
+    own = _own_profile(tmp_path / "etc" / "drives", "own", DRIVE_EDS)
+    data = yaml.safe_load((REPO / "config" / "scenarios" / "hil_fig9c.yaml").read_text())
+    data["drive"] = {"profile": "../drives/own.yaml"}
+    path = tmp_path / "etc" / "scenarios" / "x.yaml"
+    path.write_text(yaml.safe_dump(data))
+    monkeypatch.chdir(tmp_path)
+    scenario = load_scenario(path)
+    assert Path(scenario.drive.profile).resolve() == Path(own).resolve()
+    assert profile.resolve_scenario(scenario).drive_units()[0].encoder_counts_per_rev == 4096
