@@ -3,6 +3,8 @@ refuse before anything is sent (CiA 301 / 402 rules a drive would answer with an
 found here in one pass, one problem per line).
 
 Each problem is (file, object, what is wrong); the caller adds the nodes that use the profile.
+`load_eds` is also bring-up's: the object dictionary of each node, refused where it lacks an
+object the profile needs.
 """
 
 from __future__ import annotations
