@@ -15,8 +15,8 @@ from typing import NamedTuple
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 
 from dedc_hil.config import ConfigError
+from dedc_hil.fieldbus import cia402, pdo, profile
 from dedc_hil.fieldbus import eds as eds_mod
-from dedc_hil.fieldbus import pdo, profile
 from dedc_hil.fieldbus.profile import (
     TYPE_BITS,
     DriveProfile,
@@ -243,6 +243,33 @@ def _all_given(prof: DriveProfile, obj: UnitObjects) -> bool:
     if prof.torque.rated_torque == "drive" and prof.torque.torque_constant_Nm_per_A is not None:
         read.append(obj.rated_torque_mNm)
     return all(v is not None and v > 0 for v in read)
+
+
+def stays_valid(prof: DriveProfile, eds_path: str) -> list[Problem]:
+    """PDOs of the EDS the profile does not name that are valid by default with a read-only
+    COB-ID: bring-up cannot make them invalid (it warns), so they take bus time the load
+    figure does not count. Not a refusal: how often a drive sends one is its own."""
+    od = eds_mod.read(eds_path)
+    ours = {
+        profile.comm_index(spec, direction)
+        for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo))
+        for spec in specs
+    }
+    out = []
+    for direction, kind in (("tx", "TPDO"), ("rx", "RPDO")):
+        first = pdo.COMM_INDEX[direction]
+        for comm in range(first, first + 512):
+            if comm in ours or comm not in od:
+                continue
+            var, cob = eds_mod.variable(od, comm, 1), eds_mod.default_of(od, comm, 1)
+            if var is None or var.writable or cob is None or cob & cia402.PDO_INVALID:
+                continue
+            what = (
+                "valid, COB-ID read-only: bring-up cannot disable it, and the bus load "
+                "figure does not count its frames"
+            )
+            out.append(Problem(eds_path, f"{kind}{comm - first + 1}", what))
+    return out
 
 
 def problems(

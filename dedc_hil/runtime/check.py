@@ -121,6 +121,9 @@ def _check_bus(
         for p in found:
             obj = "" if p.obj == "EDS" else f"{p.obj}: "
             problems.append(f"{p.file}: {obj}{p.what} ({_nodes(nodes)})")
+        if not found:
+            for p in profile_check.stays_valid(prof, eds):
+                warnings.append(f"{p.file}: {p.obj}: {p.what} ({_nodes(nodes)})")
     profiles = tuple(loaded.get(name) for name in names)
     if problems:
         return CheckResult(tuple(problems), (), profiles, None)

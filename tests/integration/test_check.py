@@ -278,3 +278,19 @@ def test_an_eds_that_leaves_the_motor_data_to_the_nameplate_is_checked_as_read_a
         "simulate and the emulator use, and the daemon checks the drives against: state them "
         "in the scenario, or name the profile in the config's drives.profile only)"
     ]
+
+
+def test_a_valid_pdo_the_drive_cannot_disable_is_a_warning(tmp_path, capsys):
+    """rated_torque_mismatch's EDS ships TPDO2 valid; with its COB-ID read-only bring-up
+    cannot make it invalid: `check` says so (not counted in the load), and exits 0."""
+    from tests.integration.test_drive_profiles import _with
+
+    text = (REPO / "config" / "drives" / "rated_torque_mismatch.eds").read_text()
+    code, lines = _check_lines(tmp_path, capsys, _with(text, "1801sub1", "ro", key="AccessType"))
+    assert code == 0
+    assert lines == [
+        f"{tmp_path / 'ro.eds'}: TPDO2: valid, COB-ID read-only: bring-up cannot disable it, "
+        "and the bus load figure does not count its frames (nodes 1, 2, 3)"
+    ]
+    code, lines = _check_lines(tmp_path, capsys, text)  # as shipped: bring-up disables it
+    assert (code, lines) == (0, [])
