@@ -124,14 +124,14 @@ class DriveDictionary(LocalNode):
         if self.has(index, subindex) and self.stored(index, subindex) is None:
             self.store(index, subindex, value)
 
-    def fill_communication(self, node_id: int) -> None:
+    def fill_communication(self, node_id: int, n_pdos: int) -> None:
         """CiA 301's values where a vendor's EDS has an object without a DefaultValue: the
-        device type, the SYNC COB-ID, each PDO of the pre-defined set (valid, on every SYNC
-        for a TPDO, on arrival for an RPDO, nothing mapped)."""
+        device type, the SYNC COB-ID, each of the first ``n_pdos`` PDOs of the pre-defined
+        set (valid, on every SYNC for a TPDO, on arrival for an RPDO, nothing mapped)."""
         self.fill(0x1000, 0, cia402.DEVICE_TYPE_SERVO_402)
         self.fill(0x1005, 0, cia402.SYNC_ID)
         for direction, base in (("tx", 0x180), ("rx", 0x200)):
-            for number in range(4):  # the PDOs the emulated drive runs (node.MAX_PDOS)
+            for number in range(n_pdos):
                 comm = pdo.COMM_INDEX[direction] + number
                 if not self.has(comm):
                     continue

@@ -190,8 +190,7 @@ class DriveNode:
         self._decided: State402 | None = None
         self.controlword = 0
         self.target = 0
-        self.od.fill(0x6060, 0, 0)
-        self.mode = int(self.od.held(0x6060, absent=0))
+        self.mode = int(self.od.held(0x6060, absent=0))  # an SDO read gets self.mode
         self.max_current = int(self.od.held(0x6073, absent=s.max_current_per_mille))
         self.max_torque = int(self.od.stored(0x6072)) if has_max_torque else I16_MAX
         self._update_torque_limit()
@@ -212,7 +211,7 @@ class DriveNode:
         self.od.store_present(0x1006, 0, round(s.period_s * 1e6))
         wd = s.watchdog
         self.od.store_present(0x1016, 1, wd.master_node_id << 16 | wd.master_heartbeat_timeout_ms)
-        self.od.fill_communication(self.node_id)
+        self.od.fill_communication(self.node_id, MAX_PDOS)
         if s.profile is not None:
             # the EDS's bit 30 of each TPDO COB-ID: whether this drive takes RTRs, fixed
             no_rtr = {

@@ -23,7 +23,7 @@ import logging
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import can
@@ -34,10 +34,9 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from dedc_hil.config import ConfigError
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus import eds as eds_mod
-from dedc_hil.fieldbus import pdo as pdo_mod
 from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
-from dedc_hil.fieldbus.cia402 import PDO_NO_RTR, NmtCommand, NmtState, OpMode, State402
+from dedc_hil.fieldbus.cia402 import NmtCommand, NmtState, OpMode, State402
 from dedc_hil.fieldbus.profile import DriveProfile, UnitObjects
 from dedc_hil.fieldbus.profile_check import load_eds
 from dedc_hil.threads import helper_thread
@@ -421,14 +420,14 @@ class Bringup:
             n, 0x6061, lambda v: v == OpMode.CYCLIC_SYNC_TORQUE, "mode of operation 0x6061"
         )
 
-        no_rtr = {}
+        tpdo_cob_ids = {}  # as the drive holds them: bit 30 (no RTR) is the drive's
         for spec in prof.tpdo:
             comm = profile_mod.comm_index(spec, "tx")
-            raw = self.read(n, comm, 1, f"TPDO{spec.number} COB-ID {comm:#06x}:01")
-            no_rtr[comm] = raw & PDO_NO_RTR
-        mapping = profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type, no_rtr)
+            tpdo_cob_ids[comm] = self.read(n, comm, 1, f"TPDO{spec.number} COB-ID {comm:#06x}:01")
+        mapping = profile_mod.mapping_writes(prof, n, s.rpdo_transmission_type, tpdo_cob_ids)
+        known = {(comm, 1): raw for comm, raw in tpdo_cob_ids.items()}
         for step, writes in mapping:
-            self._map_pdo(n, step, writes)
+            self._map_pdo(n, step, writes, known)
         self._disable_other_pdos(n, prof)
         for w in prof.startup_sdo:
             self.write(n, w.index, w.sub, w.value, f"startup SDO {w.index:#06x}:{w.sub:02X}")
@@ -482,19 +481,26 @@ class Bringup:
             max_torque_per_mille=max_torque,
         )
 
-    def _map_pdo(self, n: int, step: str, writes: tuple[tuple[int, int, int], ...]) -> None:
+    def _map_pdo(
+        self,
+        n: int,
+        step: str,
+        writes: tuple[tuple[int, int, int], ...],
+        known: Mapping[tuple[int, int], int],
+    ) -> None:
         """One PDO's mapping writes, where the drive does not hold their result already.
 
         Read first: a drive mapped before (stored, 0x1010) needs no write, and neither does one
         whose firmware fixes a mapping its EDS calls rw. Objects the EDS makes read-only are
         never written (as canopen's ``PdoMap.save``); where one of them holds another value,
         or locks a mapping that differs (a read-only COB-ID or count: CiA 301 changes a
-        mapping only while the PDO is invalid and its count 0), bring-up stops, naming it."""
-        wanted = {(index, sub): value for index, sub, value in writes}  # the last value wins
-        held = {key: self.read(n, *key, step) for key in wanted}
+        mapping only while the PDO is invalid and its count 0), bring-up stops, naming it.
+        ``known``: objects read already (the TPDO COB-IDs), not read again."""
+        wanted = profile_mod.final_values(writes)
+        held = {key: known[key] if key in known else self.read(n, *key, step) for key in wanted}
         if held == wanted:
             return
-        fixed = eds_mod.read_only_targets(self.nodes[n].object_dictionary, writes)
+        fixed = eds_mod.read_only_targets(self.nodes[n].object_dictionary, wanted)
         for key in fixed:
             if held[key] != wanted[key]:
                 raise BringupError(n, step, eds_mod.fixed_mismatch(*key, held[key], wanted[key]))
@@ -520,22 +526,15 @@ class Bringup:
         31; the rest as the drive holds it): drives ship some valid, and at 1 kHz each costs
         bus time the cycle's own frames need."""
         od = self.nodes[n].object_dictionary
-        for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
-            kind = "TPDO" if direction == "tx" else "RPDO"
-            ours = {profile_mod.comm_index(spec, direction) for spec in specs}
-            first = pdo_mod.COMM_INDEX[direction]
-            for comm in range(first, first + 512):
-                if comm in ours or comm not in od:
-                    continue
-                step = f"{kind}{comm - first + 1} 0x{comm:04X} disabled (not in the profile)"
-                raw = self.read(n, comm, 1, step)
-                if raw & cia402.PDO_INVALID:
-                    continue
-                if eds_mod.variable(od, comm, 1).writable:
-                    self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
-                else:
-                    pdo_name = f"{kind}{comm - first + 1}"
-                    log.warning("drive node %d: %s stays valid: COB-ID read-only", n, pdo_name)
+        for name, comm in profile_mod.unnamed_pdos(prof, od):
+            step = f"{name} 0x{comm:04X} disabled (not in the profile)"
+            raw = self.read(n, comm, 1, step)
+            if raw & cia402.PDO_INVALID:
+                continue
+            if eds_mod.variable(od, comm, 1).writable:
+                self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
+            else:
+                log.warning("drive node %d: %s stays valid: COB-ID read-only", n, name)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""

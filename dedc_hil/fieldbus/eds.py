@@ -3,6 +3,7 @@ check asks of an object (exists, PDO-mappable, readable/writable, its size and r
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import canopen
@@ -58,14 +59,14 @@ def variable(od: ObjectDictionary, index: int, sub: int = 0) -> ODVariable | Non
 
 
 def read_only_targets(
-    od: ObjectDictionary, writes: tuple[tuple[int, int, int], ...]
+    od: ObjectDictionary, values: Mapping[tuple[int, int], int]
 ) -> dict[tuple[int, int], int]:
-    """Of a sequence of SDO writes (index, sub, value), the objects the EDS makes read-only
-    and the value each must already hold: the last the writes give it. For a PDO's mapping
-    writes these are a fixed mapping or transmission type: bring-up writes none of them (as
-    canopen's ``PdoMap.save`` skips them) and checks what the drive holds instead."""
+    """Of the values SDO writes would leave ((index, sub) -> value, `profile.final_values`),
+    those of objects the EDS makes read-only. For a PDO's mapping writes these are a fixed
+    mapping or transmission type: bring-up writes none of them (as canopen's
+    ``PdoMap.save`` skips them) and checks that the drive holds them already."""
     out = {}
-    for index, sub, value in writes:
+    for (index, sub), value in values.items():
         var = variable(od, index, sub)
         if var is not None and not var.writable:  # a missing one: the drive's abort names it
             out[index, sub] = value

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
-from collections.abc import Mapping
+from collections.abc import Container, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -259,8 +259,8 @@ def mapping_writes(
     """Per PDO, (step name, the SDO writes that map it) in CiA 301's order: invalidate the
     COB-ID, transmission type, count 0, the entries, the count, the valid COB-ID.
 
-    ``tpdo_no_rtr``: TPDO communication index -> its COB-ID's bit 30 (`PDO_NO_RTR`) as the
-    drive holds it, written back with the COB-ID (absent: 0)."""
+    ``tpdo_no_rtr``: TPDO communication index -> its COB-ID as the drive holds it, whose bit
+    30 (`PDO_NO_RTR`, the only bit taken) is written back with the COB-ID (absent: 0)."""
     out = []
     for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
         for spec in specs:
@@ -281,6 +281,11 @@ def mapping_writes(
     return tuple(out)
 
 
+def final_values(writes: Iterable[tuple[int, int, int]]) -> dict[tuple[int, int], int]:
+    """(index, sub) -> the value each object holds once ``writes`` are done: its last."""
+    return {(index, sub): value for index, sub, value in writes}
+
+
 def default_mapping(
     prof: DriveProfile, node_id: int, tpdo_no_rtr: Mapping[int, int] | None = None
 ) -> list[tuple[int, int, int]]:
@@ -288,9 +293,20 @@ def default_mapping(
     values): the last value each object gets in `mapping_writes`."""
     final: dict[tuple[int, int], int] = {}
     for _, writes in mapping_writes(prof, node_id, tpdo_no_rtr=tpdo_no_rtr):
-        for index, sub, value in writes:
-            final[(index, sub)] = value
+        final.update(final_values(writes))
     return [(i, s, v) for (i, s), v in final.items()]
+
+
+def unnamed_pdos(prof: DriveProfile, od: Container[int]) -> Iterator[tuple[str, int]]:
+    """The PDOs of an object dictionary that the profile does not name, as (TPDOn / RPDOn,
+    communication index)."""
+    for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo)):
+        kind = "TPDO" if direction == "tx" else "RPDO"
+        ours = {comm_index(spec, direction) for spec in specs}
+        first = pdo.COMM_INDEX[direction]
+        for comm in range(first, first + 512):
+            if comm not in ours and comm in od:
+                yield f"{kind}{comm - first + 1}", comm
 
 
 # -- units ----------------------------------------------------------------------------------

@@ -106,8 +106,6 @@ def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = No
             )
 
 
-
-
 class Problem(NamedTuple):
     file: str
     obj: str  # "0x6077", "TPDO2", "units", ...
@@ -177,7 +175,8 @@ def _fixed_problems(
             for comm in (profile.comm_index(spec, "tx") for spec in prof.tpdo)
         }
         for step, writes in profile.mapping_writes(prof, n, rpdo_type, no_rtr):
-            for (index, sub), wanted in eds_mod.read_only_targets(od, writes).items():
+            fixed = eds_mod.read_only_targets(od, profile.final_values(writes))
+            for (index, sub), wanted in fixed.items():
                 held = eds_mod.default_of(od, index, sub)
                 if held is not None and held != wanted:
                     what = eds_mod.fixed_mismatch(index, sub, held, wanted)
@@ -250,25 +249,16 @@ def stays_valid(prof: DriveProfile, eds_path: str) -> list[Problem]:
     COB-ID: bring-up cannot make them invalid (it warns), so they take bus time the load
     figure does not count. Not a refusal: how often a drive sends one is its own."""
     od = eds_mod.read(eds_path)
-    ours = {
-        profile.comm_index(spec, direction)
-        for direction, specs in (("tx", prof.tpdo), ("rx", prof.rpdo))
-        for spec in specs
-    }
     out = []
-    for direction, kind in (("tx", "TPDO"), ("rx", "RPDO")):
-        first = pdo.COMM_INDEX[direction]
-        for comm in range(first, first + 512):
-            if comm in ours or comm not in od:
-                continue
-            var, cob = eds_mod.variable(od, comm, 1), eds_mod.default_of(od, comm, 1)
-            if var is None or var.writable or cob is None or cob & cia402.PDO_INVALID:
-                continue
-            what = (
-                "valid, COB-ID read-only: bring-up cannot disable it, and the bus load "
-                "figure does not count its frames"
-            )
-            out.append(Problem(eds_path, f"{kind}{comm - first + 1}", what))
+    for name, comm in profile.unnamed_pdos(prof, od):
+        var, cob = eds_mod.variable(od, comm, 1), eds_mod.default_of(od, comm, 1)
+        if var is None or var.writable or cob is None or cob & cia402.PDO_INVALID:
+            continue
+        what = (
+            "valid, COB-ID read-only: bring-up cannot disable it, and the bus load figure "
+            "does not count its frames"
+        )
+        out.append(Problem(eds_path, name, what))
     return out
 
 
