@@ -172,15 +172,20 @@ def test_a_fixed_mapping_is_read_not_written_and_a_different_one_stops_bring_up(
     assert run.report.cycles == 0
 
 
+def _edit_section(eds: str, section: str, edit) -> str:
+    """The EDS text with the lines of ``[section]`` replaced by ``edit(lines)``."""
+    head, found, rest = eds.partition(f"[{section}]\n")
+    assert found, section
+    body, sep, tail = rest.partition("\n\n")
+    return f"{head}[{section}]\n" + "\n".join(edit(body.splitlines())) + f"{sep}{tail}"
+
+
 def _with(eds: str, section: str, value: str, key: str = "DefaultValue") -> str:
     """The EDS text with ``key`` of ``[section]`` set to ``value``."""
-    head, _, rest = eds.partition(f"[{section}]\n")
-    assert _, section
-    body, sep, tail = rest.partition("\n\n")
-    body = "\n".join(
-        f"{key}={value}" if line.startswith(f"{key}=") else line for line in body.splitlines()
+    line = f"{key}={value}"
+    return _edit_section(
+        eds, section, lambda lines: [line if ln.startswith(f"{key}=") else ln for ln in lines]
     )
-    return f"{head}[{section}]\n{body}{sep}{tail}"
 
 
 def _own_profile(tmp_path, name: str, eds: str, **changes) -> str:
@@ -314,11 +319,9 @@ def _drop(eds: str, index: str) -> str:
 
 
 def _no_default(eds: str, section: str) -> str:
-    head, _, rest = eds.partition(f"[{section}]\n")
-    assert _, section
-    body, sep, tail = rest.partition("\n\n")
-    body = "\n".join(ln for ln in body.splitlines() if not ln.startswith("DefaultValue="))
-    return f"{head}[{section}]\n{body}{sep}{tail}"
+    return _edit_section(
+        eds, section, lambda lines: [ln for ln in lines if not ln.startswith("DefaultValue=")]
+    )
 
 
 def _mapping_of_four(eds: str) -> str:
