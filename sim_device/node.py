@@ -179,8 +179,8 @@ class DriveNode:
         if s.gear_ratio is not None and 0x6091 in self.od.object_dictionary:
             self.od.store(0x6091, 1, s.gear_ratio[0])
             self.od.store(0x6091, 2, s.gear_ratio[1])
-        if 0x60C2 in self.od.object_dictionary:  # its cycle, as it reports 0x1006 too
-            with contextlib.suppress(ValueError):  # no whole 0x60C2 period: the EDS default
+        if self.od.has(0x60C2, 2):  # its cycle, as it reports 0x1006 too; without the index
+            with contextlib.suppress(ValueError):  # (or a whole period) the EDS default
                 value, index = cia402.interpolation_time(s.period_s)
                 self.od.store(0x60C2, 1, value)
                 self.od.store(0x60C2, 2, index)

@@ -437,22 +437,8 @@ class Bringup:
         if 0x6072 in od:
             max_torque = self.read(n, 0x6072, 0, "max torque 0x6072")
 
-        if s.period_s is not None and 0x60C2 in od:
-            # CiA 402's interpolation time period: the cycle a CSx drive interpolates (or
-            # watches) its targets over, value x 10^index s. Some drives fix the index (Elmo:
-            # read-only, -3, ms): the value is then given in the drive's own index.
-            step = "interpolation time index 0x60C2:02"
-            fixed = None
-            if not eds_mod.variable(od, 0x60C2, 2).writable:
-                fixed = self.read(n, 0x60C2, 2, step)
-            try:
-                value, index = cia402.interpolation_time(s.period_s, fixed)
-            except ValueError as exc:
-                log.warning("drive node %d: 0x60C2 not written: %s", n, exc)
-            else:
-                self.write(n, 0x60C2, 1, value, "interpolation time period 0x60C2:01")
-                if fixed is None:
-                    self.write(n, 0x60C2, 2, index, step)
+        if s.period_s is not None and 0x60C2 in od and not prof.writes_at_startup(0x60C2):
+            self._interpolation_time(n, od, s.period_s)
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)
@@ -535,6 +521,36 @@ class Bringup:
                 self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
             else:
                 log.warning("drive node %d: %s stays valid: COB-ID read-only", n, name)
+
+    def _interpolation_time(self, n: int, od, period_s: float) -> None:
+        """CiA 402's interpolation time period 0x60C2: the cycle a CSx drive interpolates (or
+        watches) its targets over, value (sub 1) x 10^index (sub 2) s. Some drives fix the
+        index (Elmo: read-only, -3, ms): the value is then given in the drive's own index. One
+        whose EDS lists no index counts the value in a unit of its own: nothing is written."""
+        missing = None
+        if eds_mod.variable(od, 0x60C2, 1) is None:
+            missing = "sub-index 1 (time period value)"
+        index_var = eds_mod.variable(od, 0x60C2, 2)
+        if index_var is None:
+            missing = "sub-index 2 (time index), so the unit of 0x60C2:01 is the drive's own"
+        if missing:
+            log.warning(
+                "drive node %d: 0x60C2 not written: its EDS has no %s; "
+                "give the cycle in startup_sdo",
+                n,
+                missing,
+            )
+            return
+        index_step = "interpolation time index 0x60C2:02"
+        fixed = None if index_var.writable else self.read(n, 0x60C2, 2, index_step)
+        try:
+            value, index = cia402.interpolation_time(period_s, fixed)
+        except ValueError as exc:
+            log.warning("drive node %d: 0x60C2 not written: %s", n, exc)
+            return
+        self.write(n, 0x60C2, 1, value, "interpolation time period 0x60C2:01")
+        if fixed is None:
+            self.write(n, 0x60C2, 2, index, index_step)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""

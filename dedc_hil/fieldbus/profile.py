@@ -124,6 +124,11 @@ class DriveProfile:
     def velocity_measured(self) -> bool:
         return any(m.index == VELOCITY for s in self.tpdo for m in s.map)
 
+    def writes_at_startup(self, index: int) -> bool:
+        """Whether a startup SDO writes ``index``: the lab's value, which bring-up does not
+        replace with one of its own (0x60C2's cycle)."""
+        return any(w.index == index for w in self.startup_sdo)
+
     def objects(self) -> set[int]:
         """Every object the profile maps, writes or reads for its units."""
         out = {m.index for s in (*self.tpdo, *self.rpdo) for m in s.map}

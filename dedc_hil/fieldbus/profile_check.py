@@ -262,6 +262,22 @@ def stays_valid(prof: DriveProfile, eds_path: str) -> list[Problem]:
     return out
 
 
+def warnings(prof: DriveProfile, eds_path: str) -> list[Problem]:
+    """What bring-up will warn of and go on: the PDOs that stay valid (`stays_valid`), and an
+    0x60C2 it cannot write the cycle to (no sub-index of the two), unless a startup SDO does."""
+    out = stays_valid(prof, eds_path)
+    od = eds_mod.read(eds_path)
+    if 0x60C2 in od and not prof.writes_at_startup(0x60C2):
+        missing = [sub for sub in (1, 2) if eds_mod.variable(od, 0x60C2, sub) is None]
+        if missing:
+            what = (
+                f"no sub-index {missing[0]}: bring-up does not write the cycle to the "
+                "interpolation time period; give it in startup_sdo"
+            )
+            out.append(Problem(eds_path, "0x60c2", what))
+    return out
+
+
 def problems(
     prof: DriveProfile,
     prof_file: str,

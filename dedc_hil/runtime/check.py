@@ -122,7 +122,7 @@ def _check_bus(
             obj = "" if p.obj == "EDS" else f"{p.obj}: "
             problems.append(f"{p.file}: {obj}{p.what} ({_nodes(nodes)})")
         if not found:
-            for p in profile_check.stays_valid(prof, eds):
+            for p in profile_check.warnings(prof, eds):
                 warnings.append(f"{p.file}: {p.obj}: {p.what} ({_nodes(nodes)})")
     profiles = tuple(loaded.get(name) for name in names)
     if problems:

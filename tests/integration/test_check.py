@@ -205,11 +205,14 @@ def test_the_encoder_resolution_may_be_an_array_or_a_record_not_a_variable(
         assert code == 0, err
 
 
-def _check_lines(tmp_path, capsys, eds_text: str, **config) -> tuple[int, list[str]]:
+def _check_lines(
+    tmp_path, capsys, eds_text: str, startup_sdo=(), **config
+) -> tuple[int, list[str]]:
     """`dedc-hil check` of cst_default's profile on this EDS text: exit code, stderr lines."""
     (tmp_path / "ro.eds").write_text(eds_text)
     path = tmp_path / "dedc-hil.yaml"
-    profile = _profile(tmp_path, "ro", eds=str(tmp_path / "ro.eds"))
+    sdo = list(startup_sdo)
+    profile = _profile(tmp_path, "ro", eds=str(tmp_path / "ro.eds"), startup_sdo=sdo)
     data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}
     path.write_text(yaml.safe_dump({**data, **config}))
     code = cli_main(["check", "--config", str(path)])
@@ -293,4 +296,20 @@ def test_a_valid_pdo_the_drive_cannot_disable_is_a_warning(tmp_path, capsys):
         "and the bus load figure does not count its frames (nodes 1, 2, 3)"
     ]
     code, lines = _check_lines(tmp_path, capsys, text)  # as shipped: bring-up disables it
+    assert (code, lines) == (0, [])
+
+
+def test_an_interpolation_time_without_its_index_is_a_warning(tmp_path, capsys):
+    """An 0x60C2 without sub-index 2: bring-up will not write the cycle to it (the drive's own
+    unit), `check` says so and exits 0; with the cycle in the profile's startup SDOs, not."""
+    from tests.integration.test_drive_profiles import eds_without_time_index
+
+    code, lines = _check_lines(tmp_path, capsys, eds_without_time_index())
+    assert code == 0
+    assert lines == [
+        f"{tmp_path / 'ro.eds'}: 0x60c2: no sub-index 2: bring-up does not write the cycle to "
+        "the interpolation time period; give it in startup_sdo (nodes 1, 2, 3)"
+    ]
+    in_ms = [{"index": 0x60C2, "sub": 1, "value": 1}]  # the lab's drive counts in ms
+    code, lines = _check_lines(tmp_path, capsys, eds_without_time_index(), startup_sdo=in_ms)
     assert (code, lines) == (0, [])

@@ -203,20 +203,25 @@ TPDO1_STATUS_POSITION = [
 ]
 
 
-def _mapping_writes_counted(monkeypatch) -> list[tuple[int, int, int]]:
-    """Every SDO write an emulated drive takes to a PDO's mapping or communication object."""
+def _writes_counted(monkeypatch, lo: int, hi: int) -> list[tuple[int, int, int, int]]:
+    """Every SDO write an emulated drive takes to an object lo..hi: (node, index, sub, value)."""
     from sim_device.node import DriveNode
 
-    seen: list[tuple[int, int, int]] = []
+    seen: list[tuple[int, int, int, int]] = []
     take = DriveNode._on_od_write
 
     def counted(node, index, subindex, od, data):
-        if 0x1400 <= index <= 0x1BFF:
-            seen.append((node.node_id, index, subindex))
+        if lo <= index <= hi:
+            seen.append((node.node_id, index, subindex, od.decode_raw(data)))
         return take(node, index, subindex, od, data)
 
     monkeypatch.setattr(DriveNode, "_on_od_write", counted)
     return seen
+
+
+def _mapping_writes_counted(monkeypatch) -> list[tuple[int, int, int, int]]:
+    """Every SDO write an emulated drive takes to a PDO's mapping or communication object."""
+    return _writes_counted(monkeypatch, 0x1400, 0x1BFF)
 
 
 def test_a_drive_that_holds_the_profiles_mapping_is_not_written(tmp_path, monkeypatch):
@@ -238,12 +243,12 @@ def test_a_drive_out_of_the_box_is_remapped_in_cia301s_order(tmp_path, monkeypat
     scenario = dataclasses.replace(hil_scenario(duration_s=0.3), drive=DriveUnits(profile=own))
     run = run_hil(tmp_path, scenario, sim={"boot_mapping": "eds"})
     assert run.report.exit_code == ExitCode.OK, run.report.fault
-    node_1 = [(i, s) for n, i, s in writes if n == 1]
+    node_1 = [(i, s) for n, i, s, _ in writes if n == 1]
     assert node_1 == [(0x1800, 1), (0x1800, 2), (0x1A00, 0), (0x1A00, 1), (0x1A00, 2)] + [
         (0x1A00, 0),
         (0x1800, 1),
     ]  # RPDO1 is the drive's already: not written
-    assert {n for n, _, _ in writes} == {1, 2, 3}
+    assert {n for n, *_ in writes} == {1, 2, 3}
     assert np.array_equal(run.log.cycles.u, simulate.run(scenario, keep_trace=True).cycle["u"])
 
 
@@ -294,6 +299,45 @@ def test_a_fixed_interpolation_time_index_is_read_and_the_value_given_in_it(tmp_
     assert run.report.exit_code == ExitCode.OK, run.report.fault
 
 
+def test_an_interpolation_time_without_its_index_is_not_written_and_said(tmp_path, caplog):
+    """An 0x60C2 that lists only sub-index 1 (the value): in which power of ten the drive
+    counts it is the drive's own, so bring-up writes neither sub-index, says so, and runs;
+    a lab that gives the value in its startup SDOs is not told."""
+    eds = eds_without_time_index()
+    for startup_sdo, told in (([], True), ([{"index": 0x60C2, "sub": 1, "value": 1}], False)):
+        caplog.clear()
+        own = _own_profile(tmp_path, "no_index", eds, startup_sdo=startup_sdo)
+        scenario = dataclasses.replace(
+            hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own)
+        )
+        with caplog.at_level("WARNING", logger="dedc_hil.fieldbus.bringup"):
+            run = run_hil(tmp_path, scenario)
+        assert run.report.exit_code == ExitCode.OK, run.report.fault
+        warned = [r.getMessage() for r in caplog.records if "0x60C2" in r.getMessage()]
+        assert warned == [
+            f"drive node {n}: 0x60C2 not written: its EDS has no sub-index 2 (time index), "
+            "so the unit of 0x60C2:01 is the drive's own; give the cycle in startup_sdo"
+            for n in (1, 2, 3)
+            if told
+        ]
+
+
+def test_an_interpolation_time_in_the_startup_sdos_is_the_labs(tmp_path, monkeypatch):
+    """A profile whose startup SDOs write 0x60C2 keeps its values (the cycle as 10 x 10^-4 s):
+    bring-up writes the cycle there (1 x 10^-3 s at 1 kHz) only where the lab has not."""
+    written = _writes_counted(monkeypatch, 0x60C2, 0x60C2)
+    in_100_us = [{"index": 0x60C2, "sub": 1, "value": 10}, {"index": 0x60C2, "sub": 2, "value": -4}]
+    for startup_sdo, pair in ((in_100_us, (10, -4)), ([], (1, -3))):
+        written.clear()
+        own = _own_profile(tmp_path, "own", DRIVE_EDS, startup_sdo=startup_sdo)
+        scenario = dataclasses.replace(
+            hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own)
+        )
+        run = run_hil(tmp_path, scenario)
+        assert run.report.exit_code == ExitCode.OK, run.report.fault
+        assert written == [(n, 0x60C2, sub, v) for n in (1, 2, 3) for sub, v in enumerate(pair, 1)]
+
+
 def test_a_dcfs_parameter_value_is_what_the_drive_holds_for_simulate_and_the_emulator(tmp_path):
     """A DCF (an EDS with the values configured: ParameterValue) for 0x608F:01 = 16384: the
     scenario's units resolve to what the emulated drive of that file reports, so the daemon
@@ -316,6 +360,12 @@ def _drop(eds: str, index: str) -> str:
     """The EDS text without object ``index`` (its sections and its line in the object lists)."""
     eds = re.sub(rf"^\[{index}(sub[0-9A-F]+)?\]\n(?:[^\n]+\n)*\n?", "", eds, flags=re.M)
     return re.sub(rf"^\d+=0x{index}\n", "", eds, flags=re.M)
+
+
+def eds_without_time_index() -> str:
+    """drive.eds with an 0x60C2 of sub-index 1 only (the value; no time index)."""
+    eds = re.sub(r"^\[60C2sub2\]\n(?:[^\n]+\n)*\n?", "", DRIVE_EDS, flags=re.M)
+    return _with(_with(eds, "60C2", "2", key="SubNumber"), "60C2sub0", "1")
 
 
 def _no_default(eds: str, section: str) -> str:
