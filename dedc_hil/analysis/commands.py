@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -288,10 +289,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--K: expected numbers separated by commas, got {args.K!r}"
             ) from None
-        if not all(k > 0 for k in K):
-            raise ConfigError(f"--K: must be > 0, got {args.K}")
-    if not args.window > 0:
-        raise ConfigError(f"--window: must be > 0, got {args.window}")
+        if not all(0 < k < math.inf for k in K):
+            raise ConfigError(f"--K: must be finite and > 0, got {args.K}")
+    if not 0 < args.window < math.inf:
+        raise ConfigError(f"--window: must be finite and > 0, got {args.window}")
     if args.out and not Path(args.out).parent.is_dir():
         raise ConfigError(f"--out: folder {Path(args.out).parent} does not exist")
     settings = identify.Settings(window_s=args.window, hop_s=args.window / 4, after_s=args.after)

@@ -65,6 +65,9 @@ MAX_SATURATED_FRACTION = 0.01
 MAX_CONDITION = 1e3
 MIN_WINDOWS = 20
 MIN_MOVING_FRACTION = 0.25  # of the windows, each moving by more than MIN_RANGE_RAD
+# The trapezoid rule on the window's weight, a polynomial of degree 8: on identify_table2
+# B/J is 6.5 % off with windows of 20 periods, 0.05 % with 50 (K/J 0.04 % and 0.00 %)
+MIN_WINDOW_PERIODS = 50
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,7 @@ class LinkFit:
     q_range_rad: float = 0.0
     saturated_fraction: float = 0.0
     K: float | None = None  # given torque constant, N·m/A
+    resolution: np.ndarray | None = None  # PARAMS order: the method's own, see identify_arrays
     K_source: str | None = None
 
     def ci95(self) -> dict[str, list[float]]:
@@ -202,11 +206,15 @@ def regression(
     starts = starts[whole]
     idx = starts[:, None] + np.arange(m + 1)
     qw = q[idx]
+    # int phi'' and int phi' of a constant are 0, their trapezoid sums not quite (sum w2 is
+    # -0.054 at 50 periods): q less the window's first sample keeps where the link holds
+    # (-0.6 rad, or a turn away) out of the two q regressors
+    dqw = qw - qw[:, :1]
     sign = np.sign(q[idx[:, :-1] + 1] - q[idx[:, :-1] - 1])
-    y = qw @ w2
+    y = dqw @ w2
     moving = np.ptp(qw, axis=1) > MIN_RANGE_RAD
     X = np.column_stack(
-        (qw @ w1, u[idx[:, :-1]] @ area, -(sign @ area), -(np.cos(qw[:, :-1]) @ area))
+        (dqw @ w1, u[idx[:, :-1]] @ area, -(sign @ area), -(np.cos(qw[:, :-1]) @ area))
     )
     # columns: B/J, K/J, c/J, mgl/J -> reorder to PARAMS
     return y, X[:, [1, 0, 2, 3]], moving
@@ -284,8 +292,19 @@ def identify_arrays(
 ) -> Identification:
     """Fit every link of the (n,) seq and (n, N) q, u, saturated [, missed] columns."""
     n, n_links = q.shape
+    m = int(round(settings.window_s / period_s))
+    if m < MIN_WINDOW_PERIODS:
+        raise ValueError(
+            f"--window {settings.window_s:g} s is {m} periods at {1 / period_s:g} Hz: a window "
+            f"needs at least {MIN_WINDOW_PERIODS} ({MIN_WINDOW_PERIODS * period_s:g} s) for its "
+            "integrals to hold"
+        )
     t = (seq - seq[0]) * period_s
     keep = t >= settings.after_s - 1e-12
+    if not keep.any():
+        raise ValueError(
+            f"--after {settings.after_s:g} s is past the log's last cycle, at {t[-1]:.3f} s"
+        )
     seq, q, u, saturated, t = seq[keep], q[keep], u[keep], saturated[keep], t[keep]
     missed = None if missed is None else missed[keep]
     n_use = seq.shape[0]
@@ -298,7 +317,6 @@ def identify_arrays(
         (float(t[0]), float(t[split - 1])) if split > 0 else (0.0, 0.0),
         (float(t[split]), float(t[-1])) if split < n_use else (0.0, 0.0),
     )
-    m = max(4, int(round(settings.window_s / period_s)))
     hop = max(1, int(round(settings.hop_s / period_s)))
     lag = 2 * math.ceil(m / hop)
     for j in range(n_links):
@@ -350,6 +368,9 @@ def identify_arrays(
             )
             continue
         fit.theta, fit.cov = least_squares(y, X, lag)
+        # what a quadrature error of (T / W)^2 of the left side moves each ratio by: below
+        # it a value is the method's rounding (an exact plant's c/J of -1e-9), not the link's
+        fit.resolution = np.linalg.norm(y) / np.linalg.norm(X, axis=0) / m**2
         if split < n_use - 2:
             v = slice(split, n_use)
             qv = q[v, j]
@@ -387,7 +408,12 @@ def identify_log(
     elif scenario is not None and scenario.n_links == c.n_links:
         K = [link.K for link in scenario.plant.links]
         source = "the log's scenario (plant.links[].K)"
-    result = identify_arrays(c.seq, c.q, c.u, c.saturated, c.missed, period_s, settings, K, source)
+    try:
+        result = identify_arrays(
+            c.seq, c.q, c.u, c.saturated, c.missed, period_s, settings, K, source
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     if log.truncated:
         result.notes.append(f"truncated log: recovered {len(c)} cycles")
     result.lever_m = (
@@ -449,8 +475,9 @@ def plant_fragment(result: Identification) -> str:
 
     m g l maps back as ``mass_kg = m g l / (g lever_m)`` with the log's scenario's lever, or
     ``lever_m: 1.0`` when it has none (only the product m l matters to the plant). A value
-    below 0 whose interval contains 0 is written as 0 (the schema needs >= 0); one that is
-    significantly negative is refused: the model does not fit that link.
+    below 0 whose interval contains 0, or within the method's resolution of 0, is written as
+    0 (the schema needs >= 0); one that is significantly negative is refused: the model does
+    not fit that link.
     """
     from dedc_hil.config import ConfigError
 
@@ -461,9 +488,10 @@ def plant_fragment(result: Identification) -> str:
             why = f.problem or f"link {f.link}: no K given (--K) for J, B, c and m g l"
             raise ConfigError(f"--out: {why}")
         values = {}
-        for name in ("J", "B", "coulomb_Nm", "mgl_Nm"):
+        negligible = f.K * f.resolution / f.theta[0]  # in N·m (s/rad) as B, c and m g l
+        for i, name in enumerate(("J", "B", "coulomb_Nm", "mgl_Nm")):
             v, (lo, hi) = phys[name], phys["ci95"][name]
-            if v < 0 and hi >= 0:
+            if v < 0 and (hi >= 0 or (i and -v <= negligible[i])):
                 v = 0.0
             elif v < 0 or (name == "J" and v <= 0):
                 raise ConfigError(

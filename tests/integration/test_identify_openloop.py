@@ -16,28 +16,12 @@ from dedc_hil.analysis import identify as idf
 from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ExitCode, load_scenario
 from tests.integration.test_daemon_support import event_texts, run_hil
-from tests.integration.test_identify_sim import BOUNDS, G, dedc_hil, truth
+from tests.integration.test_identify_sim import G, check_against_truth, dedc_hil
 from tests.unit.helpers import SCENARIOS
 
 OPENLOOP = SCENARIOS / "identify_openloop.yaml"
 WINDOW_RAD = 1.0
 TOO_LARGE_A = 0.1  # per tone: link 1, a free inertia, drifts out of the window
-
-
-def check_fit(fit: dict, link) -> None:
-    """The issue's bounds; each truth inside its 95 % interval, but for an unloaded link's
-    gravity (truth 0): there the fit's own approximation error (the trapezoid rule on q; it
-    stays with an ideal measurement, where every interval is ~0 wide) is a few 1e-5 s^-2,
-    just outside an interval as narrow, so it is bounded instead: |m g l / J| < 1e-3 s^-2,
-    a mass under 1e-6 kg on the 5 cm lever."""
-    for name, true in truth(link).items():
-        lo, hi = fit["ci95"][name]
-        if name == "gravity_over_J" and true == 0.0:
-            assert abs(fit[name]) < 1e-3, (fit["link"], fit[name])
-        else:
-            assert lo <= true <= hi, (fit["link"], name, true, fit["ci95"][name])
-        if name in BOUNDS and true != 0.0:
-            assert abs(fit[name] / true - 1) < BOUNDS[name], (fit["link"], name, fit[name], true)
 
 
 def _q_within_window(q: np.ndarray, q0: float) -> float:
@@ -54,7 +38,7 @@ def test_simulate_then_identify_recovers_the_links(tmp_path):
     assert r.returncode == 0, r.stderr
     fits = json.loads(r.stdout)["links"]
     for fit, link in zip(fits, scenario.plant.links, strict=True):
-        check_fit(fit, link)
+        check_against_truth(fit, link)
         assert fit["nrmse"] < 0.05, fit
     # the loaded links' weight is identified in open loop too
     assert fits[2]["gravity_over_J"] == pytest.approx(0.279 * G * 0.05 / 0.0003, rel=1e-3)
@@ -84,7 +68,7 @@ def test_daemon_run_inside_the_window_completes_and_identifies(tmp_path):
     result = idf.identify_arrays(c.seq, c.q, c.u, c.saturated, None, scenario.period_s)
     assert result.ok, [f.problem for f in result.links]
     for fit, link in zip(result.as_dict()["links"], scenario.plant.links, strict=True):
-        check_fit(fit, link)
+        check_against_truth(fit, link)
 
 
 def test_daemon_stops_when_a_link_leaves_the_window_and_replay_decides_it_again(tmp_path):

@@ -161,3 +161,25 @@ def test_refusals_one_line_per_link_exit_1_no_numbers(tmp_path):
                 assert fit["problem"].startswith(want), (name, fit["problem"])
                 assert all(fit[p] is None for p in idf.PARAMS)
                 assert any(line.endswith(fit["problem"]) for line in errors)
+
+
+def test_the_shortest_window_keeps_the_bounds_and_a_shorter_one_is_refused(table2_log):
+    """50 periods is the floor: there the issue's bounds hold (the links hold at -0.6 rad, and
+    where they hold no longer leaks into the fit through the trapezoid sums); 20 periods are
+    refused in one line, as is a fit part past the log's end or an infinite K."""
+    scenario = load_scenario(IDENTIFY_TABLE2)
+    r = dedc_hil("identify", str(table2_log), "--json", "--window", "0.05")
+    assert r.returncode == 0, r.stderr
+    for fit, link in zip(json.loads(r.stdout)["links"], scenario.plant.links, strict=True):
+        for name, true in truth(link).items():
+            if name in BOUNDS and true != 0.0:
+                assert abs(fit[name] / true - 1) < BOUNDS[name], (fit["link"], name, fit[name])
+    refused = {
+        ("--window", "0.02"): "--window 0.02 s is 20 periods at 1000 Hz: a window needs at "
+        "least 50 (0.05 s) for its integrals to hold",
+        ("--after", "20"): "--after 20 s is past the log's last cycle, at 10.499 s",
+        ("--K", "inf"): "--K: must be finite and > 0, got inf",
+    }
+    for args, line in refused.items():
+        r = dedc_hil("identify", str(table2_log), *args)
+        assert (r.returncode, r.stdout, r.stderr) == (2, "", f"dedc-hil identify: {line}\n")

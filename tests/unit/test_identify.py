@@ -196,6 +196,13 @@ def test_k_gives_the_physical_parameters_and_a_plant_fragment():
     (link,) = plant.links
     assert link.K == 0.02 and link.lever_m == 0.05 and link.coulomb_Nm == 0.0
     assert link.mass_kg * 9.80665 * 0.05 == pytest.approx(0.075, rel=1e-5)
+    # the exact plant's c/J is the method's rounding, below its resolution (written as 0);
+    # 1 s^-2 of negative friction, far outside the interval and the resolution, is refused
+    f = r.links[0]
+    assert 0 < abs(f.theta[2]) < f.resolution[2] < 1e-3 and f.ci95()["coulomb_over_J"][1] < 1
+    f.theta[2] = -1.0
+    with pytest.raises(ConfigError, match="link 1: coulomb_Nm = -0.0005 is negative beyond"):
+        idf.plant_fragment(r)
 
 
 def test_refusals_name_the_link_and_the_reason():
