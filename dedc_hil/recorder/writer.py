@@ -64,6 +64,14 @@ def _open_for_write(path: Path) -> IO[bytes]:
     return open(path, "wb")
 
 
+def _open_new(path: Path) -> IO[bytes]:
+    """Only a file that does not exist yet (O_EXCL): FileExistsError otherwise."""
+    return open(path, "xb")
+
+
+MAX_NAME_TRIES = 100  # <stem>-2 ... : runs that start in the same second into one folder
+
+
 class _WriteThroughStream:
     """Passes each write to the OS immediately and counts bytes itself.
 
@@ -127,7 +135,8 @@ class McapLog(RecordSink):
         chunk_span_s: float | None = DEFAULT_CHUNK_SPAN_S,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
-        opener: Opener = _open_for_write,
+        opener: Opener | None = None,
+        keep_existing: bool = False,
     ) -> None:
         missing = [key for key in schemas.METADATA_KEYS if key not in metadata]
         if missing:
@@ -145,7 +154,10 @@ class McapLog(RecordSink):
         self._chunk_span_ns = None if chunk_span_s is None else round(chunk_span_s * _NS_PER_S)
         self._rotate_bytes = rotate_bytes
         self._rotate_ns = None if rotate_s is None else round(rotate_s * _NS_PER_S)
-        self._opener = opener
+        # keep_existing: a file already there (another run's, started in the same second
+        # under the same name) is never written over; this log takes <stem>-2, -3, ... instead
+        self._keep_existing = keep_existing
+        self._opener = opener or (_open_new if keep_existing else _open_for_write)
         self.state = RecorderState.NEW
         self.failed: BaseException | None = None
         self.paths: list[Path] = []
@@ -257,7 +269,11 @@ class McapLog(RecordSink):
 
     def _open_file(self) -> None:
         path = self.file_path(len(self.paths))
-        self._sink = _WriteThroughStream(self._opener(path))
+        if self._keep_existing and not self.paths:
+            raw, path = self._open_free_name()
+        else:
+            raw = self._opener(path)
+        self._sink = _WriteThroughStream(raw)
         self.paths.append(path)
         writer = Writer(self._sink, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
         self._writer = writer
@@ -273,6 +289,25 @@ class McapLog(RecordSink):
             )
         self._file_t0_ns = None
         self._chunk_t0_ns = None
+
+    def _open_free_name(self) -> tuple[IO[bytes], Path]:
+        """The log's first file under its name, or <stem>-N where that is taken: as a plain
+        file or as a rotated set (<stem>_0000), since the stem names either to the readers."""
+        base = self._path
+        for n in range(1, MAX_NAME_TRIES + 1):
+            if n > 1:
+                self._path = base.with_name(f"{base.stem}-{n}{base.suffix}")
+            path = self.file_path(0)
+            other = self._path  # the plain file of a rotated set's stem, or the reverse
+            if not self.rotating:
+                other = self._path.with_name(f"{self._path.stem}_0000{self._path.suffix}")
+            if other.exists():
+                continue
+            try:
+                return self._opener(path), path
+            except FileExistsError:
+                continue
+        raise FileExistsError(f"{self.file_path(0)}: {MAX_NAME_TRIES} names taken")
 
     def _close_file(self) -> None:
         writer, sink = self._writer, self._sink

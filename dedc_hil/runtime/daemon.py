@@ -97,7 +97,7 @@ class Daemon:
         self.notifier = notifier if notifier is not None else Notifier.from_env()
         self.petter = WatchdogPetter(self.notifier)
         self.report = Report()
-        self.recording = Recording(self.cfg.record, plan.out_path, live)
+        self.recording = Recording(self.cfg.record, plan.out_path, live, plan.keep_existing)
         self.lifecycle = StateMachine(on_change=self._on_lifecycle)
         self.realtime = self.cfg.cycle.mode == "realtime"
         self.kernel_sync = self.realtime and self.cfg.cycle.sync == "kernel"

@@ -27,9 +27,12 @@ MAX_EARLY_EVENTS = 256  # bring-up events kept until the log opens
 
 
 class Recording:
-    def __init__(self, cfg: RecordCfg, out_path: Path, live: Any = None) -> None:
+    def __init__(
+        self, cfg: RecordCfg, out_path: Path, live: Any = None, keep_existing: bool = False
+    ) -> None:
         self.cfg = cfg
         self.out_path = out_path
+        self._keep_existing = keep_existing
         self._live = live  # a recorder.live.LiveView (started), fed from the same write_* calls
         self.recorder: ThreadedRecorder | None = None
         self.writer: ThreadedRecorder | None = None
@@ -47,6 +50,7 @@ class Recording:
             chunk_span_s=r.chunk_span_s,
             rotate_bytes=None if r.rotate_mib is None else int(r.rotate_mib * 1024 * 1024),
             rotate_s=r.rotate_s,
+            keep_existing=self._keep_existing,
         )
         self.recorder = ThreadedRecorder(mcap_log, r.queue_size, on_failure=_log_failed)
         self.recorder.start()

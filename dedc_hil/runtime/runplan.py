@@ -43,6 +43,7 @@ class RunPlan:
     n_cycles: int | None  # None: until SIGTERM
     config_where: str = "config"
     profiles: tuple[DriveProfile, ...] = ()  # per node, in link order (over all buses)
+    keep_existing: bool = False  # named in record.folder: never over another run's log
 
     @property
     def buses(self) -> tuple[DaemonConfig, ...]:
@@ -144,7 +145,9 @@ def prepare(
         n_cycles = None
     else:
         n_cycles = max(1, int(round(d / scenario.period_s)))
-    return RunPlan(cfg, scenario, where, out_path, n_cycles, config_where, profiles)
+    return RunPlan(
+        cfg, scenario, where, out_path, n_cycles, config_where, profiles, keep_existing=out is None
+    )
 
 
 def effective_scenario(

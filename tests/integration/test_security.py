@@ -108,6 +108,16 @@ def test_a_scenario_name_cannot_put_the_log_outside_record_folder(tmp_path, name
     assert not plan.out_path.name.startswith(".")
 
 
+def test_a_log_named_in_record_folder_never_writes_over_another_runs(tmp_path):
+    """The name has the second the run started; a second run in that second (two daemons on
+    two buses, a restart) gets <stem>-2 from the writer (test_recorder), as only a log in
+    record.folder does: --out names the user's file, written over as asked."""
+    plan = prepare(_cfg(tmp_path), scenario=hil_scenario())
+    assert plan.keep_existing and plan.out_path.parent == tmp_path
+    given = prepare(_cfg(tmp_path), scenario=hil_scenario(), out=tmp_path / "x.mcap")
+    assert not given.keep_existing
+
+
 def test_log_and_config_paths_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ConfigError, match="--out: folder .* does not exist"):
         prepare(_cfg(tmp_path), scenario=hil_scenario(), out=tmp_path / "no" / "x.mcap")

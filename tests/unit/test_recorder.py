@@ -557,3 +557,28 @@ def test_unopenable_path_raises_at_start_not_later(tmp_path: Path) -> None:
         rec.start()
     assert log.state is RecorderState.FAILED and log.paths == []
     assert rec.finish()  # nothing was started; nothing to wait for
+
+
+def test_a_log_that_keeps_existing_files_takes_the_next_free_name(tmp_path: Path) -> None:
+    """Two runs that start in the same second into one record.folder get one name: the second
+    writes <stem>-2 (and a rotating one <stem>-2_0000 ...) and both logs read whole; the
+    first is not opened for writing again."""
+    first, second = make_cycles(50, seed=1), make_cycles(60, seed=2)
+    one = McapLog(tmp_path / "run.mcap", METADATA, keep_existing=True)
+    two = McapLog(tmp_path / "run.mcap", METADATA, keep_existing=True)
+    one.start()
+    two.start()  # while the first is open, as two daemons would
+    for log, records in ((one, first), (two, second)):
+        for record in records:
+            log.write_cycle(record, record["seq"] * PERIOD_NS)
+    one.finish()
+    two.finish()
+    assert (one.paths, two.paths) == ([tmp_path / "run.mcap"], [tmp_path / "run-2.mcap"])
+    assert_cycles_equal(read_log(tmp_path / "run.mcap").cycles, first)
+    assert_cycles_equal(read_log(tmp_path / "run-2.mcap").cycles, second)
+    rotating = write_cycles(tmp_path / "run.mcap", first, rotate_s=0.02, keep_existing=True)
+    assert rotating.paths[0] == tmp_path / "run-3_0000.mcap" and len(rotating.paths) == 3
+    assert_cycles_equal(read_log(tmp_path / "run-3.mcap").cycles, first)
+    plain = write_cycles(tmp_path / "run.mcap", second)  # --out: the user's file, written over
+    assert plain.paths == [tmp_path / "run.mcap"]
+    assert_cycles_equal(read_log(tmp_path / "run.mcap").cycles, second)
