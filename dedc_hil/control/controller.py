@@ -5,7 +5,9 @@ Per cycle, from the measured position y (and velocity, or a difference of positi
     U   = u_pd + u_cons                      (outer control signal, A)
     u_pd   = kp (q_ref - y) + kd (dq_ref - dq)   or, in open loop, a constant U plus the
                                                trajectory's current excitation (A), if any
-    u_cons = (J*/K*) (-kp_c L y - kv_c L dq)   (eq. 27 through the desired model)
+    u_cons = (J*/K*) (-kp_c L (y - o) - kv_c L (dq - o'))   (eq. 27 through the desired
+                                               model; o: each link's own shift of the
+                                               reference by `start`, 0 from q0)
     U'  = U + D_hat  (DE compensating)  or  U
     u   = limit(U'), then quantised to the drive's 0.1 % of rated current when modelled
     DE advanced with v = u - D_hat          (the current actually applied)

@@ -103,8 +103,9 @@ class Shape:
 # Per-link gains, in this order: `gain_table`'s rows, `Batch.gains` ((B, N) arrays).
 GAINS = (
     "c0", "c1", "c2", "d", "kp", "kd", "open_A", "lim", "rated", "n_max", "a2c",
-    "model_K", "model_J", "phi_qv", "phi_vv", "gam_q", "gam_v",
+    "model_K", "model_J", "phi_qv", "phi_vv", "gam_q", "gam_v", "o0", "o1", "o2", "od",
 )  # fmt: skip
+OFFSETS = ("o0", "o1", "o2", "od")  # the link's own shift of the reference, on `basis`
 
 
 def shape_of(p: ControllerParams) -> Shape:
@@ -134,9 +135,15 @@ def gain_table(p: ControllerParams, start_q_rad: np.ndarray) -> np.ndarray:
     n = p.n_links
     g = np.zeros((len(GAINS), n))
     row = {name: i for i, name in enumerate(GAINS)}
-    g[[row["c0"], row["c1"], row["c2"], row["d"]]] = reference_coefficients(
-        p.trajectory, start_q_rad
-    ).T
+    coefficients = reference_coefficients(p.trajectory, start_q_rad)
+    g[[row["c0"], row["c1"], row["c2"], row["d"]]] = coefficients.T
+    # The consensus couples the links' positions less their own shift of the reference (a
+    # link started elsewhere than q0 by `control.start`): where every link starts at q0
+    # (the paper's runs) these are 0 and eq. 27 is computed as written; a link started
+    # elsewhere is no step in the coupling (before: kp L (y0 - y0_j) at the first cycle),
+    # and after a min_jerk, whose shift ends with the move, the law is eq. 27 again.
+    at_q0 = reference_coefficients(p.trajectory, np.full(n, p.trajectory.q0_rad))
+    g[[row[name] for name in OFFSETS]] = (coefficients - at_q0).T
     if p.open_loop_A is None:
         g[row["kp"]], g[row["kd"]] = p.pd_kp, p.pd_kd
     else:
@@ -297,7 +304,16 @@ def _float_function(sh: Shape, table: np.ndarray, lap: np.ndarray):
         )
     if sh.consensus:
         kp, kv = _lit(-sh.consensus_kp), _lit(sh.consensus_kv)
-        body += [f"s{i} = {kp} * y{i} - {kv} * dq{i}" for i in range(n)]
+        rows_o = [rows[name] for name in OFFSETS]
+        for i in range(n):
+            o0, o1, o2, od = (_lit(table[r, i]) for r in rows_o)
+            if any(table[r, i] != 0.0 for r in rows_o):
+                body.append(
+                    f"s{i} = {kp} * (y{i} - ({o0} * r0 + {o1} * r1 + {o2} * r2))"
+                    f" - {kv} * (dq{i} - {od} * rd / span)"
+                )
+            else:
+                body.append(f"s{i} = {kp} * y{i} - {kv} * dq{i}")
     for j in range(n):
 
         def v(name, j=j):
@@ -332,9 +348,10 @@ def _float_function(sh: Shape, table: np.ndarray, lap: np.ndarray):
     return _compile(source, "law", {})
 
 
-def _array_function(sh: Shape):
+def _array_function(sh: Shape, offsets: bool):
     """The cycle of B members at once: ``f(y, dq, z, r0, r1, r2, rd, span, e, gains, lap,
-    zero)`` on (B, N) arrays -> (z+, the nine outputs of `_law`)."""
+    zero)`` on (B, N) arrays -> (z+, the nine outputs of `_law`). ``offsets``: a member's
+    link started elsewhere than q0 (the consensus takes its shift off, as the float form)."""
     n = sh.n
     body = [f"({', '.join(f'g_{name}' for name in GAINS)},) = gains"]
     body.append("g__lim = -g_lim")
@@ -342,7 +359,14 @@ def _array_function(sh: Shape):
         body.append("g__n_max = -g_n_max")
     by_product = _sum_by_product(sh)
     if sh.consensus:
-        body.append(f"s = {_lit(-sh.consensus_kp)} * y - {_lit(sh.consensus_kv)} * dq")
+        kp, kv = _lit(-sh.consensus_kp), _lit(sh.consensus_kv)
+        if offsets:
+            body.append(
+                f"s = {kp} * (y - (g_o0 * r0 + g_o1 * r1 + g_o2 * r2))"
+                f" - {kv} * (dq - g_od * rd / span)"
+            )
+        else:
+            body.append(f"s = {kp} * y - {kv} * dq")
         if by_product:  # lap: (B, N, N)
             body.append("lap_s = matmul(lap, s[:, :, None])[:, :, 0]")
         else:  # lap: column i of every row, (B, N) each
@@ -447,6 +471,7 @@ def fold_batch(ps, starts: np.ndarray) -> Batch:
             raise ValueError("members of one batch differ in more than their per-link values")
     tables = np.stack([gain_table(p, s) for p, s in zip(ps, starts, strict=True)], axis=1)
     laps = np.stack([laplacian_of(p) for p in ps])
+    offsets = bool(np.any(tables[[GAINS.index(name) for name in OFFSETS]] != 0.0))
     return Batch(
         shape=sh,
         gains=tuple(np.ascontiguousarray(t) for t in tables),
@@ -454,7 +479,7 @@ def fold_batch(ps, starts: np.ndarray) -> Batch:
         if _sum_by_product(sh)
         else tuple(np.ascontiguousarray(laps[:, :, i]) for i in range(sh.n)),
         b=len(ps),
-        law=_array_function(sh),
+        law=_array_function(sh, offsets),
     )
 
 

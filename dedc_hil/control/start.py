@@ -3,7 +3,9 @@
 By default the first measurement is the start: a link that stands elsewhere than the
 trajectory's ``q0_rad`` gets a reference that begins at its measured position (a min_jerk
 moves from there to ``q1_rad``; every other kind is shifted by the difference), so no cycle
-commands a step towards a position the links are not at. A link on the encoder count that
+commands a step towards a position the links are not at; the consensus couples the
+positions less that shift (`folded.OFFSETS`), so links started apart get no step from it
+either. A link on the encoder count that
 ``q0_rad`` falls on starts at ``q0_rad`` itself: the measurement cannot tell the two apart,
 and a run from the trajectory's own start stays what it was.
 

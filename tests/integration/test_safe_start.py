@@ -102,15 +102,42 @@ def test_a_demanded_start_the_links_are_at_runs_as_written(bench):
     )
 
 
-def _at(q0_rad: float, duration_s: float):
-    """hil_fig9c with the links standing at q0_rad (the plant's), the trajectory still from 0."""
+APART_RAD = (0.75, -0.38, 0.23)  # where a stopped run left the loaded links (a review's)
+
+
+def _at(q0_rad, duration_s: float):
+    """hil_fig9c with the links standing at q0_rad (the plant's; one for all or one per link),
+    the trajectory still from 0."""
     s = hil_scenario(duration_s=duration_s)
-    links = tuple(dataclasses.replace(link, q0_rad=q0_rad) for link in s.plant.links)
+    each = np.broadcast_to(q0_rad, (len(s.plant.links),))
+    links = tuple(
+        dataclasses.replace(link, q0_rad=float(q))
+        for link, q in zip(s.plant.links, each, strict=True)
+    )
     return dataclasses.replace(s, plant=dataclasses.replace(s.plant, links=links))
 
 
-def test_hil_from_a_measured_start_is_bit_identical_to_simulate(tmp_path):
-    scenario = _at(1.0, duration_s=1.6)
+def test_links_started_apart_get_no_step_from_the_coupling():
+    """Each link's reference starts where it stands; the consensus couples the positions less
+    that shift (until the min_jerk ends, where the shift does): at the first cycle it commands
+    nothing, and the run tracks as the run from q0. Before, kp L y0 commanded -12.7, 13.4 and
+    -0.7 A at once (the drives are rated 2 A), and the tracking error reached 0.43 rad."""
+    from_q0 = simulate.run(hil_scenario(duration_s=3.0), keep_trace=True).cycle
+    apart = simulate.run(_at(APART_RAD, 3.0), keep_trace=True).cycle
+    assert np.array_equal(apart["q_ref"][0], apart["q"][0])
+    assert np.all(np.abs(apart["u_cons"][0]) < 1e-9), apart["u_cons"][0]
+    for run in (from_q0, apart):
+        run["error"] = np.abs(run["q"] - run["q_ref"]).max(axis=0)
+        run["peak"] = np.abs(run["u"]).max(axis=0)
+    np.testing.assert_allclose(apart["error"], from_q0["error"], rtol=0.01)
+    np.testing.assert_allclose(apart["peak"], from_q0["peak"], rtol=0.01)
+    # past the move the law is eq. 27 on the positions again: the links agree as from q0
+    np.testing.assert_allclose(apart["q"][-1], from_q0["q"][-1], atol=1e-4)
+
+
+@pytest.mark.parametrize("q0_rad", [1.0, APART_RAD], ids=["together", "apart"])
+def test_hil_from_a_measured_start_is_bit_identical_to_simulate(tmp_path, q0_rad):
+    scenario = _at(q0_rad, duration_s=1.6)
     run = run_hil(tmp_path, scenario, daemon={"faults.max_following_error_rad": 0.5})
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     trace = simulate.run(scenario, keep_trace=True)

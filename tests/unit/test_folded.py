@@ -78,17 +78,20 @@ def test_a_member_of_a_batch_is_the_single_run_bit_for_bit(name):
     )
     batch = folded.fold_batch(members, starts)
     z = folded.initial_batch_z(batch, y_all[0])
+    # member 0 starts 0.01 rad from q0: its reference and, in the consensus, its own shift
+    # of it (folded.OFFSETS) are taken off in both forms alike
+    outs_0, _ = _single(members[0], y_all[:, 0, :], dqs, differenced)
     prev = None
     for k in range(len(ys)):
         dq = folded.velocity(batch.shape, prev, y_all[k], None if differenced else dq_all[k])
         z, got = folded.step_batch(batch, k, z, y_all[k], dq)
         prev = y_all[k]
-        want = outs[k]
-        assert np.array_equal(dq[1], want.dq), (name, k, "dq")
-        for field, value in zip(FIELDS, got[:8], strict=True):
-            assert np.array_equal(value[1], getattr(want, field)), (name, k, field)
-        if want.target_torque is not None:
-            assert np.array_equal(got[8][1], want.target_torque), (name, k, "target")
+        for b, want in ((1, outs[k]), (0, outs_0[k])):
+            assert np.array_equal(dq[b], want.dq), (name, k, "dq")
+            for field, value in zip(FIELDS, got[:8], strict=True):
+                assert np.array_equal(value[b], getattr(want, field)), (name, k, field, b)
+            if want.target_torque is not None:
+                assert np.array_equal(got[8][b], want.target_torque), (name, k, "target")
     if p.de is not None:
         de = state.de
         assert np.array_equal(z[0][1], de.model_q) and np.array_equal(z[1][1], de.model_dq)
