@@ -85,3 +85,54 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(spec, tmp_path):
     assert not list((part / "parts").glob("*.parquet"))
     assert "PARTIAL" not in (part / "summary.txt").read_text()
     assert os.path.isfile(part / "line_J.png") and os.path.isfile(part / "sweep.yaml")
+
+
+def _killed(spec, out, sig) -> subprocess.Popen:
+    """A sweep of ``spec`` into ``out`` stopped by ``sig`` once a part is saved."""
+    proc = subprocess.Popen(
+        sweep(str(spec), "--out", str(out), "--batch", "2"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    wait_for(lambda: any((out / "parts").glob("part-*.parquet")), proc)
+    proc.send_signal(sig)
+    proc.communicate(timeout=300)
+    return proc
+
+
+def test_a_killed_sweep_is_completed_only_by_resume_of_the_same_sweep(spec, tmp_path):
+    """SIGKILL (an OOM kill) leaves parts and no results.parquet: running again without
+    --resume is refused (before: 320 rows of 300 members, 20 twice, exit 0), and so is a
+    --resume with other --runs or another seed (before: rows of two sweeps, "24 of 24");
+    the same sweep resumed gives the uninterrupted run's rows. SIGTERM stops as Ctrl-C does."""
+    whole = tmp_path / "whole"
+    subprocess.run(sweep(str(spec), "--out", str(whole), "--batch", "2"), check=True,
+                   capture_output=True)
+    part = tmp_path / "part"
+    assert _killed(spec, part, signal.SIGKILL).returncode == -signal.SIGKILL
+    assert not (part / "results.parquet").exists()
+    refused = subprocess.run(sweep(str(spec), "--out", str(part)), capture_output=True, text=True)
+    assert refused.returncode == 2 and "holds a sweep already (--resume" in refused.stderr
+    other_runs = subprocess.run(
+        sweep(str(spec), "--out", str(part), "--resume", "--runs", "30"),
+        capture_output=True, text=True,
+    )
+    assert other_runs.returncode == 2
+    assert "holds rows of another sweep (runs 24 there, 30 now, members 24 there, 30 now" in (
+        other_runs.stderr
+    )
+    reseeded = tmp_path / "reseeded.yaml"
+    reseeded.write_text(spec.read_text().replace("seed: 5", "seed: 6"))
+    other_seed = subprocess.run(
+        sweep(str(reseeded), "--out", str(part), "--resume"), capture_output=True, text=True
+    )
+    assert other_seed.returncode == 2 and "the spec differs, seed 5 there, 6 now" in (
+        other_seed.stderr
+    )
+    subprocess.run(sweep(str(spec), "--out", str(part), "--resume", "--batch", "2"),
+                   capture_output=True, check=True)
+    assert rows(part) == rows(whole)
+
+    term = tmp_path / "term"
+    assert _killed(spec, term, signal.SIGTERM).returncode == 143
+    partial = rows(term)
+    assert 0 < len(partial) < 24 and "PARTIAL" in (term / "summary.txt").read_text()

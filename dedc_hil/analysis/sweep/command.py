@@ -1,11 +1,15 @@
 """`dedc-hil sweep SPEC.yaml --out DIR`: the spec's members, run and saved (registered by
 analysis.commands). Every member is validated before the first one runs (a bad spec or
-member is one line and exit 2, nothing computed). Ctrl-C saves what finished (exit 130)."""
+member is one line and exit 2, nothing computed). Ctrl-C saves what finished (exit 130), as
+SIGTERM does (exit 143); --resume completes only rows the same spec, --runs, seed and base
+scenario made."""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -72,8 +76,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from dedc_hil.analysis.sweep import engines, results
     except ModuleNotFoundError as exc:
         raise ConfigError(f"{exc.name} is not installed: pip install 'dedc-hil[sweep]'") from None
-    if (out / results.RESULTS).exists() and not args.resume:
-        raise ConfigError(f"--out: {out} holds a sweep already (--resume to complete it)")
+    if results.holds_rows(out):
+        if not args.resume:
+            raise ConfigError(f"--out: {out} holds a sweep already (--resume to complete it)")
+        problem = results.resume_problem(spec, out)
+        if problem is not None:
+            raise ConfigError(f"--resume: {problem}")
     store = results.ResultStore(out)
     done = store.done_members() if args.resume else set()
     todo = [k for k in range(spec.n_members) if k not in done]
@@ -93,14 +101,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         stream = engines.in_process(spec, work, args.batch)
     progress = Progress(len(todo), len(done))
-    interrupted = False
+    interrupted = 0  # the exit code of a stop: 130 Ctrl-C, 143 SIGTERM (systemd, a scheduler)
+    previous = _stop_on_sigterm()
     try:
         for rows in stream:
             store.add(rows)
             progress.update(len(rows))
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as exc:
+        interrupted = 143 if isinstance(exc, _Terminated) else 130
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         close = getattr(stream, "close", None)
         if close is not None:
             close()
@@ -112,7 +123,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     (out / "summary.txt").write_text(results.summary_text(spec, table, plots, notes))
     n = 0 if table is None else table.num_rows
     print(f"sweep: {n} of {spec.n_members} members -> {out / results.RESULTS}")
-    return 130 if interrupted else ExitCode.OK
+    return interrupted or ExitCode.OK
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the finished rows merged, the summary written."""
+
+
+def _stop_on_sigterm():
+    """SIGTERM raises _Terminated in the main thread; the handler it replaces, or None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def terminated(signum, frame):
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, terminated)
 
 
 def _plots(spec: Any, table: Any, out: Path) -> tuple[list[str], list[str]]:

@@ -3,8 +3,9 @@ partial result that --resume completes.
 
     DIR/parts/part-NNNNNN.parquet   rows of finished chunks, each written atomically
     DIR/results.parquet             every row so far, sorted by member (merged at the end,
-                                    and on Ctrl-C)
-    DIR/sweep.yaml                  the spec as run, seed, member count, versions
+                                    and on Ctrl-C or SIGTERM)
+    DIR/sweep.yaml                  the spec as run, seed, member count, the base scenario
+                                    (what --resume must agree with), versions
     DIR/summary.txt                 counts and each metric's spread; the plots it made
 
 A part is written to a temporary name and renamed, so a crash leaves whole parts only; the
@@ -110,14 +111,57 @@ def versions() -> dict[str, str]:
     return out
 
 
-def write_sweep_yaml(spec: Spec, out: Path, engine: str) -> None:
-    record = {
-        "spec": spec.source,
-        "base": spec.base_path,
+def holds_rows(out: Path) -> bool:
+    """Whether the folder holds a sweep's rows: merged, or parts a killed run left."""
+    return (out / RESULTS).is_file() or any((out / PARTS).glob("part-*.parquet"))
+
+
+def _identity(spec: Spec) -> dict[str, Any]:
+    """What decides every member's row: a folder's rows are one sweep's only if these agree."""
+    return {
         "as_read": spec.text,
         "runs": spec.runs,
         "seed": spec.seed,
         "members": spec.n_members,
+        "base_scenario": spec.base,
+    }
+
+
+def resume_problem(spec: Spec, out: Path) -> str | None:
+    """Why ``spec`` cannot complete the rows in ``out`` (another spec, --runs, seed or base
+    scenario made them), or None."""
+    try:
+        record = yaml.safe_load((out / "sweep.yaml").read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        return f"{out}/sweep.yaml: unreadable ({exc}): which sweep made these rows is not known"
+    if not isinstance(record, dict):
+        return f"{out}/sweep.yaml: not a sweep record"
+    differ = [k for k, v in _identity(spec).items() if record.get(k) != _plain(v)]
+    if not differ:
+        return None
+    shown = ", ".join(
+        f"{k} {record.get(k)!r} there, {_plain(v)!r} now"
+        if k in ("runs", "seed", "members")
+        else f"{'the spec' if k == 'as_read' else 'the base scenario'} differs"
+        for k, v in _identity(spec).items()
+        if k in differ
+    )
+    return (
+        f"{out} holds rows of another sweep ({shown}): --resume with what made them, or a "
+        "new --out"
+    )
+
+
+def _plain(value: Any) -> Any:
+    """As sweep.yaml reads back (YAML's types)."""
+    return yaml.safe_load(yaml.safe_dump(value))
+
+
+def write_sweep_yaml(spec: Spec, out: Path, engine: str) -> None:
+    record = {
+        "spec": spec.source,
+        "base": spec.base_path,
+        **_identity(spec),
         "grid_points": spec.n_grid,
         "metrics": {"after_s": spec.metrics.after_s, "diverged_rad": spec.metrics.diverged_rad},
         "engine": engine,
