@@ -114,3 +114,41 @@ def test_a_member_the_loader_refuses_stops_the_sweep_before_it_runs(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert "plant.links[0].J: must be > 0" in err and "member" in err
     assert not out.exists()
+
+
+BAD_SPECS = {  # each once crashed after the whole sweep ran, ran wrong, or ate the machine
+    "a metric no row has": (
+        "vary:\n  - {path: controller.pd.kp, values: [5.0, 7.0]}\n"
+        "plot: {line: controller.pd.kp, metric: tracking_rad}\n",
+        "plot.metric: expected one of tracking_after_max_rad, ",
+    ),
+    "after_s past the run": (
+        "vary:\n  - {path: controller.pd.kp, values: [5.0]}\nmetrics: {after_s: 100}\n",
+        "metrics.after_s: 100 s is not within the run's duration_s 5 s",
+    ),
+    "two axes on one element": (
+        "vary:\n  - {name: a, path: 'plant.links[*].J', scale: true, values: [1.0, 1.1]}\n"
+        "  - {name: b, path: 'plant.links[0].J', values: [0.0004]}\n",
+        "vary: axes 'a' and 'b' both set plant.links[0].J",
+    ),
+    "1e11 grid points": (
+        "vary:\n  - {path: controller.pd.kp, range: {start: 1, stop: 2, num: 100000000000}}\n",
+        "vary[0].range.num: 1e+11 values, more than the 1e+07 members a sweep takes",
+    ),
+    "1e10 members of two axes": (
+        "vary:\n  - {path: controller.pd.kp, range: {start: 1, stop: 2, num: 100000}}\n"
+        "  - {path: controller.pd.kd, range: {start: 1, stop: 2, num: 100000}}\n",
+        "= 1e+10 members, more than the 1e+07 a sweep takes",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", BAD_SPECS)
+def test_a_spec_that_would_run_wrong_is_refused_before_anything_runs(tmp_path, capsys, case):
+    body, needle = BAD_SPECS[case]
+    spec = write(tmp_path, "base: fig9c_consensus_de\n" + body)
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and needle in err, err
+    assert not out.exists()

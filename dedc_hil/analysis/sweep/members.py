@@ -33,14 +33,6 @@ from dedc_hil.config import Scenario
 from dedc_hil.plant import physics
 from dedc_hil.plant.disturbance import Schedule
 
-METRICS = (
-    "tracking_after_max_rad",
-    "tracking_after_rms_rad",
-    "disagreement_after_max_rad",
-    "d_hat_error_final_A",
-    "saturated_s",
-    "tracking_max_rad",
-)
 CYCLE_COLUMNS = ("q", "q_ref", "d_hat", "u", "saturated")
 
 

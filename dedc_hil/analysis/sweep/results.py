@@ -24,8 +24,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from dedc_hil.analysis.sweep.members import METRICS
-from dedc_hil.analysis.sweep.spec import Spec
+from dedc_hil.analysis.sweep.spec import METRICS, Spec
 
 RESULTS = "results.parquet"
 PARTS = "parts"

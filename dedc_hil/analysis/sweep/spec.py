@@ -52,6 +52,14 @@ SPEC_KEYS = ("base", "vary", "runs", "seed", "metrics", "plot", "description")
 AXIS_KEYS = ("name", "path", "scale", "each", *KINDS)
 METRIC_KEYS = ("after_s", "diverged_rad")
 PLOT_KEYS = ("map", "line", "metric")
+METRICS = (  # a member's figures, its row's columns (members.py computes them)
+    "tracking_after_max_rad",
+    "tracking_after_rms_rad",
+    "disagreement_after_max_rad",
+    "d_hat_error_final_A",
+    "saturated_s",
+    "tracking_max_rad",
+)
 _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\*|\d+)\]|\.")
 
 
@@ -104,7 +112,22 @@ class Spec:
             raise ConfigError(f"{self.source}: --runs: the spec has no distribution to draw")
         if runs < 1:
             raise ConfigError(f"--runs: must be >= 1, got {runs}")
+        _check_size(self.n_grid, runs, "--runs")
         return Spec(**{**self.__dict__, "runs": runs})
+
+
+# A sweep's members are listed and each validated before the first runs: beyond this many that
+# alone takes hours and gigabytes (1e10 members grew 270 MB/s, reviewed 2026-12-24), and at the
+# 185 runs/s of BENCHMARKS.md's batched passes 10^7 members are 15 hours on this machine.
+MAX_MEMBERS = 10**7
+
+
+def _check_size(n_grid: int, runs: int, where: str) -> None:
+    if n_grid * runs > MAX_MEMBERS:
+        raise ConfigError(
+            f"{where}: {n_grid} grid points x {runs} runs = {n_grid * runs:.3g} members, more "
+            f"than the {MAX_MEMBERS:.0e} a sweep takes: split it into several"
+        )
 
 
 # -- reading ---------------------------------------------------------------------------------
@@ -132,12 +155,14 @@ def parse_spec(data: Any, path: Path) -> Spec:
     for name in names:
         if names.count(name) > 1:
             raise ConfigError(f"vary: two axes named {name!r} (give each a name:)")
+    _no_shared_targets(axes, base)
     random = any(a.distribution is not None for a in axes)
     runs = data.get("runs", 1)
     if not _is_int(runs) or runs < 1:
         raise ConfigError(f"runs: must be an integer >= 1, got {runs!r}")
     if runs > 1 and not random:
         raise ConfigError("runs: more than 1 needs an axis with a distribution")
+    _check_size(math.prod(len(a.grid) for a in axes if a.grid is not None), runs, "vary")
     seed = data.get("seed", 0)
     if not _is_int(seed) or seed < 0:
         raise ConfigError(f"seed: must be an integer >= 0, got {seed!r}")
@@ -155,6 +180,10 @@ def parse_spec(data: Any, path: Path) -> Spec:
         for name in wanted:
             if name not in names:
                 raise ConfigError(f"plot.{key}: no axis named {name!r} (axes: {names})")
+    if "metric" in plot and plot["metric"] not in METRICS:
+        raise ConfigError(
+            f"plot.metric: expected one of {', '.join(METRICS)}, got {plot['metric']!r}"
+        )
     spec = Spec(str(path), str(base_path), base, axes, runs, seed, metrics, plot, data)
     member_scenario(spec, 0)  # the base with the first values must load
     return spec
@@ -227,6 +256,10 @@ def _range(data: Any, where: str) -> tuple[float, ...]:
     num = _required(data, "num", object, where)
     if not _is_int(num) or num < 1:
         raise ConfigError(f"{where}.num: must be an integer >= 1 (an empty range), got {num!r}")
+    if num > MAX_MEMBERS:
+        raise ConfigError(
+            f"{where}.num: {num:.3g} values, more than the {MAX_MEMBERS:.0e} members a sweep takes"
+        )
     spacing = data.get("spacing", "lin")
     if spacing == "lin":
         return tuple(float(v) for v in np.linspace(start, stop, num))
@@ -257,6 +290,11 @@ def _distribution(data: Any, where: str) -> tuple[str, float, float]:
 
 
 # -- paths into the plain scenario -------------------------------------------------------------
+
+
+def _path_text(path: tuple) -> str:
+    """A concrete path as a spec writes it: plant.links[0].J."""
+    return "".join(f"[{step}]" if isinstance(step, int) else f".{step}" for step in path)[1:]
 
 
 def parse_path(text: str, where: str) -> tuple[str | int, ...]:
@@ -377,10 +415,31 @@ def member_scenario(spec: Spec, member: int) -> Scenario:
     """The validated scenario of member ``member``; a value the loader refuses is one line."""
     doc = member_plain(spec, member)
     try:
-        return from_mapping(Scenario, doc)
+        scenario = from_mapping(Scenario, doc)
+        if not spec.metrics.after_s < scenario.duration_s:
+            raise ConfigError(
+                f"metrics.after_s: {spec.metrics.after_s:g} s is not within the run's "
+                f"duration_s {scenario.duration_s:g} s (the after-figures would have no cycle)"
+            )
     except ConfigError as exc:
         values = member_values(spec, member)
         raise ConfigError(f"member {member} {values}: {exc}") from None
+    return scenario
+
+
+def _no_shared_targets(axes: tuple[Axis, ...], base: dict) -> None:
+    """Two axes that set one element: the row would give both values, the run only the
+    last's."""
+    owner: dict[tuple, str] = {}
+    for axis in axes:
+        for path in axis.paths:
+            for found in expand(base, path, axis.name):
+                if found in owner and owner[found] != axis.name:
+                    raise ConfigError(
+                        f"vary: axes {owner[found]!r} and {axis.name!r} both set "
+                        f"{_path_text(found)} (one value per element: split the paths)"
+                    )
+                owner[found] = axis.name
 
 
 def member_yaml(spec: Spec, member: int) -> str:
