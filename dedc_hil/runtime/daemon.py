@@ -55,7 +55,7 @@ from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import buses, rt
 from dedc_hil.runtime.cycle import Sample
-from dedc_hil.runtime.daemon_config import as_yaml
+from dedc_hil.runtime.daemon_config import as_yaml, kernel_sync_problem
 from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
@@ -194,16 +194,9 @@ class Daemon:
             if warning:
                 log.warning("%s%s", u.label, warning)
                 self.recording.early(LogLevel.WARNING, u.label + warning)
-        if self.kernel_sync and (
-            len(self.units) > 1 or self.units[0].cfg.bus.interface != "socketcan"
-        ):
-            # The broadcast manager times one bus's SYNC; several buses would each run their
-            # own timer, and the cycle's one period would not hold across them.
-            self._fault_before_log(
-                "cycle.sync kernel needs exactly one bus on SocketCAN's broadcast manager; "
-                f"the config has {len(self.units)} bus(es), the first on "
-                f"{self.units[0].cfg.bus.interface!r}"
-            )
+        problem = kernel_sync_problem(self.cfg)
+        if problem is not None:  # refused by `prepare` (exit 2); a plan made otherwise
+            self._fault_before_log(problem)
             return
         try:
             for u in self.units:

@@ -337,6 +337,21 @@ def as_yaml(cfg: DaemonConfig) -> str:
     return yaml.safe_dump(to_plain(data), sort_keys=False)
 
 
+def kernel_sync_problem(cfg: DaemonConfig) -> str | None:
+    """Why ``cycle.sync: kernel`` cannot run with this config, or None. The broadcast manager
+    times one bus's SYNC; several buses would each run their own timer, and the cycle's one
+    period would not hold across them."""
+    if cfg.cycle.mode != "realtime" or cfg.cycle.sync != "kernel":
+        return None
+    buses = bus_configs(cfg)
+    if len(buses) == 1 and buses[0].bus.interface == "socketcan":
+        return None
+    return (
+        "cycle.sync: kernel needs exactly one bus on SocketCAN's broadcast manager; the "
+        f"config has {len(buses)} bus(es), the first on {buses[0].bus.interface!r}"
+    )
+
+
 def check_against_scenario(cfg: DaemonConfig, scenario: Scenario, where: str) -> None:
     """The checks that need both files: one drive per link."""
     n_drives, n_links = cfg.n_drives, scenario.n_links

@@ -30,6 +30,7 @@ from dedc_hil.runtime.daemon_config import (
     DaemonConfig,
     bus_configs,
     check_against_scenario,
+    kernel_sync_problem,
     with_overrides,
 )
 
@@ -64,6 +65,9 @@ def check_setup(
     scenario (one line, ConfigError), then every node's profile and EDS and the bus load (all
     problems). The scenario comes back with its profile names found (the config's folder
     first)."""
+    problem = kernel_sync_problem(cfg)
+    if problem is not None:
+        raise ConfigError(f"{config_where}: {problem}")
     scenario = with_profiles_from(scenario, cfg.drives.profile_folder)
     check_against_scenario(cfg, scenario, config_where)
     for d in scenario.drive_units() or ():
