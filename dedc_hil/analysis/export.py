@@ -10,12 +10,17 @@ CSV files, one per topic, always all four, each with a header row:
                  a cycle did not carry them); booleans as 1/0; links count from 1
   sim_truth.csv  log_time_ns, seq (empty if absent), t, <field>_<link> for q dq i d_in d_out
   events.csv     log_time_ns, level, name, file, line, message
-  can.csv        log_time_ns, t, id (hex), ext, dlc, data (hex), dir, error
+  can.csv        log_time_ns, t, id (hex), ext, dlc, data (hex), dir, error, bus (the
+                 channel in the log of a daemon with several buses, else empty); t is the
+                 wall clock: the kernel's stamp of a received frame, the send time of a sent
+                 one (0 in logs before 2026-12-24, whose sent frames carried none)
 
 candump: `(SECONDS.MICROS) IFACE ID#DATA` per frame as can-utils' `candump -l` writes it
 (3 hex digits for 11-bit ids, 8 for 29-bit, `ID##F` + data for CAN FD frames longer than 8
 bytes, error frames with CAN_ERR_FLAG in the id), so `canplayer -I FILE` puts a run back on a
-bus. The time is the frame's bus timestamp, or the message's log time when it has none.
+bus. The time is the frame's t; in a log whose sent frames carry none (before 2026-12-24),
+every frame takes its log time instead, so that the file keeps one clock (mixed, canplayer
+would wait decades between a sent and a received frame).
 """
 
 from __future__ import annotations
@@ -122,7 +127,7 @@ def truth_rows(tr: Truth) -> list[str]:
 
 
 EVENT_HEADER = ["log_time_ns", "level", "name", "file", "line", "message"]
-CAN_HEADER = ["log_time_ns", "t", "id", "ext", "dlc", "data", "dir", "error"]
+CAN_HEADER = ["log_time_ns", "t", "id", "ext", "dlc", "data", "dir", "error", "bus"]
 
 
 def event_row(e: LogEvent) -> list[Any]:
@@ -140,13 +145,15 @@ def can_row(f: CanFrame) -> list[Any]:
         f.data.hex().upper(),
         f.direction,
         int(f.error),
+        f.bus or "",
     ]
 
 
-def candump_line(f: CanFrame, interface: str) -> str:
+def candump_line(f: CanFrame, interface: str, log_time: bool = False) -> str:
     """One frame in `candump -l` format: `(1700000000.123456) vcan0 123#DEADBEEF`; the
-    frame's own bus where the log names it (several buses), else ``interface``."""
-    if f.t_s > 0:
+    frame's own bus where the log names it (several buses), else ``interface``; at its t,
+    or with ``log_time`` (or no t) at its log time."""
+    if f.t_s > 0 and not log_time:
         sec, usec = divmod(round(f.t_s * 1e6), 1_000_000)
     else:
         sec, usec = divmod(f.log_time_ns // 1000, 1_000_000)
@@ -241,11 +248,23 @@ def export_candump(
     directions: Iterable[str] = schemas.CAN_DIRECTIONS,
 ) -> ExportResult:
     wanted = frozenset(directions)
+    # one clock for the file: the frames' own, unless one lacks it (a log of before
+    # 2026-12-24, whose sent frames carried none); a first pass over /can decides
+    untimed = any(
+        fr.t_s <= 0
+        for _, part in LogScan(paths).parts({CAN.topic})
+        for fr in part
+        if fr.direction in wanted
+    )
     scan = LogScan(paths)
     n = 0
     with open(out_file, "w") as f:
         for _, part in scan.parts({CAN.topic}):
-            lines = [candump_line(fr, interface) for fr in part if fr.direction in wanted]
+            lines = [
+                candump_line(fr, interface, log_time=untimed)
+                for fr in part
+                if fr.direction in wanted
+            ]
             if lines:
                 f.write("\n".join(lines) + "\n")
                 n += len(lines)

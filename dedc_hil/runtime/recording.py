@@ -11,6 +11,7 @@ and moved by the loop and the safe stop).
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -113,8 +114,11 @@ class Recording:
         if self.recorder is None:
             return
         ext = bool(msg.is_extended_id) or msg.arbitration_id > 0x7FF
+        # A received frame has the kernel's (SO_TIMESTAMP: the wall clock) or python-can's
+        # time.time(); a sent one none: stamped now, on the same clock, so one log's frames
+        # are on one time line (canplayer -I waited ~56 years between the two before)
         self.recorder.write_can(
-            float(msg.timestamp or 0.0),
+            float(msg.timestamp or time.time()),
             int(msg.arbitration_id) & 0x1FFFFFFF,
             bytes(msg.data),
             self.log_time_ns,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from types import SimpleNamespace
 
 import can
@@ -262,12 +263,24 @@ def test_replay_of_a_two_bus_log_matches_and_rebuilds_the_fault_cycle_from_can(t
     scenario = hil_scenario(duration_s=2.5, path=SIX)
     jump = FaultSpec(kind="glitch_encoder", nodes=(3,), from_cycle=1800, counts=200_000)
     checks = {"faults.max_following_error_rad": 0.25, "record.can": True}
+    began = time.time()
     report, log, d = _run(tmp_path, scenario, faults=((), (jump,)), **checks)
+    ended = time.time()
     ch0, ch1 = (u.cfg.bus.channel for u in d.units)
     assert report.exit_code == ExitCode.FAULT
     assert report.fault.startswith(f"drive node {ch1}:3: following error "), report.fault
     assert log.cycles.seq[-1] == 1799
     assert {f.bus for f in log.can} == {ch0, ch1}
+    # every frame on the wall clock, within the run: the received ones stamped by the bus,
+    # the sent ones when sent (they carried 0, so canplayer -I of the candump stalled)
+    t = np.array([f.t_s for f in log.can])
+    assert np.all((began <= t) & (t <= ended)), (began, t.min(), t.max(), ended)
+    out = tmp_path / "csv"
+    from dedc_hil.analysis.export import export_csv
+
+    export_csv(report.log_paths, out)
+    lines = (out / "can.csv").read_text().splitlines()
+    assert lines[0].endswith(",bus") and {ln.rsplit(",", 1)[1] for ln in lines[1:]} == {ch0, ch1}
     result = replay_log(report.log_paths)
     assert result.matched and result.cycles == 1800
     f = result.fault

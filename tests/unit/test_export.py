@@ -57,12 +57,12 @@ FRAMES = [
     (1_700_000_000.002, 0x1ABCDEF0, bytes([0xDE, 0xAD, 0xBE, 0xEF]), True, "rx", False),
     (1_700_000_000.003, 0x00000080, bytes(8), False, "rx", True),  # bus error frame
     (1_700_000_000.004, 0x123, bytes(range(12)), False, "rx", False),  # CAN FD, 12 bytes
-    (0.0, 0x700 + 1, bytes([0x05]), False, "rx", False),  # no bus time: the log time is used
 ]
+UNTIMED = (0.0, 0x700 + 1, bytes([0x05]), False, "tx", False)  # a sent frame before 12-24
 
 
-def write_frames(log: McapLog) -> None:
-    for k, (t, can_id, data, ext, direction, error) in enumerate(FRAMES):
+def write_frames(log: McapLog, frames=FRAMES) -> None:
+    for k, (t, can_id, data, ext, direction, error) in enumerate(frames):
         log.write_can(t, can_id, data, T0_NS + k * 1000, ext=ext, direction=direction, error=error)
 
 
@@ -115,8 +115,9 @@ def test_csv_per_topic_reads_back_the_exact_values(tmp_path: Path, log_path: Pat
     assert rows[0] == [str(T0_NS), "INFO", "daemon", "", "7", 'start, with "quotes"']
 
     head, rows = read_csv(out / "can.csv")
-    assert head == ["log_time_ns", "t", "id", "ext", "dlc", "data", "dir", "error"]
+    assert head == ["log_time_ns", "t", "id", "ext", "dlc", "data", "dir", "error", "bus"]
     assert rows[3][2:6] == ["1ABCDEF0", "1", "4", "DEADBEEF"] and len(rows) == len(FRAMES)
+    assert {row[8] for row in rows} == {""}  # one bus: no channel named
 
 
 def test_candump_lines_and_python_can_reads_them_back(tmp_path: Path, log_path: Path) -> None:
@@ -130,7 +131,6 @@ def test_candump_lines_and_python_can_reads_them_back(tmp_path: Path, log_path: 
         "(1700000000.002000) vcan0 1ABCDEF0#DEADBEEF",
         "(1700000000.003000) vcan0 20000080#0000000000000000",
         "(1700000000.004000) vcan0 123##0000102030405060708090A0B",
-        "(1700000000.000006) vcan0 701#05",  # log time T0 + 6 us
     ]
     with open(out) as f:
         back = list(can.io.CanutilsLogReader(f))
@@ -142,6 +142,19 @@ def test_candump_lines_and_python_can_reads_them_back(tmp_path: Path, log_path: 
             assert msg.is_fd == (len(data) > 8) and msg.channel == "vcan0"
         if t:
             assert abs(msg.timestamp - t) < 1e-6
+
+
+def test_candump_of_a_log_with_untimed_frames_keeps_one_clock(tmp_path: Path) -> None:
+    """Sent frames carried no time before 2026-12-24: such a log's candump takes every
+    frame's log time (T0 + k us here), not the frames' own t mixed with 0-based log times,
+    which made canplayer -I wait decades between a sent and a received frame."""
+    path = tmp_path / "old.mcap"
+    with McapLog(path, META) as log:
+        write_frames(log, [*FRAMES, UNTIMED])
+    out = tmp_path / "old.log"
+    assert main(["export", str(path), "--candump", str(out)]) == 0
+    stamps = [line.split(" ")[0] for line in out.read_text().splitlines()]
+    assert stamps == [f"(1700000000.{k:06d})" for k in range(len(FRAMES) + 1)]
 
 
 def test_candump_direction_and_interface(tmp_path: Path, log_path: Path) -> None:
