@@ -37,11 +37,14 @@ start; ``nrmse = rms(q_sim - q) / rms(q - mean(q))`` over the validation part.
 
 Refusals (one line per link, no numbers): a link whose position range in the fit part is
 below ``MIN_RANGE_RAD`` (never moved); more than ``MAX_SATURATED_FRACTION`` of the fit cycles
-saturated (the current that flowed is not known from u); too few usable windows; fewer than
+saturated (the current that flowed is not known from u; a cycle whose |u| passes the drive's
+own limit, the log's scenario's plant.links[].current_limit_A, counts too); too few usable
+windows; fewer than
 ``MIN_MOVING_FRACTION`` of the windows in which q moves by more than ``MIN_RANGE_RAD`` (a hold
 without excitation: a settling transient at the start is not enough); a regressor whose
 column-scaled condition number exceeds ``MAX_CONDITION`` (the excitation does not separate
-inertia, friction and gravity).
+inertia, friction and gravity); a K/J whose 95 % interval reaches 0 (the current does not
+explain the motion: clipped by a drive, a wrong sign or unit).
 """
 
 from __future__ import annotations
@@ -368,6 +371,15 @@ def identify_arrays(
             )
             continue
         fit.theta, fit.cov = least_squares(y, X, lag)
+        k_j_low = fit.theta[0] - Z95 * math.sqrt(fit.cov[0, 0])
+        if not k_j_low > 0:
+            fit.problem = (
+                f"link {j + 1}: the current does not explain the motion (K/J "
+                f"{fit.theta[0]:.4g}, 95 % interval from {k_j_low:.4g}: not > 0); a drive "
+                "that clipped the current below the command, a wrong sign or unit?"
+            )
+            fit.theta = fit.cov = None
+            continue
         # what a quadrature error of (T / W)^2 of the left side moves each ratio by: below
         # it a value is the method's rounding (an exact plant's c/J of -1e-9), not the link's
         fit.resolution = np.linalg.norm(y) / np.linalg.norm(X, axis=0) / m**2
@@ -408,20 +420,64 @@ def identify_log(
     elif scenario is not None and scenario.n_links == c.n_links:
         K = [link.K for link in scenario.plant.links]
         source = "the log's scenario (plant.links[].K)"
+    saturated, note = c.saturated, None
+    if scenario is not None and scenario.n_links == c.n_links:
+        # /cycle's u is the command: where a drive's own limit is lower, it clipped what flowed
+        clipped = np.abs(c.u) > drive_limits_A(log.metadata, scenario)
+        if clipped.any():
+            saturated = saturated | clipped
+            note = (
+                f"{int(clipped.any(axis=1).sum())} cycles above a drive's own limit (its "
+                "0x6072 / 0x6073 as bring-up read them, or the scenario's "
+                "plant.links[].current_limit_A) count as saturated"
+            )
     try:
         result = identify_arrays(
-            c.seq, c.q, c.u, c.saturated, c.missed, period_s, settings, K, source
+            c.seq, c.q, c.u, saturated, c.missed, period_s, settings, K, source
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     if log.truncated:
         result.notes.append(f"truncated log: recovered {len(c)} cycles")
+    if note is not None:
+        result.notes.append(note)
     result.lever_m = (
         [link.lever_m for link in scenario.plant.links]
         if scenario is not None and scenario.n_links == c.n_links
         else None
     )
     return result
+
+
+def drive_limits_A(metadata: dict[str, str], scenario) -> np.ndarray:
+    """Per link, the current its drive applies at most: the scenario's plant.links[]
+    .current_limit_A (what simulate and the emulator apply) and, in a daemon's log, the
+    drive's 0x6072 / 0x6073 as bring-up read them (metadata ``drives``); inf where neither."""
+    import json
+
+    from dedc_hil.analysis.replay import _logged_drives
+    from dedc_hil.compose import controller_params
+    from dedc_hil.fieldbus.bringup import DriveInfo
+
+    out = np.array(
+        [np.inf if link.current_limit_A is None else link.current_limit_A
+         for link in scenario.plant.links]
+    )
+    drives, order = metadata.get("drives"), _logged_drives(metadata)
+    if not drives or not order or len(order) != len(out):
+        return out
+    infos = json.loads(drives)
+    full_scale_A = controller_params(scenario).rated_current_A
+    if full_scale_A is None:
+        return out
+    for j, (bus, node) in enumerate(order):
+        info = infos.get(str(node) if bus is None else f"{bus}:{node}")
+        if info is None:
+            continue
+        per_mille = DriveInfo(**info).limit_per_mille(float(full_scale_A[j]))
+        if per_mille is not None:
+            out[j] = min(out[j], per_mille * float(full_scale_A[j]) / 1000.0)
+    return out
 
 
 def _period_from(c) -> float:

@@ -32,6 +32,7 @@ from canopen.objectdictionary import ObjectDictionaryError
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from dedc_hil.config import ConfigError
+from dedc_hil.control.units import I16_MAX
 from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus import eds as eds_mod
 from dedc_hil.fieldbus import profile as profile_mod
@@ -126,6 +127,19 @@ class DriveInfo:
     @property
     def rated_torque_Nm(self) -> float | None:
         return None if self.rated_torque_mNm is None else self.rated_torque_mNm / 1000.0
+
+    def limit_per_mille(self, full_scale_A: float) -> int | None:
+        """The largest target torque (per-mille) the drive applies within its 0x6072 and
+        0x6073 (``full_scale_A``: the current of target torque 1000), or None without
+        either: what it clips a command to."""
+        if self.max_current_per_mille is None and self.max_torque_per_mille is None:
+            return None
+        return cia402.torque_limit_per_mille(
+            I16_MAX if self.max_torque_per_mille is None else self.max_torque_per_mille,
+            I16_MAX if self.max_current_per_mille is None else self.max_current_per_mille,
+            self.rated_current_A,
+            full_scale_A,
+        )
 
 
 # -- the pump: bus -> canopen during bring-up ------------------------------------------------

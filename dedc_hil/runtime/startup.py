@@ -13,8 +13,6 @@ import numpy as np
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import start, units
-from dedc_hil.control.units import I16_MAX
-from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bringup import Bringup, BringupSettings, DriveInfo
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
@@ -106,15 +104,8 @@ def check_max_current(
     if n_max is None:
         return
     for j, (name, i) in enumerate(zip(names, info, strict=True)):
-        if i.max_current_per_mille is None and i.max_torque_per_mille is None:
-            continue
-        drive_max = cia402.torque_limit_per_mille(
-            I16_MAX if i.max_torque_per_mille is None else i.max_torque_per_mille,
-            I16_MAX if i.max_current_per_mille is None else i.max_current_per_mille,
-            i.rated_current_mA / 1000.0,
-            float(params.rated_current_A[j]),  # the link's full scale (compose)
-        )
-        if drive_max < n_max[j]:
+        drive_max = i.limit_per_mille(float(params.rated_current_A[j]))  # the link's full scale
+        if drive_max is not None and drive_max < n_max[j]:
             held = []
             if i.max_torque_per_mille is not None:
                 held.append(f"0x6072 max torque {i.max_torque_per_mille}")

@@ -143,9 +143,14 @@ def test_refusals_one_line_per_link_exit_1_no_numbers(tmp_path):
     def stuck(d):
         d["plant"]["links"][1]["coulomb_Nm"] = 1.0  # link 2 cannot break away
 
+    def drive_clips(d):  # link 2's drive clips at 2.5 A under the controller's 8 A: u is not i
+        d["plant"]["links"][1]["current_limit_A"] = 2.5
+
     cases = {
         "hold": (hold, ["link 1: never moved", "link 2: not excited", "link 3: not excited"]),
         "saturated": (saturating, [None, "link 2: current saturated", "link 3: current saturated"]),
+        # before: exit 0, K/J 0.987 for 64.75 and a plant of J 0.026 for 4e-4 written
+        "drive clips": (drive_clips, [None, "link 2: current saturated", None]),
         "stuck": (stuck, [None, "link 2: never moved", None]),
     }
     for name, (change, expected) in cases.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 import yaml
 
 from dedc_hil.analysis import identify as idf
-from dedc_hil.config import ConfigError, Plant, Trajectory, from_mapping
+from dedc_hil.config import ConfigError, Plant, Trajectory, from_mapping, load_scenario
 from dedc_hil.control.link import link_zoh, zoh_step
 from dedc_hil.control.trajectory import (
     PRBS_PERIOD,
@@ -18,6 +19,7 @@ from dedc_hil.control.trajectory import (
     reference,
     schroeder_phases,
 )
+from dedc_hil.resources import shipped
 
 PERIOD_S = 0.001
 
@@ -258,3 +260,44 @@ def test_gaps_and_held_samples_break_windows_instead_of_entering_the_fit():
     f = r.links[0]
     # c/J = 0 to 1e-5 1/s^2 (K/J u is some 20 rad/s^2): the quadrature error of the method
     np.testing.assert_allclose(f.theta, theta, rtol=1e-5, atol=1e-5)
+
+
+def test_a_current_that_does_not_explain_the_motion_is_refused():
+    """q from one current, u another (a drive that clipped, a swapped cable): K/J's interval
+    reaches 0, and the link is refused rather than written as a plant."""
+    n = 8000
+    theta = np.array([40.0, 3.0, 0.0, 150.0])
+    q = _exact_plant(theta, _excitation_current(n, seed=3))
+    unrelated = 0.3 * np.random.default_rng(11).standard_normal(n)
+    r = idf.identify_arrays(
+        np.arange(n), q[:, None], unrelated[:, None], np.zeros((n, 1), bool), None, PERIOD_S
+    )
+    f = r.links[0]
+    assert f.problem is not None and f.theta is None, f.theta
+    assert f.problem.startswith("link 1: the current does not explain the motion (K/J ")
+
+
+def test_a_drives_own_limit_comes_from_the_scenario_and_the_drives_bring_up_answer():
+    """The emulator's plant limit, and a daemon's log's 0x6073 (per-mille of 0x6075, as the
+    torque of that current over the full scale): 500 of 2 A is 1 A on link 2."""
+    import json
+
+    scenario = load_scenario(shipped("scenarios/hil_fig9c.yaml"))
+    links = list(scenario.plant.links)
+    links[2] = dataclasses.replace(links[2], current_limit_A=2.5)
+    plant = dataclasses.replace(scenario.plant, links=tuple(links))
+    scenario = dataclasses.replace(scenario, plant=plant)
+    assert idf.drive_limits_A({}, scenario).tolist() == [math.inf, math.inf, 2.5]
+    info = {
+        "device_type": 0, "encoder_increments": 4096, "gear_motor_revs": None,
+        "gear_shaft_revs": None, "max_current_per_mille": None, "max_torque_per_mille": None,
+        "mode_display": 10, "motor_revolutions": 1, "rated_current_mA": 2000,
+        "rated_torque_mNm": None,
+    }  # fmt: skip
+    drives = {str(n): {**info, "node_id": n} for n in (1, 2, 3)}
+    drives["2"]["max_current_per_mille"] = 500
+    metadata = {
+        "drives": json.dumps(drives),
+        "daemon_config": "drives: {node_ids: [1, 2, 3]}\n",
+    }
+    assert idf.drive_limits_A(metadata, scenario).tolist() == [math.inf, 1.0, 2.5]
