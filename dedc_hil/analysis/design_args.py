@@ -83,6 +83,12 @@ def register(subparsers) -> argparse.ArgumentParser:
         default=str(DEFAULT_MIN_RATE_HZ),
         help="low bound of the slowest-stable-rate scan, Hz",
     )
+    parser.add_argument(
+        "--pd",
+        metavar="KP,KD",
+        help="the position loop's PD gains (A/rad, A s/rad): also check the loop a run closes, "
+        "the PD with this DE inside it (default with --scenario: its controller.pd)",
+    )
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--plot", metavar="FILE.png", help="Bode |S|, |T|, |C G|; shaping error")
     parser.add_argument(

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--min-rate ({min_rate_hz:g} Hz) must be below --rate")
         discrete = design.discrete(rate_hz)
         slowest = design.slowest_stable_rate(rate_hz, low_hz=min_rate_hz)
+        pd = _pd_gains(args)
+        if pd is not None:
+            kp, kd, _ = pd
+            pd = (*pd, design.with_pd(kp, kd, rate_hz), design.slowest_with_pd(
+                kp, kd, rate_hz, min_rate_hz
+            ))
         if args.out:
             write_de_section(Path(args.out), design, request["case"])
         if args.plot:
@@ -76,10 +83,29 @@ def run(args: argparse.Namespace) -> int:
     except (UsageError, ConfigError) as exc:
         return fail(str(exc))
     if args.json:
-        print(json.dumps(as_json(request, design, discrete, slowest), indent=2))
+        print(json.dumps(as_json(request, design, discrete, slowest, pd), indent=2))
     else:
-        print(_as_text(request, design, discrete, slowest))
+        print(_as_text(request, design, discrete, slowest, pd))
     return ExitCode.OK
+
+
+def _pd_gains(args: argparse.Namespace) -> tuple[float, float, str] | None:
+    """(kp, kd, where from): --pd, else the --scenario's controller.pd for --link, else None."""
+    if args.pd is not None:
+        values = _real_list(args.pd, "--pd")
+        if len(values) != 2 or not all(0 <= v < math.inf for v in values) or values[0] == 0:
+            raise UsageError(f"--pd: expected KP,KD with KP > 0 and KD >= 0, got {args.pd!r}")
+        return values[0], values[1], "--pd"
+    if args.scenario is None:
+        return None
+    from dedc_hil.config import load_scenario
+
+    pd = load_scenario(args.scenario).controller.pd
+    if pd is None:
+        return None
+    n = 1 if args.link is None else int(_real(_complex(args.link, "--link"), "--link"))
+    pick = [v[n - 1] if isinstance(v, tuple) else v for v in (pd.kp, pd.kd)]
+    return float(pick[0]), float(pick[1]), f"{args.scenario}'s controller.pd"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -239,7 +265,7 @@ def _real(value: complex, option: str) -> float:
 # output
 
 
-def _as_text(request, design: de.DEDesign, discrete, slowest) -> str:
+def _as_text(request, design: de.DEDesign, discrete, slowest, pd=None) -> str:
     zeros, poles, gain = design.zpk()
     plant = design.plant
     g = plant.g
@@ -292,6 +318,21 @@ def _as_text(request, design: de.DEDesign, discrete, slowest) -> str:
         f"  max |z|    : {discrete.max_abs_z:.8f}",
         f"  stable     : {'yes' if discrete.stable else 'no'}",
         f"slowest stable rate: {format_slowest(slowest)}",
+    ]
+    if pd is None:
+        lines.append(
+            "  (of the DE loop 1 + C G alone; the loop a run closes has the PD around it: "
+            "--pd KP,KD or --scenario checks that one too)"
+        )
+        return "\n".join(lines)
+    kp, kd, source, loop, loop_slowest = pd
+    lines += [
+        "",
+        f"with the PD kp {kp:g} A/rad, kd {kd:g} A s/rad ({source}): the loop a run closes, "
+        "1 + G ((1 + C G*) P + C), P = kp + kd (1 - 1/z) / T:",
+        f"  max |z| at {loop.rate_hz:g} Hz: {loop.max_abs_z:.8f}",
+        f"  stable     : {'yes' if loop.stable else 'no'}",
+        f"slowest stable rate with the PD: {format_slowest(loop_slowest)}",
     ]
     return "\n".join(lines)
 
@@ -448,7 +489,7 @@ def _response_json(r: de.Response) -> dict:
     }
 
 
-def as_json(request, design: de.DEDesign, discrete, slowest) -> dict:
+def as_json(request, design: de.DEDesign, discrete, slowest, pd=None) -> dict:
     zeros, poles, gain = design.zpk()
     checks = {c.name: c.passed for c in design.checks}
     m = design.margins
@@ -523,6 +564,19 @@ def as_json(request, design: de.DEDesign, discrete, slowest) -> dict:
             "stable_at_low_bound": slowest.stable_at_low_bound,
             "stable_islands_below": slowest.stable_islands_below,
         },
+        "with_pd": None if pd is None else _with_pd_json(*pd),
+    }
+
+
+def _with_pd_json(kp, kd, source, loop, loop_slowest) -> dict:
+    return {
+        "kp": kp,
+        "kd": kd,
+        "source": source,
+        "poles": _pairs(loop.poles),
+        "max_abs_z": loop.max_abs_z,
+        "stable": loop.stable,
+        "slowest_stable_rate_hz": loop_slowest.rate_hz,
     }
 
 

@@ -203,6 +203,55 @@ def test_python_control_agrees_on_poles_and_margins(case):
     assert m.gain_crossover_rad_s == pytest.approx(wcp, rel=1e-6)
 
 
+def test_the_loop_with_the_pd_is_python_controls(capsys):
+    """The unstable link's design with fig10c's PD (the scenario's, for --link 2): the loop
+    as the core runs it, each block once (P = kp + kd (1 - 1/z)/T on e = r - y, G* by ZOH on
+    its output U, C by Tustin on G* U - y, u = U + D_hat, the ZOH plant), interconnected by
+    python-control, has our largest pole at 1000 and at 45 Hz. Its slowest stable rate
+    (49.25 Hz) lies above the DE loop's alone (40.98 Hz): with G not G* the loop does not
+    factor. `simulate` of fig10_link2_unstable_de agrees (48.08 Hz: 138 cycles at the 8 A
+    limit, tracking error 0.079 rad; 50 and 52 Hz: none, 0.05 rad)."""
+    import control
+
+    for rate_hz in (1000.0, 45.0):
+        code, out, _ = run_main([*UNSTABLE_ARGS, "--rate", str(rate_hz), "--json"], capsys)
+        assert code == 0
+        report = json.loads(out)
+        pd = report["with_pd"]
+        assert pd["source"].endswith("fig10c_consensus_de.yaml's controller.pd")
+        assert (pd["kp"], pd["kd"]) == (7.722, 0.7336)
+        t = 1.0 / rate_hz
+
+        def block(num, den, method, name, inp, outp, t=t):
+            tf = control.c2d(control.tf(num, den), t, method)
+            return control.ss(tf, name=name, inputs=inp, outputs=outp)
+
+        g1, g2 = report["plant"]["g1"], report["plant"]["g2"]
+        plant_num, plant_den = np.polymul(g1["num"], g2["num"]), np.polymul(g1["den"], g2["den"])
+        blocks = [
+            block(plant_num, plant_den, "zoh", "G", "u", "y"),
+            block(report["model"]["num"], report["model"]["den"], "zoh", "S", "U", "m"),
+            block(report["C"]["num"], report["C"]["den"], "tustin", "C", "v", "dh"),
+            control.ss(
+                control.tf([pd["kp"] + pd["kd"] / t, -pd["kd"] / t], [1.0, 0.0], t),
+                name="P", inputs="e", outputs="U",
+            ),
+            control.summing_junction(["r", "-y"], "e", dt=t),
+            control.summing_junction(["m", "-y"], "v", dt=t),
+            control.summing_junction(["U", "dh"], "u", dt=t),
+        ]  # fmt: skip
+        loop = control.interconnect(blocks, inplist="r", outlist="y")
+        theirs = np.abs(control.poles(loop))
+        assert loop.nstates == len(pd["poles"]) == 7
+        assert pd["max_abs_z"] == pytest.approx(theirs.max(), rel=1e-6), rate_hz
+        assert pd["stable"] == (rate_hz == 1000.0)
+        if rate_hz == 1000.0:
+            assert pd["slowest_stable_rate_hz"] == pytest.approx(49.25, abs=0.01)
+            assert report["slowest_stable_rate"]["rate_hz"] == pytest.approx(40.98, abs=0.01)
+        else:  # 45 Hz: the DE loop alone is stable, the run's loop is not
+            assert report["discrete"]["stable"] and not pd["stable"]
+
+
 # --- command line ---------------------------------------------------------------------------
 
 

@@ -1,4 +1,5 @@
-"""The designed loop at a cycle rate: C by Tustin, the plant G by exact ZOH, poles of 1 + C G.
+"""The designed loop at a cycle rate: C by Tustin, the plant G by exact ZOH, poles of 1 + C G;
+and the loop a run closes, with the PD around it (`loop_with_pd_check`).
 
 Pure: numpy/scipy only.
 """
@@ -71,6 +72,48 @@ def discrete_check(
         c_den=frozen(np.asarray(cd_den, dtype=float)),
         plant_num=frozen(gd_num),
         plant_den=frozen(np.asarray(gd_den, dtype=float)),
+        poles=frozen(poles),
+        max_abs_z=max_abs_z,
+        stable=max_abs_z < 1.0,
+    )
+
+
+def loop_with_pd_check(
+    c_num: np.ndarray,
+    c_den: np.ndarray,
+    plant_num: np.ndarray,
+    plant_den: np.ndarray,
+    model_num: np.ndarray,
+    model_den: np.ndarray,
+    kp: float,
+    kd: float,
+    rate_hz: float,
+) -> DiscreteCheck:
+    """Poles of the loop a run closes, the PD's with the DE inside it: u = (1 + C G*) P e
+    - C y on y = G u, P = kp + kd (1 - 1/z) / T (the core's velocity by difference), so
+    1 + G ((1 + C G*) P + C) = 0; G and G* by exact ZOH (the emulator's plant and the DE's
+    model), C by Tustin. Where G = G* it factors into (1 + C G)(1 + G P) and the DE loop's
+    check alone says nothing about the PD's; where G differs it does not factor at all."""
+    check = discrete_check(c_num, c_den, plant_num, plant_den, rate_hz)
+    period_s = check.period_s
+    sd_num, sd_den, _ = signal.cont2discrete((model_num, model_den), period_s, method="zoh")
+    sd_num = np.ravel(sd_num)
+    pn, pd = np.array([kp + kd / period_s, -kd / period_s]), np.array([1.0, 0.0])
+    cn, cd, gn, gd = check.c_num, check.c_den, check.plant_num, check.plant_den
+    pm, pa = np.polymul, np.polyadd
+    char = pa(
+        pa(pm(pm(gd, cd), pm(sd_den, pd)), pm(gn, pm(pa(pm(cd, sd_den), pm(cn, sd_num)), pn))),
+        pm(gn, pm(pm(cn, sd_den), pd)),
+    )
+    poles = roots(np.trim_zeros(char, "f"))
+    max_abs_z = float(np.max(np.abs(poles))) if poles.size else 0.0
+    return DiscreteCheck(
+        rate_hz=check.rate_hz,
+        period_s=period_s,
+        c_num=check.c_num,
+        c_den=check.c_den,
+        plant_num=check.plant_num,
+        plant_den=check.plant_den,
         poles=frozen(poles),
         max_abs_z=max_abs_z,
         stable=max_abs_z < 1.0,

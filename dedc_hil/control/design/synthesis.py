@@ -47,6 +47,7 @@ from dedc_hil.control.design.discrete import (
     DiscreteCheck,
     SlowestStableRate,
     discrete_check,
+    loop_with_pd_check,
     slowest_stable_rate,
 )
 from dedc_hil.control.design.plants import Plant, Rational, link_plant
@@ -125,6 +126,17 @@ class DEDesign:
 
     def is_stable_at(self, rate_hz: float) -> bool:
         return self.discrete(rate_hz).stable
+
+    def with_pd(self, kp: float, kd: float, rate_hz: float) -> DiscreteCheck:
+        """The loop the run closes at ``rate_hz``: the PD (kp A/rad, kd A s/rad) with this
+        DE inside it (`loop_with_pd_check`)."""
+        return loop_with_pd_check(
+            self.num, self.den, self.plant_num, self.plant_den,
+            self.model.num, self.model.den, kp, kd, rate_hz,
+        )  # fmt: skip
+
+    def slowest_with_pd(self, kp: float, kd: float, high_hz: float, low_hz: float = 1.0):
+        return slowest_stable_rate(lambda f: self.with_pd(kp, kd, f).stable, high_hz, low_hz)
 
     def slowest_stable_rate(
         self,
