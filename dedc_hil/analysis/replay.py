@@ -9,7 +9,9 @@ reported at the first cycle and link where a command differs, with both values.
 What the daemon does to the core's state is mirrored: the state starts from the first
 logged measurement, and when seq jumps (a realtime overrun skip, or cycles without
 measurements) the cycle counter follows seq so the reference keeps its phase. A SIGHUP
-reload of gains mid-run cannot be replayed from the log's one config; the result says so.
+reload's gains are in its /events line (`config.scenario.reload_event_text`): the replay
+takes them from the first cycle logged after it, as the daemon did (a log of before
+2026-12-24 names only the file; the result says so).
 
 A daemon log that ends in a control fault (following error, open-loop position window,
 saturation run) is also re-decided: `control.supervision` runs along the replayed outputs with
@@ -34,6 +36,7 @@ import numpy as np
 from dedc_hil.analysis.inspect import logged_scenario
 from dedc_hil.compose import control_limits, controller_params
 from dedc_hil.config import ConfigError, Scenario, parse_yaml
+from dedc_hil.config.scenario import RELOADED_PREFIX, reloaded_scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import stepper, supervision, units
 from dedc_hil.fieldbus import cia402
@@ -112,6 +115,7 @@ class ReplayResult:
     first_by_field: dict[str, Difference] = field(default_factory=dict)
     files: list[FileStatus] = field(default_factory=list)
     reloads: int = 0  # SIGHUP reloads in /events: gains changed mid-run
+    reloads_replayed: int = 0  # ... whose gains the replay took from their event
     fault: FaultCheck | None = None  # the log ended in a control fault
 
     @property
@@ -139,6 +143,7 @@ class ReplayResult:
             },
             "truncated": self.truncated,
             "reloads": self.reloads,
+            "reloads_replayed": self.reloads_replayed,
             "fault": None if self.fault is None else self.fault.as_dict(),
         }
 
@@ -170,6 +175,8 @@ class Replayer:
         self.params = controller_params(scenario)
         self.along = stepper.Along()
         self.scenario = scenario
+        self._reloads_taken = 0
+        self.unreplayed_reloads = 0  # reload events without their gains (older logs)
         self.limits = limits  # control checks along the replay (None: not checked)
         self.sat_run = supervision.no_saturation(n_links_logged)
         self.trip: supervision.Trip | None = None  # the first check that fired
@@ -179,8 +186,10 @@ class Replayer:
             else (COMMAND, *OTHER_OUTPUTS)
         )
 
-    def run(self, c: Cycles) -> dict[str, np.ndarray]:
-        """Replayed outputs of a batch, shaped like the logged columns."""
+    def run(self, c: Cycles, reloads=()) -> dict[str, np.ndarray]:
+        """Replayed outputs of a batch, shaped like the logged columns. ``reloads``: (log
+        time, event line) of the run's SIGHUP reloads; each one's gains from the first cycle
+        logged after it, as the daemon takes them at the top of the next cycle."""
         n, links = len(c), c.n_links
         out = {
             name: np.empty((n, links), dtype=bool if name == "saturated" else np.float64)
@@ -188,10 +197,24 @@ class Replayer:
         }
         derive_dq = self.params.velocity_from_position
         for k in range(n):
+            while reloads and self._reloads_taken < len(reloads):
+                at_ns, text = reloads[self._reloads_taken]
+                if at_ns >= int(c.log_time_ns[k]):
+                    break
+                self._reloads_taken += 1
+                self.reloaded(text)
             o = self.step(int(c.seq[k]), c.q[k], None if derive_dq else c.dq[k])
             for name, column in out.items():
                 column[k] = o.values(name)  # the numbers, no array made per step
         return out
+
+    def reloaded(self, text: str) -> None:
+        """Take a reload event's gains (the daemon's `Reloader`), where the line has them."""
+        new = reloaded_scenario(self.scenario, text)
+        if new is None:
+            self.unreplayed_reloads += 1
+            return
+        self.scenario, self.params = new, controller_params(new)
 
     @property
     def state(self) -> ctl.ControllerState | None:
@@ -234,17 +257,14 @@ def replay_log(
     reloads = 0
     fault: str | None = None
     tail = _FramesAfter()
-    for topic, part in scan.parts({CYCLE.topic, EVENTS.topic, CAN.topic}):
-        if topic == CAN.topic:
-            tail.add(part)
-            continue
-        if topic == EVENTS.topic:
-            reloads += sum(1 for e in part if e.message.startswith("reloaded gains"))
-            for e in part:
-                m = CONTROL_FAULT.fullmatch(e.message)
-                if m and fault is None:
-                    fault = m.group(1)
-            continue
+    # A reload's event comes as the walk meets it, a batch of cycles once full: a batch is
+    # replayed when the next part comes (or at the end), with every reload before its cycles
+    # known (`Replayer.run` switches the gains at the first cycle after each)
+    pending: Cycles | None = None
+    gains: list[tuple[int, str]] = []  # (log time, the event's line) of each taken reload
+
+    def replay(part: Cycles) -> None:
+        nonlocal replayer, result, scenario, config_source, row0
         if replayer is None:
             if scenario is None:
                 scenario = logged_scenario(scan.metadata, where=str(scan.paths[0]))
@@ -252,14 +272,36 @@ def replay_log(
             limits = _logged_limits(scan.metadata, scenario)
             replayer = Replayer(scenario, part.n_links, limits)
             result = ReplayResult(scenario.name, config_source or "given scenario")
-        _compare(result, part, replayer.run(part), row0)
+        _compare(result, part, replayer.run(part, gains if reload_gains else ()), row0)
         row0 += len(part)
         tail.after(int(part.log_time_ns[-1]), int(part.seq[-1]))
+
+    reload_gains = scenario is None  # a scenario given (replay --config) is run as given
+    for topic, part in scan.parts({CYCLE.topic, EVENTS.topic, CAN.topic}):
+        if topic == CAN.topic:
+            tail.add(part)
+            continue
+        if topic == EVENTS.topic:
+            for e in part:
+                if e.message.startswith(RELOADED_PREFIX):
+                    reloads += 1
+                    gains.append((e.log_time_ns, e.message))
+                m = CONTROL_FAULT.fullmatch(e.message)
+                if m and fault is None:
+                    fault = m.group(1)
+            continue
+        if pending is not None:
+            replay(pending)
+        pending = part
+    if pending is not None:
+        replay(pending)
     if result is None:
         name = scenario.name if scenario is not None else scan.metadata.get("scenario", "?")
         result = ReplayResult(name, config_source or "the log's metadata")
     result.files = scan.files
     result.reloads = reloads
+    if replayer is not None and reload_gains:
+        result.reloads_replayed = replayer._reloads_taken - replayer.unreplayed_reloads
     if fault is not None and replayer is not None:
         result.fault = _check_fault(replayer, fault, tail, scan.metadata)
     return result
@@ -390,9 +432,15 @@ def format_result(result: ReplayResult) -> str:
     if result.truncated:
         lines.append(f"           (truncated log: replayed the {result.cycles} recovered cycles)")
     if result.reloads:
+        left = result.reloads - result.reloads_replayed
         lines.append(
             f"           note: the run reloaded its gains {result.reloads} time(s) (SIGHUP); "
-            "replay uses one config throughout"
+            + (
+                "replayed with each one's gains from the cycle after it"
+                if not left
+                else f"{left} without their gains in the log (a log before 2026-12-24, or "
+                "--config): replayed with the config before them"
+            )
         )
     if result.cycles == 0:
         lines.append("NO CYCLES  nothing to compare (exit 1: nothing was proven)")

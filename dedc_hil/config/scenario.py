@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from dedc_hil.config.loader import ConfigError, load, part, rule
+from dedc_hil.config.loader import ConfigError, from_mapping, load, part, rule, to_plain
 
 # --- the scenario: everything about one experiment -----------------------------------------
 
@@ -468,3 +468,32 @@ def scenario_yaml(path: str | Path) -> str:
     return Path(path).read_text()
 
 
+
+
+# -- what a SIGHUP reload may change, as the log's event records it -----------------------------
+
+RELOADED_PREFIX = "reloaded gains and limits from "
+RELOADABLE = ("pd", "consensus", "current_limit_A")  # of the controller
+
+
+def reload_event_text(where: str, scenario: Scenario) -> str:
+    """The /events line of a taken reload: the file, then the controller's reloadable fields
+    as JSON, so the log says which gains ran after it and `replay` can take them."""
+    import json
+
+    controller = to_plain(dataclasses.asdict(scenario.controller))
+    values = {name: controller[name] for name in RELOADABLE}
+    return f"{RELOADED_PREFIX}{where}: {json.dumps(values, sort_keys=True)}"
+
+
+def reloaded_scenario(scenario: Scenario, text: str) -> Scenario | None:
+    """``scenario`` with the reloadable fields of a reload event's line, or None where the
+    line carries none (a log of before 2026-12-24: the file's name only)."""
+    import json
+
+    head, sep, tail = text.partition(": {")
+    if not head.startswith(RELOADED_PREFIX) or not sep:
+        return None
+    doc = to_plain(dataclasses.asdict(scenario))
+    doc["controller"].update(json.loads("{" + tail))
+    return from_mapping(Scenario, doc, "reload event")

@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 from dedc_hil.compose import controller_params
 from dedc_hil.config import ConfigError, Scenario, load_controller_part
+from dedc_hil.config.scenario import reload_event_text
 from dedc_hil.control import controller as ctl
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime.recording import Recording
@@ -84,7 +85,7 @@ class Reloader:
         try:
             new = self._loader() if self._loader else self._load()
             taken = self._validate(new)
-            result = (taken, f"reloaded gains and limits from {self.scenario_where}")
+            result = (taken, reload_event_text(self.scenario_where, taken[1]))
         except ConfigError as exc:
             result = (None, f"reload rejected, old config kept: {exc}")
         except Exception as exc:  # noqa: BLE001 - a reload must never take the loop down

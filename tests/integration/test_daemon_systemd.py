@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dedc_hil.analysis.replay import replay_log
 from dedc_hil.config import ExitCode
 from dedc_hil.runtime.sdnotify import Notifier
 from sim_device.config import FaultSpec
@@ -182,6 +183,13 @@ def test_ready_watchdog_status_reload_stopping(tmp_path):
     assert "period_s: only controller gains" in after_reload[2]
     assert r.reloads == 1 and r.reloads_rejected == 2
     assert run.daemon.params.pd_kp.tolist() == [8.0, 8.0, 8.0]
+    # The log says which gains ran after the reload, and replay takes them from there: bit
+    # for bit (before, the log named the file only and replay reported DIFFERENT from then)
+    (line,) = [e.message for e in run.log.events if e.message.startswith("reloaded gains")]
+    assert '"pd": {"kd": 0.7336, "kp": 8.0}' in line, line
+    replayed = replay_log(r.log_paths)
+    assert replayed.matched, replayed.first
+    assert (replayed.reloads, replayed.reloads_replayed) == (1, 1)
 
     # SIGTERM: STOPPING=1, after which the watchdog pings only while the stop still cycles.
     stopping = [t for t, f in msgs if f.get("STOPPING") == "1"]
