@@ -145,11 +145,12 @@ def _guarded(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
     """Run a reading function; a file that is not MCAP becomes one line, not a traceback."""
     from mcap.exceptions import McapError
 
+    from dedc_hil.recorder.mcap_walk import LogSetError
     from dedc_hil.recorder.truth_merge import TruthMergeError
 
     try:
         return fn(*args, **kwargs)
-    except TruthMergeError as exc:
+    except (TruthMergeError, LogSetError) as exc:
         raise ConfigError(str(exc)) from None
     except McapError as exc:
         raise ConfigError(f"{where}: {exc}") from None

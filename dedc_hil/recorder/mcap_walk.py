@@ -371,8 +371,23 @@ class FileWalk:
         self.schema_by_id[schema.id] = SchemaInfo(schema.name, schema.encoding, schema.data)
 
     def _metadata(self, record: Metadata) -> None:
-        if record.name == schemas.METADATA_NAME and not self.scan.metadata:
-            self.scan.metadata.update(record.metadata)
+        if record.name != schemas.METADATA_NAME:
+            return
+        scan = self.scan
+        if not scan.metadata:
+            scan.metadata.update(record.metadata)
+            scan.metadata_path = self.path
+            return
+        first, this = scan.metadata.get("run_id"), record.metadata.get("run_id")
+        if first and this and first != this:
+            raise LogSetError(
+                f"{self.path}: another run's log than {scan.metadata_path} (run_id {this}, "
+                f"not {first}): a log is one run's file or rotated set; give its files alone"
+            )
+
+
+class LogSetError(Exception):
+    """Files of different runs given as one log (not damage: the walk does not swallow it)."""
 
 
 def _opcode_name(opcode: int) -> str:

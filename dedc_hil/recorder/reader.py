@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from typing import Any
 
 from dedc_hil.recorder.columns import CanFrame, Cycles, LogData, LogEvent, Truth
-from dedc_hil.recorder.mcap_walk import FileStatus, SchemaInfo
+from dedc_hil.recorder.mcap_walk import FileStatus, LogSetError, SchemaInfo
 from dedc_hil.recorder.paths import PathSpec, resolve_paths
 from dedc_hil.recorder.scan import ALL_TOPICS, DEFAULT_BATCH, LogScan
 from dedc_hil.recorder.schemas import CAN, CYCLE, EVENTS, TRUTH
@@ -37,6 +37,7 @@ __all__ = [
     "LogData",
     "LogEvent",
     "LogScan",
+    "LogSetError",
     "PathSpec",
     "SchemaInfo",
     "Truth",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 from dedc_hil.recorder import schemas
@@ -147,6 +148,7 @@ class LogScan:
         self.batch = batch
         self.workers = workers
         self.metadata: dict[str, str] = {}
+        self.metadata_path: Path | None = None  # the file `metadata` came from
         self.schemas: dict[str, SchemaInfo] = {}
         self.message_encodings: dict[str, str] = {}
         self.files: list[FileStatus] = []

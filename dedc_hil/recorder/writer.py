@@ -19,6 +19,7 @@ from __future__ import annotations
 import errno
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable
 from enum import Enum
@@ -149,7 +150,9 @@ class McapLog(RecordSink):
         if rotate_s is not None and rotate_s <= 0:
             raise ValueError("rotate_s must be positive")
         self._path = Path(path)
-        self._metadata = dict(metadata)
+        # One id per log, in every file of a rotated set: the readers refuse to take the files
+        # of two runs for one log (a glob over a folder of them)
+        self._metadata = {**metadata, "run_id": metadata.get("run_id") or uuid.uuid4().hex}
         self._chunk_size = chunk_size
         self._chunk_span_ns = None if chunk_span_s is None else round(chunk_span_s * _NS_PER_S)
         self._rotate_bytes = rotate_bytes

@@ -27,6 +27,7 @@ METADATA = {
     "config": "period_s: 0.001\nlinks: 3\n",
     "scenario": "unit",
     "mode": "simulate",
+    "run_id": "unit",  # as given (a log without one gets a fresh uuid4)
 }
 PERIOD_NS = 1_000_000
 N_LINKS = 3
@@ -582,3 +583,19 @@ def test_a_log_that_keeps_existing_files_takes_the_next_free_name(tmp_path: Path
     plain = write_cycles(tmp_path / "run.mcap", second)  # --out: the user's file, written over
     assert plain.paths == [tmp_path / "run.mcap"]
     assert_cycles_equal(read_log(tmp_path / "run.mcap").cycles, second)
+
+
+def test_the_files_of_two_runs_are_not_read_as_one_log(tmp_path: Path) -> None:
+    """Each log carries a run_id in every file of its set: a glob over a folder of runs is
+    refused, naming both (before, four runs read as one: 9027 cycles of seq 0..1917 at
+    4708 Hz, and replay DIFFERENT where each file alone MATCHED)."""
+    fresh = {k: v for k, v in METADATA.items() if k != "run_id"}
+    with McapLog(tmp_path / "a.mcap", fresh, rotate_s=0.02) as rotated:
+        for record in make_cycles(50):
+            rotated.write_cycle(record, record["seq"] * PERIOD_NS)
+    assert len(rotated.paths) == 3
+    assert len(read_log(tmp_path / "a.mcap").cycles) == 50  # one run's set: whole
+    with McapLog(tmp_path / "b.mcap", fresh) as other:
+        other.write_cycle(make_cycles(1)[0], 0)
+    with pytest.raises(reader.LogSetError, match=r"b\.mcap: another run's log than .*a_0000"):
+        read_log(str(tmp_path / "*.mcap"))

@@ -19,7 +19,9 @@ from dedc_hil.recorder.reader import read_log
 from dedc_hil.recorder.schemas import CYCLE, LogLevel
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 
-METADATA = {"version": "test", "config": "", "scenario": "handoff", "mode": "realtime"}
+METADATA = {
+    "version": "test", "config": "", "scenario": "handoff", "mode": "realtime", "run_id": "handoff"
+}  # one run_id: the two logs compared byte for byte
 PERIOD_S = 0.001
 PERIOD_NS = 1_000_000
 
