@@ -154,10 +154,22 @@ def _guarded(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
         raise ConfigError(str(exc)) from None
     except McapError as exc:
         raise ConfigError(f"{where}: {exc}") from None
-    except IsADirectoryError:
+    except IsADirectoryError as exc:
+        if exc.filename is not None and Path(exc.filename) not in _log_files(where):
+            raise ConfigError(f"{exc.filename}: is a directory") from None  # an output
         raise ConfigError(f"{where}: is a directory, not an MCAP file") from None
     except PermissionError as exc:
-        raise ConfigError(f"{where}: {exc.strerror}") from None
+        # the file it names: the log, or an output the command writes
+        raise ConfigError(f"{exc.filename or where}: {exc.strerror}") from None
+
+
+def _log_files(where: str) -> list[Path]:
+    from dedc_hil.recorder.paths import resolve_paths
+
+    try:
+        return resolve_paths(where)
+    except FileNotFoundError:
+        return []
 
 
 def _recovered_note(files: list[Any]) -> str | None:
@@ -216,6 +228,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out: folder {out.parent} does not exist")
+    import matplotlib.pyplot as plt
+
+    kinds = plt.gcf().canvas.get_supported_filetypes()  # what savefig writes, by suffix
+    plt.close("all")
+    if out.suffix.lstrip(".").lower() not in kinds:
+        raise ConfigError(
+            f"--out: {out.name}: matplotlib writes {', '.join(sorted(kinds))}, by the suffix"
+        )
     specs = [_resolve(log) for log in args.logs]
     truth = [_resolve(t) for t in args.truth or ()]
     logs = _guarded(

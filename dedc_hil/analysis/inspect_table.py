@@ -70,8 +70,9 @@ def format_table(report: dict[str, Any]) -> str:
             )
         o = tm["overruns"]
         add(
-            f"overruns   {o['events']} events, {o['skipped_cycles']} cycles skipped, "
-            f"{o['exec_over_period']} cycles with exec > period"
+            f"overruns   {o['skipped_cycles']} cycles skipped in {report['seq_gaps']['count']} "
+            f"seq gaps ({o['events']} overrun warnings: the daemon warns once a second at "
+            f"most), {o['exec_over_period']} cycles with exec > period"
         )
     g = report["seq_gaps"]
     if g["count"] or g["backwards"]:

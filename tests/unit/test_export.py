@@ -183,3 +183,17 @@ def test_export_needs_exactly_one_target(log_path: Path, tmp_path: Path, capsys)
         main(["export", str(log_path), "--csv", "a", "--candump", "b"])
     assert main(["export", str(log_path), "--csv", str(tmp_path / "no" / "dir")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_an_output_that_cannot_be_written_is_named_not_the_log(tmp_path, log_path, capsys):
+    """A folder where the candump file goes, or a plot suffix matplotlib does not write: one
+    line naming the output, exit 2 (before: 'LOG: is a directory, not an MCAP file', and a
+    ValueError traceback after reading every log)."""
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    assert main(["export", str(log_path), "--candump", str(folder)]) == 2
+    assert capsys.readouterr().err == f"dedc-hil export: {folder}: is a directory\n"
+    assert main(["plot", str(log_path), "-o", str(tmp_path / "p.xyz")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dedc-hil plot: --out: p.xyz: matplotlib writes ") and "png" in err
+    assert err.count("\n") == 1

@@ -238,6 +238,11 @@ def test_realtime_timing_gaps_missed_and_events(tmp_path: Path, capsys, n_links:
     g = report["seq_gaps"]
     assert (g["count"], g["missing_cycles"], g["backwards"]) == (2, 4, 0)
     assert g["first"] == [{"after_seq": 99, "next_seq": 103}, {"after_seq": 499, "next_seq": 501}]
+    # the table: cycles skipped in gaps; the warnings, which the daemon rate-limits, apart
+    # (before: "overruns 2 events", read as 2 overruns where a demo had 189)
+    assert main(["inspect", str(path)]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("overruns"))
+    assert line.startswith("overruns   4 cycles skipped in 2 seq gaps (2 overrun warnings: ")
     m = report["missed_tpdo"]
     assert m["cycles"] == int(kept["missed"].any(axis=1).sum())
     assert m["per_link"] == kept["missed"].sum(axis=0).tolist()
