@@ -207,7 +207,7 @@ class Daemon:
             return
         for i, u in enumerate(self.units):
             key = "drives.node_ids" if self.cfg.buses is None else f"buses[{i}].node_ids"
-            presence_check(u.bus, u.cfg.drives, self.plan.config_where, key)
+            presence_check(u.bus, u.cfg.drives, self.plan.config_where, key, u.label)
         units = self.units
         try:
             where = self.plan.config_where

@@ -23,7 +23,11 @@ log = logging.getLogger("dedc_hil.daemon")
 
 
 def presence_check(
-    bus: FieldBus, d: DrivesCfg, config_where: str, key: str = "drives.node_ids"
+    bus: FieldBus,
+    d: DrivesCfg,
+    config_where: str,
+    key: str = "drives.node_ids",
+    label: str = "",
 ) -> None:
     """Listen before talking: heartbeats (or any frame) tell which drives are there.
 
@@ -46,7 +50,9 @@ def presence_check(
         return
     if not heard:
         log.warning(
-            "no drive heard within %.2f s (heartbeats off?); going on with NMT reset", listen_s
+            "%sno drive heard within %.2f s (heartbeats off?); going on with NMT reset",
+            label,
+            listen_s,
         )
         return
     bus.close()

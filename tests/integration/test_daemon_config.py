@@ -207,3 +207,20 @@ def test_a_drive_that_never_boots_is_a_runtime_fault_naming_it(tmp_path, capsys,
     )
     nmt = [m for m in _master_frames(bus) if m.arbitration_id == 0]
     assert [bytes(m.data) for m in nmt[:3]] == [b"\x81\x01", b"\x81\x02", b"\x81\x03"]
+
+
+def test_the_no_drive_heard_warning_names_its_bus(caplog):
+    """With several buses every line about a bus's drives starts with `bus CHANNEL: `, the
+    presence check's warning too (before: bare, then a fault naming the bus)."""
+    from types import SimpleNamespace
+
+    from dedc_hil.runtime.daemon_config import DrivesCfg
+    from dedc_hil.runtime.startup import presence_check
+
+    silent = SimpleNamespace(recv=lambda timeout_s: None)
+    with caplog.at_level("WARNING", logger="dedc_hil"):
+        d = DrivesCfg(presence_check_s=0.01)
+        presence_check(silent, d, "config", "buses[1]", "bus vcan1: ")
+    assert [r.getMessage() for r in caplog.records] == [
+        "bus vcan1: no drive heard within 0.01 s (heartbeats off?); going on with NMT reset"
+    ]

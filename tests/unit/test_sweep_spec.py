@@ -152,3 +152,18 @@ def test_a_spec_that_would_run_wrong_is_refused_before_anything_runs(tmp_path, c
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and needle in err, err
     assert not out.exists()
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line_before_anything_is_written(
+    tmp_path, capsys, monkeypatch
+):
+    """Before: an OSError traceback after 30 s, with sweep.yaml written into --out."""
+    from dedc_hil.analysis.sweep import engines
+
+    monkeypatch.setattr(engines, "CONNECT_TIMEOUT_S", 1.0)
+    spec = write(tmp_path, GOOD)
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dedc-hil sweep: --scheduler tcp://127.0.0.1:1: no Dask scheduler ")
+    assert err.count("\n") == 1 and not out.exists()

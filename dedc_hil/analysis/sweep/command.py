@@ -87,6 +87,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     todo = [k for k in range(spec.n_members) if k not in done]
     for k in todo:  # every member loads before anything runs
         member_scenario(spec, k)
+    client = engines.connect(args.scheduler) if args.scheduler else None
     engine = (
         f"dask {args.scheduler}" if args.scheduler
         else f"pool of {args.workers}" if args.workers else "in-process"
@@ -94,8 +95,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out.mkdir(exist_ok=True)
     results.write_sweep_yaml(spec, out, f"{engine}, batch {args.batch}")
     work = engines.chunks(todo, args.batch)
-    if args.scheduler:
-        stream = engines.dask_cluster(spec, work, args.batch, args.scheduler)
+    if client is not None:
+        stream = engines.dask_cluster(spec, work, args.batch, client)
     elif args.workers:
         stream = engines.process_pool(spec, work, args.batch, args.workers)
     else:
@@ -115,6 +116,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         close = getattr(stream, "close", None)
         if close is not None:
             close()
+        if client is not None:
+            client.close()
     progress.finish()
     table = store.merge()
     plots, notes = [], []

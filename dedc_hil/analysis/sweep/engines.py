@@ -76,6 +76,22 @@ def process_pool(spec: Spec, work: list[list[int]], batch: int, workers: int) ->
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+CONNECT_TIMEOUT_S = 10.0
+
+
+def connect(address: str, timeout_s: float | None = None) -> Any:
+    """A Client of the Dask scheduler at ``address``, before anything is written or run; an
+    address that does not answer is one line (ConfigError), not a traceback after 30 s."""
+    from distributed import Client
+
+    from dedc_hil.config import ConfigError
+
+    try:
+        return Client(address, timeout=CONNECT_TIMEOUT_S if timeout_s is None else timeout_s)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(f"--scheduler {address}: no Dask scheduler answers ({exc})") from None
+
+
 def dask_cluster(spec: Spec, work: list[list[int]], batch: int, address: Any) -> Iterator[Rows]:
     """Chunks as tasks on a running Dask scheduler (an address, or a Client/LocalCluster)."""
     from distributed import Client, as_completed
