@@ -189,7 +189,7 @@ def _linearised_scenario_link(args) -> tuple[str, de.Plant, de.Rational]:
     plant = de.linearised_link(link.K, link.J, link.B, link.mass_kg, link.lever_m, q0_rad)
     desired = scenario.controller.desired_model
     desired = desired[n - 1] if isinstance(desired, tuple) else desired
-    model = de.link_plant(desired.K, desired.J, desired.B).g
+    model = de.link_plant(desired.K, desired.J, desired.B, "desired model G*").g
     case = (
         f"{args.scenario} link {n} (K = {link.K:g}, J = {link.J:g}, B = {link.B:g}, "
         f"{link.mass_kg:g} kg on {link.lever_m:g} m) linearised at q0 = {q0_rad:g} rad; "

@@ -292,7 +292,8 @@ def test_cli_json(capsys):
         (["--cancel", "-3", "--integrator", "--poles", "-1,-3,-4"], "not a factor"),
         (["--cancel", "-2", "--integrator", "--poles", "-1,-3"], "at least 3"),
         (["--K", "abc", "--poles", "-1,-2,-3"], "--K"),
-        (["--J", "-1", "--poles", "-1,-2,-3"], "J must be > 0"),
+        (["--J", "-1", "--poles", "-1,-2,-3"], "plant: J must be > 0"),  # not "model:"
+        (["--pd", "0,1"], "--pd: expected KP,KD with KP > 0"),
         (["--integrator"], "--poles or --E"),
         (["--rate", "-5"], "--rate"),
     ],

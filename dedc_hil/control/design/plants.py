@@ -80,13 +80,16 @@ class Plant:
 
 def link_model(k_nm_per_a: float, j_kgm2: float, b_nms_per_rad: float) -> tuple[np.ndarray, ...]:
     """G* = K / (s (J s + B)) as (num, den), highest power first."""
-    _check_link(k_nm_per_a, j_kgm2, b_nms_per_rad)
+    _check_link(k_nm_per_a, j_kgm2, b_nms_per_rad, "model")
     return np.array([float(k_nm_per_a)]), np.array([float(j_kgm2), float(b_nms_per_rad), 0.0])
 
 
-def link_plant(k_nm_per_a: float, j_kgm2: float, b_nms_per_rad: float) -> Plant:
-    """Eq. (28): G1 = K, G2 = 1 / (s (J s + B))."""
-    return linearised_link(k_nm_per_a, j_kgm2, b_nms_per_rad, 0.0, 0.0, 0.0)
+def link_plant(
+    k_nm_per_a: float, j_kgm2: float, b_nms_per_rad: float, what: str = "plant"
+) -> Plant:
+    """Eq. (28): G1 = K, G2 = 1 / (s (J s + B)). ``what`` names it in an error: the plant G
+    or a desired model G*."""
+    return linearised_link(k_nm_per_a, j_kgm2, b_nms_per_rad, 0.0, 0.0, 0.0, what)
 
 
 def linearised_link(
@@ -96,29 +99,30 @@ def linearised_link(
     mass_kg: float,
     lever_m: float,
     q0_rad: float,
+    what: str = "plant",
 ) -> Plant:
     """J q'' + B q' + m g l cos q = K u linearised at q0: G2 = 1/(J s^2 + B s - m g l sin q0).
 
     Above the horizontal (0 < q0 < pi) the load is an inverted pendulum: one pole in the
     right half plane.
     """
-    _check_link(k_nm_per_a, j_kgm2, b_nms_per_rad)
+    _check_link(k_nm_per_a, j_kgm2, b_nms_per_rad, what)
     for name, value in (("mass", mass_kg), ("lever", lever_m), ("q0", q0_rad)):
         if not np.isfinite(value):
-            raise DesignError(f"link: {name} must be a finite number, got {value}")
+            raise DesignError(f"{what}: {name} must be a finite number, got {value}")
     stiffness = -mass_kg * G_M_S2 * lever_m * np.sin(q0_rad)
     g1 = Rational(frozen([float(k_nm_per_a)]), frozen([1.0]))
     g2 = Rational(frozen([1.0]), frozen([float(j_kgm2), float(b_nms_per_rad), float(stiffness)]))
     return Plant(g1, g2)
 
 
-def _check_link(k_nm_per_a: float, j_kgm2: float, b_nms_per_rad: float) -> None:
+def _check_link(k_nm_per_a: float, j_kgm2: float, b_nms_per_rad: float, what: str) -> None:
     for name, value in (("K", k_nm_per_a), ("J", j_kgm2), ("B", b_nms_per_rad)):
         if not np.isfinite(value):
-            raise DesignError(f"model: {name} must be a finite number, got {value}")
+            raise DesignError(f"{what}: {name} must be a finite number, got {value}")
     if k_nm_per_a == 0:
-        raise DesignError("model: K must not be 0 (the link would not respond to current)")
+        raise DesignError(f"{what}: K must not be 0 (the link would not respond to current)")
     if j_kgm2 <= 0:
-        raise DesignError(f"model: J must be > 0, got {j_kgm2}")
+        raise DesignError(f"{what}: J must be > 0, got {j_kgm2}")
     if b_nms_per_rad < 0:
-        raise DesignError(f"model: B must be >= 0, got {b_nms_per_rad}")
+        raise DesignError(f"{what}: B must be >= 0, got {b_nms_per_rad}")
