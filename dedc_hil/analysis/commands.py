@@ -202,6 +202,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
     if args.jobs < 0:
         raise ConfigError(f"--jobs: must be >= 0, got {args.jobs}")
+    if args.after is not None and not math.isfinite(args.after):
+        raise ConfigError(f"--after: must be a finite number of seconds, got {args.after}")
     paths = _resolve(args.log)
     truth = [_resolve(t) for t in args.truth or ()]
     report = _guarded(
@@ -314,6 +316,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise ConfigError(f"--K: must be finite and > 0, got {args.K}")
     if not 0 < args.window < math.inf:
         raise ConfigError(f"--window: must be finite and > 0, got {args.window}")
+    if not math.isfinite(args.after):
+        raise ConfigError(f"--after: must be a finite number of seconds, got {args.after}")
     if args.out and not Path(args.out).parent.is_dir():
         raise ConfigError(f"--out: folder {Path(args.out).parent} does not exist")
     settings = identify.Settings(window_s=args.window, hop_s=args.window / 4, after_s=args.after)

@@ -184,6 +184,7 @@ def test_the_shortest_window_keeps_the_bounds_and_a_shorter_one_is_refused(table
         "least 50 (0.05 s) for its integrals to hold",
         ("--after", "20"): "--after 20 s is past the log's last cycle, at 10.499 s",
         ("--K", "inf"): "--K: must be finite and > 0, got inf",
+        ("--after", "nan"): "--after: must be a finite number of seconds, got nan",
     }
     for args, line in refused.items():
         r = dedc_hil("identify", str(table2_log), *args)

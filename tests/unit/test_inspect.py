@@ -143,6 +143,10 @@ def test_after_option_and_table(paper_logs, capsys) -> None:
     table = capsys.readouterr().out
     for text in ("fig9c_consensus_de", "5000 (seq 0..4999), 3 links", "1-2", "D_hat final"):
         assert text in table
+    assert main(["inspect", str(path), "--after", "nan"]) == 2  # before: accepted, NaN figures
+    assert capsys.readouterr().err == (
+        "dedc-hil inspect: --after: must be a finite number of seconds, got nan\n"
+    )
 
 
 def test_table_lists_every_pair_up_to_six_links_and_groups_beyond(paper_logs, capsys) -> None:
