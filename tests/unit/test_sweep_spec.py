@@ -167,3 +167,21 @@ def test_a_scheduler_that_does_not_answer_is_one_line_before_anything_is_written
     err = capsys.readouterr().err
     assert err.startswith("dedc-hil sweep: --scheduler tcp://127.0.0.1:1: no Dask scheduler ")
     assert err.count("\n") == 1 and not out.exists()
+
+
+def test_resume_compares_what_the_folder_recorded(tmp_path):
+    """A folder's sweep.yaml against the spec resumed into it: equal, None; another seed,
+    named; a folder of before 2026-12-24 has no base_scenario: not compared, not refused."""
+    from dedc_hil.analysis.sweep import results
+
+    spec = load_spec(write(tmp_path, GOOD))
+    out = tmp_path / "out"
+    out.mkdir()
+    results.write_sweep_yaml(spec, out, "in-process, batch 200")
+    assert results.resume_problem(spec, out) is None
+    reseeded = load_spec(write(tmp_path, GOOD.replace("seed: 7", "seed: 8")))
+    assert "the spec differs, seed 7 there, 8 now" in results.resume_problem(reseeded, out)
+    record = yaml.safe_load((out / "sweep.yaml").read_text())
+    del record["base_scenario"]
+    (out / "sweep.yaml").write_text(yaml.safe_dump(record))
+    assert results.resume_problem(spec, out) is None

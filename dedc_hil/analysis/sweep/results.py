@@ -135,7 +135,8 @@ def resume_problem(spec: Spec, out: Path) -> str | None:
         return f"{out}/sweep.yaml: unreadable ({exc}): which sweep made these rows is not known"
     if not isinstance(record, dict):
         return f"{out}/sweep.yaml: not a sweep record"
-    differ = [k for k, v in _identity(spec).items() if record.get(k) != _plain(v)]
+    # a key the record lacks (a folder of before 2026-12-24 has no base_scenario) is not known
+    differ = [k for k, v in _identity(spec).items() if k in record and record[k] != _plain(v)]
     if not differ:
         return None
     shown = ", ".join(
