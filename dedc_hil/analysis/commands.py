@@ -120,7 +120,10 @@ def register(subparsers: Any) -> None:
         help="torque constant(s), N·m/A, one or one per link (default: the log's scenario)",
     )
     p.add_argument(
-        "--window", type=float, default=0.2, metavar="S", help="integration window (0.2 s)"
+        "--window",
+        type=float,
+        metavar="S",
+        help="integration window (default 0.2 s or 50 periods, the longer; 30 periods at least)",
     )
     p.set_defaults(func=cmd_identify)
 
@@ -314,13 +317,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
             ) from None
         if not all(0 < k < math.inf for k in K):
             raise ConfigError(f"--K: must be finite and > 0, got {args.K}")
-    if not 0 < args.window < math.inf:
+    if args.window is not None and not 0 < args.window < math.inf:
         raise ConfigError(f"--window: must be finite and > 0, got {args.window}")
     if not math.isfinite(args.after):
         raise ConfigError(f"--after: must be a finite number of seconds, got {args.after}")
     if args.out and not Path(args.out).parent.is_dir():
         raise ConfigError(f"--out: folder {Path(args.out).parent} does not exist")
-    settings = identify.Settings(window_s=args.window, hop_s=args.window / 4, after_s=args.after)
+    settings = identify.Settings(window_s=args.window, after_s=args.after)
     paths = _resolve(args.log)
     result = _guarded(identify.identify_log, args.log, paths, settings, K)
     _emit(json.dumps(result.as_dict(), indent=2) if args.json else identify.format_table(result))

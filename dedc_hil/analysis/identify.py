@@ -18,7 +18,8 @@ trapezoid rule; the weights vanish at the ends, so that is all of it); u, cos(q_
 sign are taken as held over each period, as a drive holds its current (and the emulator its
 gravity torque), so their integrals are exact sums against the integrals of phi over each
 period. sign(q') is that of the central difference q(k+1) - q(k-1). One row per window;
-windows of ``window_s`` (default 0.2 s) every ``hop_s`` (default 0.05 s); a window is used
+windows of ``window_s`` (default 0.2 s, at least 50 periods) every ``hop_s`` (default a
+quarter of the window); a window is used
 only if its cycles are contiguous (no seq gap), none was a held TPDO (``missed``) and none was
 saturated. Ordinary least squares on the rows gives theta.
 
@@ -68,15 +69,18 @@ MAX_SATURATED_FRACTION = 0.01
 MAX_CONDITION = 1e3
 MIN_WINDOWS = 20
 MIN_MOVING_FRACTION = 0.25  # of the windows, each moving by more than MIN_RANGE_RAD
-# The trapezoid rule on the window's weight, a polynomial of degree 8: on identify_table2
-# B/J is 6.5 % off with windows of 20 periods, 0.05 % with 50 (K/J 0.04 % and 0.00 %)
-MIN_WINDOW_PERIODS = 50
+# The trapezoid rule on the window's weight, a polynomial of degree 8: on identify_table2 at
+# 1 kHz B/J is off by up to 6.5 % with windows of 20 periods, 2.2 % at 25, 0.85 % at 30,
+# 0.2 % at 40 and 0.05 % at 50 (K/J: 0.04 % at 20). Shorter than MIN is refused; the default
+# window is 0.2 s, but at least DEFAULT_MIN periods (0.5 s at 100 Hz).
+MIN_WINDOW_PERIODS = 30
+DEFAULT_MIN_WINDOW_PERIODS = 50
 
 
 @dataclass(frozen=True)
 class Settings:
-    window_s: float = 0.2
-    hop_s: float = 0.05
+    window_s: float | None = None  # None: 0.2 s, at least DEFAULT_MIN_WINDOW_PERIODS
+    hop_s: float | None = None  # None: a quarter of the window
     after_s: float = 0.0
     validation_fraction: float = 0.3
 
@@ -295,10 +299,14 @@ def identify_arrays(
 ) -> Identification:
     """Fit every link of the (n,) seq and (n, N) q, u, saturated [, missed] columns."""
     n, n_links = q.shape
-    m = int(round(settings.window_s / period_s))
+    if settings.window_s is None:
+        m = max(int(round(0.2 / period_s)), DEFAULT_MIN_WINDOW_PERIODS)
+    else:
+        m = int(round(settings.window_s / period_s))
+    window_s = m * period_s
     if m < MIN_WINDOW_PERIODS:
         raise ValueError(
-            f"--window {settings.window_s:g} s is {m} periods at {1 / period_s:g} Hz: a window "
+            f"--window {window_s:g} s is {m} periods at {1 / period_s:g} Hz: a window "
             f"needs at least {MIN_WINDOW_PERIODS} ({MIN_WINDOW_PERIODS * period_s:g} s) for its "
             "integrals to hold"
         )
@@ -320,7 +328,7 @@ def identify_arrays(
         (float(t[0]), float(t[split - 1])) if split > 0 else (0.0, 0.0),
         (float(t[split]), float(t[-1])) if split < n_use else (0.0, 0.0),
     )
-    hop = max(1, int(round(settings.hop_s / period_s)))
+    hop = max(1, int(round(m / 4 if settings.hop_s is None else settings.hop_s / period_s)))
     lag = 2 * math.ceil(m / hop)
     for j in range(n_links):
         fit = LinkFit(link=j + 1)
@@ -351,7 +359,7 @@ def identify_arrays(
         fit.n_windows = int(y.shape[0])
         if fit.n_windows < MIN_WINDOWS:
             fit.problem = (
-                f"link {j + 1}: only {fit.n_windows} usable windows of {settings.window_s} s "
+                f"link {j + 1}: only {fit.n_windows} usable windows of {window_s:g} s "
                 f"(need {MIN_WINDOWS}; gaps, held TPDOs or saturation break them): log too short"
             )
             continue

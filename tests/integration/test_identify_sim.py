@@ -169,11 +169,11 @@ def test_refusals_one_line_per_link_exit_1_no_numbers(tmp_path):
 
 
 def test_the_shortest_window_keeps_the_bounds_and_a_shorter_one_is_refused(table2_log):
-    """50 periods is the floor: there the issue's bounds hold (the links hold at -0.6 rad, and
+    """30 periods is the floor: there the issue's bounds hold (the links hold at -0.6 rad, and
     where they hold no longer leaks into the fit through the trapezoid sums); 20 periods are
     refused in one line, as is a fit part past the log's end or an infinite K."""
     scenario = load_scenario(IDENTIFY_TABLE2)
-    r = dedc_hil("identify", str(table2_log), "--json", "--window", "0.05")
+    r = dedc_hil("identify", str(table2_log), "--json", "--window", "0.03")
     assert r.returncode == 0, r.stderr
     for fit, link in zip(json.loads(r.stdout)["links"], scenario.plant.links, strict=True):
         for name, true in truth(link).items():
@@ -181,7 +181,7 @@ def test_the_shortest_window_keeps_the_bounds_and_a_shorter_one_is_refused(table
                 assert abs(fit[name] / true - 1) < BOUNDS[name], (fit["link"], name, fit[name])
     refused = {
         ("--window", "0.02"): "--window 0.02 s is 20 periods at 1000 Hz: a window needs at "
-        "least 50 (0.05 s) for its integrals to hold",
+        "least 30 (0.03 s) for its integrals to hold",
         ("--after", "20"): "--after 20 s is past the log's last cycle, at 10.499 s",
         ("--K", "inf"): "--K: must be finite and > 0, got inf",
         ("--after", "nan"): "--after: must be a finite number of seconds, got nan",
@@ -189,3 +189,21 @@ def test_the_shortest_window_keeps_the_bounds_and_a_shorter_one_is_refused(table
     for args, line in refused.items():
         r = dedc_hil("identify", str(table2_log), *args)
         assert (r.returncode, r.stdout, r.stderr) == (2, "", f"dedc-hil identify: {line}\n")
+
+
+def test_the_default_window_is_fifty_periods_at_least(tmp_path):
+    """At 200 Hz 0.2 s would be 40 periods: the default takes 50 (0.25 s), within the bounds
+    (a review found the 1 kHz default refused every log under 250 Hz)."""
+    data = yaml.safe_load(IDENTIFY_TABLE2.read_text())
+    data["period_s"] = 0.005
+    path = tmp_path / "at200.yaml"
+    path.write_text(yaml.safe_dump(data))
+    log = tmp_path / "at200.mcap"
+    assert dedc_hil("simulate", str(path), "--out", str(log)).returncode == 0
+    r = dedc_hil("identify", str(log), "--json")
+    assert r.returncode == 0, r.stderr
+    fits = json.loads(r.stdout)["links"]
+    for fit, link in zip(fits, load_scenario(path).plant.links, strict=True):
+        for name, true in truth(link).items():
+            if name in BOUNDS and true != 0.0:
+                assert abs(fit[name] / true - 1) < BOUNDS[name], (fit["link"], name, fit[name])
