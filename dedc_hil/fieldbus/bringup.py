@@ -451,8 +451,8 @@ class Bringup:
         if 0x6072 in od:
             max_torque = self.read(n, 0x6072, 0, "max torque 0x6072")
 
-        if s.period_s is not None and 0x60C2 in od and not prof.writes_at_startup(0x60C2):
-            self._interpolation_time(n, od, s.period_s)
+        if s.period_s is not None and 0x60C2 in od and prof.startup_value(0x60C2, 1) is None:
+            self._interpolation_time(n, od, s.period_s, prof.startup_value(0x60C2, 2))
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)
@@ -536,11 +536,14 @@ class Bringup:
             else:
                 log.warning("drive node %d: %s stays valid: COB-ID read-only", n, name)
 
-    def _interpolation_time(self, n: int, od, period_s: float) -> None:
+    def _interpolation_time(
+        self, n: int, od, period_s: float, given_index: int | None = None
+    ) -> None:
         """CiA 402's interpolation time period 0x60C2: the cycle a CSx drive interpolates (or
         watches) its targets over, value (sub 1) x 10^index (sub 2) s. Some drives fix the
-        index (Elmo: read-only, -3, ms): the value is then given in the drive's own index. One
-        whose EDS lists no index counts the value in a unit of its own: nothing is written."""
+        index (Elmo: read-only, -3, ms), and a profile's startup SDOs may give it
+        (``given_index``): the value is then given in that index. One whose EDS lists no
+        index counts the value in a unit of its own: nothing is written."""
         missing = None
         if eds_mod.variable(od, 0x60C2, 1) is None:
             missing = "sub-index 1 (time period value)"
@@ -556,7 +559,9 @@ class Bringup:
             )
             return
         index_step = "interpolation time index 0x60C2:02"
-        fixed = None if index_var.writable else self.read(n, 0x60C2, 2, index_step)
+        fixed = given_index
+        if fixed is None and not index_var.writable:
+            fixed = self.read(n, 0x60C2, 2, index_step)
         try:
             value, index = cia402.interpolation_time(period_s, fixed)
         except ValueError as exc:

@@ -124,10 +124,11 @@ class DriveProfile:
     def velocity_measured(self) -> bool:
         return any(m.index == VELOCITY for s in self.tpdo for m in s.map)
 
-    def writes_at_startup(self, index: int) -> bool:
-        """Whether a startup SDO writes ``index``: the lab's value, which bring-up does not
-        replace with one of its own (0x60C2's cycle)."""
-        return any(w.index == index for w in self.startup_sdo)
+    def startup_value(self, index: int, sub: int) -> int | None:
+        """What the startup SDOs leave in ``index:sub`` (the last one written), or None: the
+        lab's value, which bring-up does not replace with one of its own (0x60C2's cycle)."""
+        written = [w.value for w in self.startup_sdo if (w.index, w.sub) == (index, sub)]
+        return written[-1] if written else None
 
     def objects(self) -> set[int]:
         """Every object the profile maps, writes or reads for its units."""

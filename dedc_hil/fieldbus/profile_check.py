@@ -264,10 +264,11 @@ def stays_valid(prof: DriveProfile, eds_path: str) -> list[Problem]:
 
 def warnings(prof: DriveProfile, eds_path: str) -> list[Problem]:
     """What bring-up will warn of and go on: the PDOs that stay valid (`stays_valid`), and an
-    0x60C2 it cannot write the cycle to (no sub-index of the two), unless a startup SDO does."""
+    0x60C2 it cannot write the cycle to (no sub-index of the two), unless a startup SDO writes
+    its value."""
     out = stays_valid(prof, eds_path)
     od = eds_mod.read(eds_path)
-    if 0x60C2 in od and not prof.writes_at_startup(0x60C2):
+    if 0x60C2 in od and prof.startup_value(0x60C2, 1) is None:
         missing = [sub for sub in (1, 2) if eds_mod.variable(od, 0x60C2, sub) is None]
         if missing:
             what = (

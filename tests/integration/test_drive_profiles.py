@@ -324,10 +324,17 @@ def test_an_interpolation_time_without_its_index_is_not_written_and_said(tmp_pat
 
 def test_an_interpolation_time_in_the_startup_sdos_is_the_labs(tmp_path, monkeypatch):
     """A profile whose startup SDOs write 0x60C2 keeps its values (the cycle as 10 x 10^-4 s):
-    bring-up writes the cycle there (1 x 10^-3 s at 1 kHz) only where the lab has not."""
+    bring-up writes the cycle there (1 x 10^-3 s at 1 kHz) only where the lab has not, and
+    where the lab gives only the index (the unit), the value in that unit."""
     written = _writes_counted(monkeypatch, 0x60C2, 0x60C2)
     in_100_us = [{"index": 0x60C2, "sub": 1, "value": 10}, {"index": 0x60C2, "sub": 2, "value": -4}]
-    for startup_sdo, pair in ((in_100_us, (10, -4)), ([], (1, -3))):
+    in_ms = [{"index": 0x60C2, "sub": 2, "value": -3}]  # the unit only: bring-up gives the value
+    cases = (
+        (in_100_us, [(1, 10), (2, -4)]),
+        ([], [(1, 1), (2, -3)]),
+        (in_ms, [(2, -3), (1, 1)]),  # before: the value was left as the drive held it
+    )
+    for startup_sdo, writes in cases:
         written.clear()
         own = _own_profile(tmp_path, "own", DRIVE_EDS, startup_sdo=startup_sdo)
         scenario = dataclasses.replace(
@@ -335,7 +342,7 @@ def test_an_interpolation_time_in_the_startup_sdos_is_the_labs(tmp_path, monkeyp
         )
         run = run_hil(tmp_path, scenario)
         assert run.report.exit_code == ExitCode.OK, run.report.fault
-        assert written == [(n, 0x60C2, sub, v) for n in (1, 2, 3) for sub, v in enumerate(pair, 1)]
+        assert written == [(n, 0x60C2, sub, v) for n in (1, 2, 3) for sub, v in writes]
 
 
 def test_a_dcfs_parameter_value_is_what_the_drive_holds_for_simulate_and_the_emulator(tmp_path):
