@@ -116,6 +116,7 @@ class ReplayResult:
     files: list[FileStatus] = field(default_factory=list)
     reloads: int = 0  # SIGHUP reloads in /events: gains changed mid-run
     reloads_replayed: int = 0  # ... whose gains the replay took from their event
+    reloads_after_end: int = 0  # ... taken after the last logged cycle (no cycle ran them)
     fault: FaultCheck | None = None  # the log ended in a control fault
 
     @property
@@ -144,6 +145,7 @@ class ReplayResult:
             "truncated": self.truncated,
             "reloads": self.reloads,
             "reloads_replayed": self.reloads_replayed,
+            "reloads_after_end": self.reloads_after_end,
             "fault": None if self.fault is None else self.fault.as_dict(),
         }
 
@@ -301,7 +303,11 @@ def replay_log(
     result.files = scan.files
     result.reloads = reloads
     if replayer is not None and reload_gains:
-        result.reloads_replayed = replayer._reloads_taken - replayer.unreplayed_reloads
+        taken = replayer._reloads_taken
+        result.reloads_replayed = taken - replayer.unreplayed_reloads
+        result.reloads_after_end = sum(
+            reloaded_scenario(replayer.scenario, text) is not None for _, text in gains[taken:]
+        )
     if fault is not None and replayer is not None:
         result.fault = _check_fault(replayer, fault, tail, scan.metadata)
     return result
@@ -432,15 +438,23 @@ def format_result(result: ReplayResult) -> str:
     if result.truncated:
         lines.append(f"           (truncated log: replayed the {result.cycles} recovered cycles)")
     if result.reloads:
-        left = result.reloads - result.reloads_replayed
-        lines.append(
-            f"           note: the run reloaded its gains {result.reloads} time(s) (SIGHUP); "
-            + (
-                "replayed with each one's gains from the cycle after it"
-                if not left
-                else f"{left} without their gains in the log (a log before 2026-12-24, or "
+        after = result.reloads_after_end
+        left = result.reloads - result.reloads_replayed - after
+        said = []
+        if result.reloads_replayed:
+            said.append(
+                f"{result.reloads_replayed} replayed with its gains from the cycle after it"
+            )
+        if after:
+            said.append(f"{after} after the last logged cycle (no cycle ran with it)")
+        if left:
+            said.append(
+                f"{left} without their gains in the log (a log before 2026-12-24, or "
                 "--config): replayed with the config before them"
             )
+        lines.append(
+            f"           note: the run reloaded its gains {result.reloads} time(s) (SIGHUP); "
+            + "; ".join(said)
         )
     if result.cycles == 0:
         lines.append("NO CYCLES  nothing to compare (exit 1: nothing was proven)")

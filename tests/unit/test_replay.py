@@ -181,3 +181,33 @@ def test_a_fault_on_buses_sharing_node_ids_takes_each_tpdo1_from_its_bus() -> No
     assert "do not say their bus" in check(None).note
     tripped = check("b")
     assert tripped.replayed is not None and tripped.replayed.startswith("drive node b:1: ")
+
+
+def test_a_reload_after_the_last_cycle_is_said_so(tmp_path: Path) -> None:
+    """The daemon takes a reload at the top of a cycle and may stop right after: its event,
+    with its gains, follows the last cycle. Replay matches and says no cycle ran with it,
+    not that its gains are missing (a review of the reload's replay)."""
+    import dataclasses
+
+    from dedc_hil import simulate as sim
+    from dedc_hil.analysis.replay import format_result
+    from dedc_hil.config import load_scenario, scenario_yaml
+    from dedc_hil.config.scenario import reload_event_text
+    from dedc_hil.recorder.schemas import LogLevel
+    from dedc_hil.recorder.writer import McapLog
+
+    path = SCENARIOS / "fig9c_consensus_de.yaml"
+    scenario = dataclasses.replace(load_scenario(path), duration_s=0.2)
+    meta = {
+        "version": "t", "config": scenario_yaml(path), "scenario": scenario.name,
+        "mode": "simulate",
+    }  # fmt: skip
+    log_path = tmp_path / "end.mcap"
+    with McapLog(log_path, meta) as log:
+        sim.run(scenario, log)
+        last_ns = 199 * 1_000_000  # simulate's log time of the last cycle, seq x period
+        log.write_event(int(LogLevel.INFO), reload_event_text(str(path), scenario), last_ns)
+    r = replay_log(log_path)
+    assert r.matched and (r.reloads, r.reloads_replayed, r.reloads_after_end) == (1, 0, 1)
+    assert "1 after the last logged cycle (no cycle ran with it)" in format_result(r)
+    assert "without their gains" not in format_result(r)
