@@ -238,8 +238,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     kinds = plt.gcf().canvas.get_supported_filetypes()  # what savefig writes, by suffix
     plt.close("all")
     if out.suffix.lstrip(".").lower() not in kinds:
+        what = "no suffix" if not out.suffix else f"suffix {out.suffix}"
         raise ConfigError(
-            f"--out: {out.name}: matplotlib writes {', '.join(sorted(kinds))}, by the suffix"
+            f"--out: {out.name}: {what}; matplotlib writes {', '.join(sorted(kinds))}, by "
+            "the suffix (e.g. plot.png)"
         )
     specs = [_resolve(log) for log in args.logs]
     truth = [_resolve(t) for t in args.truth or ()]

@@ -195,5 +195,8 @@ def test_an_output_that_cannot_be_written_is_named_not_the_log(tmp_path, log_pat
     assert capsys.readouterr().err == f"dedc-hil export: {folder}: is a directory\n"
     assert main(["plot", str(log_path), "-o", str(tmp_path / "p.xyz")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("dedc-hil plot: --out: p.xyz: matplotlib writes ") and "png" in err
-    assert err.count("\n") == 1
+    assert err.startswith("dedc-hil plot: --out: p.xyz: suffix .xyz; matplotlib writes ")
+    assert "png" in err and err.count("\n") == 1
+    # without a suffix matplotlib wrote plot.png while the command said it wrote plot
+    assert main(["plot", str(log_path), "-o", str(tmp_path / "plot")]) == 2
+    assert capsys.readouterr().err.startswith("dedc-hil plot: --out: plot: no suffix; ")

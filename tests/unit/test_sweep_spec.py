@@ -181,7 +181,19 @@ def test_resume_compares_what_the_folder_recorded(tmp_path):
     assert results.resume_problem(spec, out) is None
     reseeded = load_spec(write(tmp_path, GOOD.replace("seed: 7", "seed: 8")))
     assert "the spec differs, seed 7 there, 8 now" in results.resume_problem(reseeded, out)
+    # the base as a file of the lab's: a new description changes no row, a new gain does
+    base = yaml.safe_load(shipped("scenarios/fig9c_consensus_de.yaml").read_text())
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base))
+    own = GOOD.replace("base: fig9c_consensus_de", "base: base.yaml")
+    results.write_sweep_yaml(load_spec(write(tmp_path, own)), out, "in-process, batch 200")
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({**base, "description": "retold"}))
+    assert results.resume_problem(load_spec(write(tmp_path, own)), out) is None
+    base["controller"]["pd"]["kd"] = 0.5
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base))
+    assert "the base scenario's controller.pd.kd differs" in results.resume_problem(
+        load_spec(write(tmp_path, own)), out
+    )
     record = yaml.safe_load((out / "sweep.yaml").read_text())
     del record["base_scenario"]
     (out / "sweep.yaml").write_text(yaml.safe_dump(record))
-    assert results.resume_problem(spec, out) is None
+    assert results.resume_problem(load_spec(write(tmp_path, own)), out) is None

@@ -116,14 +116,29 @@ def holds_rows(out: Path) -> bool:
 
 
 def _identity(spec: Spec) -> dict[str, Any]:
-    """What decides every member's row: a folder's rows are one sweep's only if these agree."""
+    """What decides every member's row: a folder's rows are one sweep's only if these agree.
+    Of the base scenario, what no row depends on is left out: its name and description."""
+    base = {k: v for k, v in spec.base.items() if k not in ("name", "description")}
     return {
         "as_read": spec.text,
         "runs": spec.runs,
         "seed": spec.seed,
         "members": spec.n_members,
-        "base_scenario": spec.base,
+        "base_scenario": base,
     }
+
+
+def _first_difference(there: Any, here: Any, path: str = "") -> str:
+    """The dotted key where two plain documents first differ ("" at the top)."""
+    if isinstance(there, dict) and isinstance(here, dict):
+        for key in sorted(set(there) | set(here), key=str):
+            if there.get(key) != here.get(key):
+                return _first_difference(there.get(key), here.get(key), f"{path}.{key}")
+    elif isinstance(there, list) and isinstance(here, list) and len(there) == len(here):
+        for i, (a, b) in enumerate(zip(there, here, strict=True)):
+            if a != b:
+                return _first_difference(a, b, f"{path}[{i}]")
+    return path.lstrip(".")
 
 
 def resume_problem(spec: Spec, out: Path) -> str | None:
@@ -142,7 +157,9 @@ def resume_problem(spec: Spec, out: Path) -> str | None:
     shown = ", ".join(
         f"{k} {record.get(k)!r} there, {_plain(v)!r} now"
         if k in ("runs", "seed", "members")
-        else f"{'the spec' if k == 'as_read' else 'the base scenario'} differs"
+        else "the spec differs"
+        if k == "as_read"
+        else f"the base scenario's {_first_difference(record.get(k), _plain(v))} differs"
         for k, v in _identity(spec).items()
         if k in differ
     )
