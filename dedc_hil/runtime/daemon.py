@@ -62,7 +62,7 @@ from dedc_hil.runtime.recording import Recording
 from dedc_hil.runtime.reload import Reloader, ReloadLoader
 from dedc_hil.runtime.report import Report, Stats
 from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
-from dedc_hil.runtime.safestop import SafeStop, final_statuswords, pre_operational
+from dedc_hil.runtime.safestop import SafeStop, final_statuswords, powered, pre_operational
 from dedc_hil.runtime.sdnotify import Notifier, WatchdogPetter
 from dedc_hil.runtime.startup import (
     StartRefused,
@@ -525,10 +525,15 @@ class Daemon:
         self.notifier.stopping(f"stopping: {why}")
         self.recording.event(LogLevel.INFO, f"stopping: {why}")
         try:
-            if self.io.any_active and was_active:
+            stopped = self.io.any_active and was_active
+            if stopped:
                 self._safe_stop("ramp" if not skip_ramp else self.cfg.stop.method, lost)
             self._pre_operational()
             self._final_statuswords()
+            problem = self._stop_problem() if stopped else None
+            if problem is not None:  # the drives were not ended safely: not a clean finish
+                self._fault_now(problem, reaction=None, read_back=False)
+                return
             self.lifecycle.to(Lifecycle.FINISHED, why)
         except Fault as fault:
             self._fault_now(fault.reason, reaction=None)
@@ -537,6 +542,18 @@ class Daemon:
             if self.lifecycle.state is Lifecycle.FINISHED:
                 self.recording.close(self.report)
                 self._close_buses()
+
+    def _stop_problem(self) -> str | None:
+        """Why the stop did not end the drives safely, or None: a drive whose read-back
+        statusword still has the power stage on; else, unless every drive was read back off,
+        the stop's own problems (not confirmed, no drive answering, the bus down)."""
+        words = self.report.final_statuswords
+        on = powered(words)
+        if on:
+            return f"stop: drive node(s) {on} still powered at the end (statusword read back)"
+        if len(words) == len(self.io.names) and None not in words.values():
+            return None  # every drive read back with its power stage off: ended safely
+        return self.stopper.problems[0] if self.stopper.problems else None
 
     def _safe_stop(self, reaction: str, lost: frozenset[int]) -> None:
         last_u = None if self._last_out is None else self._last_out.u  # A of the last command

@@ -54,6 +54,10 @@ class SafeStop:
         self.realtime = realtime
         self.seq = 0  # lockstep: the cycle number of the stop's cycles, after the loop's
         self._answering: tuple[bool, ...] = ()  # per column: the drives the stop waits for
+        # Why the stop did not end the drives safely (not confirmed, no drive answering, the
+        # bus down): the daemon ends such a stop as a FAULT, exit 1, however it began
+        self.problems: list[str] = []
+        self._left: set[int] = set()  # columns that left OPERATION ENABLED during the ramp
 
     def run(
         self,
@@ -70,6 +74,7 @@ class SafeStop:
         s = self.cfg.stop
         n = len(self.node_ids)
         self._answering = tuple(j not in lost for j in range(n))
+        self.problems, self._left = [], set()
         enable = int(Controlword.ENABLE_OPERATION)
         if reaction == "ramp" and last_u_A is not None and s.ramp_s > 0:
             steps = max(1, math.ceil(s.ramp_s / self.period_s - 1e-9))
@@ -82,7 +87,18 @@ class SafeStop:
             self.recording.event(LogLevel.INFO, msg)
             for j in range(1, steps + 1):
                 _, _, target = ctl.limit_command(params, u0 * (1.0 - j / steps))
-                self._cycle([enable] * n, target)
+                # 0x0F to a drive in QUICK STOP ACTIVE is CiA 402's transition 16, back to
+                # OPERATION ENABLED: one that left it (its own quick stop, a fault) is held
+                # in quick stop with no current from then on, never re-enabled
+                words = [int(Controlword.QUICK_STOP) if k in self._left else enable
+                         for k in range(n)]  # fmt: skip
+                targets = target
+                if self._left:
+                    targets = [0 if k in self._left else t for k, t in enumerate(target)]
+                sample = self._cycle(words, targets)
+                if sample is None:
+                    return
+                self._watch_ramp(sample)
             self.recording.event(LogLevel.INFO, "stop: ramp done, currents commanded 0")
         method = s.method if reaction == "ramp" else reaction
         zero = [0] * n
@@ -94,7 +110,27 @@ class SafeStop:
             self.recording.event(LogLevel.INFO, "stop: shutdown (controlword 0x06)")
             self._until(int(Controlword.SHUTDOWN), zero, _disabled, "shutdown")
 
-    def _cycle(self, words, targets) -> Sample:
+    def _watch_ramp(self, sample: Sample) -> None:
+        for j, (fresh, sw) in enumerate(zip(sample.fresh, sample.statusword, strict=True)):
+            if j in self._left or not (fresh and self._answering[j]) or sw is None:
+                continue
+            if not cia402.is_operation_enabled(sw):
+                self._left.add(j)
+                msg = (
+                    f"stop: drive node {self.names[j]} left OPERATION ENABLED during the ramp "
+                    f"({_state_name(sw)}, statusword {sw:#06x}): quick stop, no current, "
+                    "not enabled again"
+                )
+                log.warning("%s", msg)
+                self.recording.event(LogLevel.WARNING, msg)
+
+    def _cycle(self, words, targets) -> Sample | None:
+        """One stop cycle, or None where no bus is left to send on (the stop is over)."""
+        if not self.io.any_active:
+            self._problem(
+                "stop: the bus is down: the drives' own watchdogs (RPDO, heartbeat) stop them"
+            )
+            return None
         if not self.realtime:
             self.seq += 1
             self.recording.log_time_ns = self.seq * self.period_ns
@@ -134,12 +170,25 @@ class SafeStop:
         log.warning("%s", msg)
         self.recording.event(LogLevel.WARNING, msg)
 
+    def _problem(self, msg: str) -> None:
+        if msg in self.problems:
+            return
+        self.problems.append(msg)
+        log.error("%s", msg)
+        self.recording.event(LogLevel.ERROR, msg)
+
     def _until(self, word, targets, done, what) -> None:
         n = len(self.node_ids)
         deadline = time.monotonic() + self.cfg.stop.timeout_s
         while True:
             sample = self._cycle([word] * n, targets)
+            if sample is None:
+                return
             answering = self._answering
+            if not any(answering):
+                # nothing confirmed, by nobody: not "confirmed by every answering drive"
+                self._problem(f"stop: {what} not confirmed: no drive answers")
+                return
             # The statusword of this SYNC predates the RPDO just sent: one more cycle shows it.
             waiting = [
                 self.names[j]
@@ -152,12 +201,10 @@ class SafeStop:
                 )
                 return
             if time.monotonic() > deadline:
-                msg = (
+                self._problem(
                     f"stop: {what} not confirmed within {self.cfg.stop.timeout_s} s by drive "
                     f"node(s) {waiting}"
                 )
-                log.error("%s", msg)
-                self.recording.event(LogLevel.ERROR, msg)
                 return
 
 
@@ -190,6 +237,17 @@ def final_statuswords(
                 continue
             try:
                 words[n] = bringup.statusword(n, "final statusword 0x6041")
+                if powered({n: words[n]}):
+                    # still powered (a drive that stopped its PDOs, gone pre-operational
+                    # in QUICK STOP ACTIVE, got no controlword since): disable voltage by
+                    # SDO, CiA 402's transition 12 or 9, and read again
+                    recording.event(
+                        LogLevel.WARNING,
+                        f"{label}drive node {n}: {_state_name(words[n])} after the stop: "
+                        "disable voltage 0x6040 = 0x00 by SDO",
+                    )
+                    bringup.write(n, 0x6040, 0, int(Controlword.DISABLE_VOLTAGE), "0x6040 by SDO")
+                    words[n] = bringup.statusword(n, "final statusword 0x6041")
             except BringupError as exc:
                 log.warning("%s", exc)
                 words[n] = None
@@ -202,6 +260,18 @@ def final_statuswords(
     recording.event(LogLevel.INFO, f"{label}drives at the end: {text}")
     log.info("%sdrives at the end: %s", label, text)
     return words
+
+
+def powered(words: dict) -> list:
+    """The drives of read-back statuswords whose power stage is on (OPERATION ENABLED or
+    QUICK STOP ACTIVE): a stop that leaves one so did not end it safely."""
+    return [
+        n
+        for n, sw in words.items()
+        if sw is not None
+        and cia402.state_from_statusword(sw)
+        in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE)
+    ]
 
 
 def _not_powered(sw: int | None) -> bool:

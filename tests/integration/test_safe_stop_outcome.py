@@ -1,0 +1,134 @@
+"""The safe stop's outcome decides the run's: a stop that does not end the drives safely is a
+FAULT, exit 1, with its reason in /events; a drive that leaves OPERATION ENABLED during the
+ramp is never enabled again; one left powered after its PDOs stopped is disabled by SDO.
+In process, virtual bus (from a review of the daemon's faults, 2026-12-24)."""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import threading
+import time
+
+import can
+import pytest
+from can.interfaces.virtual import VirtualBus
+
+from dedc_hil.config import ExitCode
+from dedc_hil.runtime.lifecycle import Lifecycle
+from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
+
+
+def _sigterm_when_cycling(d, cycles: int = 300) -> None:
+    assert wait_for(lambda: d.report.cycles > cycles)
+    os.kill(os.getpid(), signal.SIGTERM)
+    assert wait_for(lambda: d.lifecycle.state is Lifecycle.STOPPING, 5, 0.0002)
+
+
+def test_a_drive_that_left_operation_enabled_in_the_ramp_is_not_enabled_again():
+    """Node 2 reports QUICK STOP ACTIVE (its own quick stop: 0x6007 on a heartbeat loss, a
+    quick-stop input) in the middle of the ramp: from the next cycle it gets controlword
+    0x02 and no current, never 0x0F, which in QUICK STOP ACTIVE is CiA 402's transition 16
+    back to OPERATION ENABLED (before: the ramp's 0x0F re-enabled it and drove it on)."""
+    from types import SimpleNamespace
+
+    from dedc_hil.compose import controller_params
+    from dedc_hil.runtime.cycle import Sample
+    from dedc_hil.runtime.daemon_config import config_from_mapping
+    from dedc_hil.runtime.safestop import SafeStop
+    from tests.integration.test_daemon_support import REPO
+
+    sent: list[tuple[list[int], list[int]]] = []
+    cycle = [0]
+
+    def collect(deadline, wait_for=None):
+        cycle[0] += 1
+        quick = 0x0217 if cycle[0] > 40 else 0x1237  # node 2 from the 41st ramp cycle on
+        return Sample((0x1237, quick, 0x1237), (0, 0, 0), (0, 0, 0), (True, True, True))
+
+    io = SimpleNamespace(
+        node_ids=(1, 2, 3), names=("1", "2", "3"), any_active=True,
+        tracks=[SimpleNamespace(missed_run=0)] * 3, drain=lambda: None, sync=lambda: None,
+        collect=collect, take_events=lambda: [],
+        command=lambda words, targets: sent.append((list(words), list(targets))),
+    )  # fmt: skip
+    recording = SimpleNamespace(event=lambda level, text: None, log_time_ns=0)
+    cfg = config_from_mapping({"stop": {"ramp_s": 0.1, "timeout_s": 0.05}}, REPO / "config")
+    stop = SafeStop(cfg, io, SimpleNamespace(poll=lambda: None), recording, 0.001, False)
+    params = controller_params(hil_scenario())
+    stop.run("ramp", frozenset(), [1.0, 1.0, 1.0], params, 0)
+    ramp = sent[:100]
+    assert all(words[1] == 0x0F for words, _ in ramp[:40])
+    assert all(words[1] == 0x02 and targets[1] == 0 for words, targets in ramp[41:]), ramp[41]
+    assert all(words[0] == words[2] == 0x0F for words, _ in ramp)  # the others ramp on
+    assert ramp[60][1][0] > 0
+    # these drives never answer the shutdown (their statuswords are fixed): said, not hidden
+    assert stop.problems == ["stop: shutdown not confirmed within 0.05 s by drive node(s) "
+                             "['1', '2', '3']"]  # fmt: skip
+
+
+class _LinkDown(VirtualBus):
+    up = threading.Event()
+
+    def send(self, msg, timeout=None):
+        if not self.up.is_set():
+            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+        super().send(msg, timeout)
+
+
+def test_the_bus_lost_during_the_stop_is_a_fault_in_the_log(tmp_path):
+    """The link goes down 50 ms into the ramp: the stop cannot end the drives, so the run is
+    a FAULT, exit 1, and /events says why (before: 'shutdown confirmed by every answering
+    drive' with none answering, 'finished', exit 0, nothing in the log)."""
+    _LinkDown.up.set()
+
+    def opener(**kwargs):
+        kwargs.pop("interface")
+        return _LinkDown(**kwargs)
+
+    def during(d, emu):
+        _sigterm_when_cycling(d)
+        time.sleep(0.05)
+        _LinkDown.up.clear()
+
+    try:
+        run = run_hil(
+            tmp_path, hil_scenario(), duration_s=0, install_signals=True, during=during,
+            bus_opener=opener,
+        )  # fmt: skip
+    finally:
+        _LinkDown.up.set()
+    assert run.report.exit_code == ExitCode.FAULT
+    assert run.report.fault.startswith("stop: "), run.report.fault
+    texts = event_texts(run.log)
+    assert f"FAULT: {run.report.fault}" in texts
+    assert not any("confirmed by every answering drive" in t for t in texts), texts
+
+
+@pytest.mark.parametrize("words", [{"1": 0x0237}, {"1": 0x0217}, {"1": 0x0240}])
+def test_powered_is_operation_enabled_or_quick_stop_active(words):
+    from dedc_hil.runtime.safestop import powered
+
+    assert powered(words) == ([] if words["1"] == 0x0240 else ["1"])
+
+
+def test_a_drive_left_powered_without_its_pdos_is_disabled_by_sdo(tmp_path):
+    """Node 1 is sent to PRE-OPERATIONAL mid-run: no PDOs, so the fault's stop cannot
+    command it, and it stays in QUICK STOP ACTIVE. At the end it is disabled by SDO (0x6040
+    = 0x00) and read back SWITCH ON DISABLED (before: left QUICK STOP ACTIVE, powered)."""
+
+    def during(d, emu):
+        assert wait_for(lambda: d.report.cycles > 300)
+        with can.Bus(interface="virtual", channel=d.cfg.bus.channel) as b:
+            b.send(can.Message(arbitration_id=0, data=bytes([0x80, 1]), is_extended_id=False))
+
+    run = run_hil(tmp_path, hil_scenario(duration_s=1.0), during=during)
+    assert run.report.exit_code == ExitCode.FAULT
+    assert "drive node 1: heartbeat reports NMT PRE_OPERATIONAL" in run.report.fault
+    texts = event_texts(run.log)
+    assert (
+        "drive node 1: QUICK STOP ACTIVE after the stop: disable voltage 0x6040 = 0x00 by SDO"
+        in texts
+    )
+    assert run.report.final_statuswords == {1: 0x0240, 2: 0x0240, 3: 0x0240}
