@@ -55,7 +55,7 @@ from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime import buses, rt
 from dedc_hil.runtime.cycle import Sample
-from dedc_hil.runtime.daemon_config import as_yaml, kernel_sync_problem
+from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_sync_problem
 from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
@@ -194,6 +194,10 @@ class Daemon:
             if warning:
                 log.warning("%s%s", u.label, warning)
                 self.recording.early(LogLevel.WARNING, u.label + warning)
+        checks_off = control_checks_off(self.cfg)
+        if checks_off:
+            log.warning("%s", checks_off)
+            self.recording.early(LogLevel.WARNING, checks_off)
         problem = kernel_sync_problem(self.cfg)
         if problem is not None:  # refused by `prepare` (exit 2); a plan made otherwise
             self._fault_before_log(problem)

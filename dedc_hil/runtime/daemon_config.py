@@ -337,6 +337,26 @@ def as_yaml(cfg: DaemonConfig) -> str:
     return yaml.safe_dump(to_plain(data), sort_keys=False)
 
 
+def control_checks_off(cfg: DaemonConfig) -> str | None:
+    """The warning for a config whose loss-of-control checks are off (the schema's default;
+    config/dedc-hil.yaml sets both), or None."""
+    off = [
+        key
+        for key, value in (
+            ("faults.max_following_error_rad", cfg.faults.max_following_error_rad),
+            ("faults.max_saturated_s", cfg.faults.max_saturated_s),
+        )
+        if value is None
+    ]
+    if not off:
+        return None
+    return (
+        f"{' and '.join(off)} null: a frozen or jumping encoder is not caught by "
+        f"{'these checks' if len(off) > 1 else 'this check'} (config/dedc-hil.yaml sets "
+        "0.5 rad and 0.5 s)"
+    )
+
+
 def kernel_sync_problem(cfg: DaemonConfig) -> str | None:
     """Why ``cycle.sync: kernel`` cannot run with this config, or None. The broadcast manager
     times one bus's SYNC; several buses would each run their own timer, and the cycle's one

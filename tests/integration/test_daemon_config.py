@@ -180,7 +180,8 @@ def test_unknown_drive_id_is_found_by_listening_first(tmp_path, capsys, listener
     emulator_bus = can.Bus(interface="virtual", channel=channel)
     try:
         with Emulator(sim_cfg, scenario, emulator_bus):
-            config = _config(tmp_path, drives={"node_ids": [1, 2, 4]})
+            checks = {"max_following_error_rad": 0.5, "max_saturated_s": 0.5}  # no warning
+            config = _config(tmp_path, drives={"node_ids": [1, 2, 4]}, faults=checks)
             code, lines = _run(
                 capsys, channel, "--config", config, "--out", str(tmp_path / "r.mcap")
             )
@@ -224,3 +225,16 @@ def test_the_no_drive_heard_warning_names_its_bus(caplog):
     assert [r.getMessage() for r in caplog.records] == [
         "bus vcan1: no drive heard within 0.01 s (heartbeats off?); going on with NMT reset"
     ]
+
+
+def test_a_config_with_the_control_checks_off_is_warned_of():
+    """The schema's default leaves both loss-of-control checks off (a frozen encoder pinned
+    the command at 65.5 A for a whole run, exit 0, with the built-in config): the daemon
+    says so in the journal and /events; the shipped config sets them and is not warned."""
+    from dedc_hil.runtime.daemon_config import control_checks_off, load_config
+
+    assert control_checks_off(load_config(None)) == (
+        "faults.max_following_error_rad and faults.max_saturated_s null: a frozen or jumping "
+        "encoder is not caught by these checks (config/dedc-hil.yaml sets 0.5 rad and 0.5 s)"
+    )
+    assert control_checks_off(load_config(REPO / "config" / "dedc-hil.yaml")) is None
