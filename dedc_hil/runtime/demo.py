@@ -195,7 +195,7 @@ def summary(report: Report, scenario: Scenario, mode: str, interface: str, chann
     )
     if n:
         m = ControlMetrics.of(c)
-        lines.append("  tracking error q - q_ref per link (rad):")
+        lines.append("  tracking error q_ref - q per link (rad):")
         lines.append("    rms " + "  ".join(f"{v:.3e}" for v in m.tracking.rms))
         lines.append("    max " + "  ".join(f"{v:.3e}" for v in m.tracking.max_abs))
         d = m.disagreement

@@ -52,7 +52,7 @@ def test_demo_cli_runs_and_summarises(tmp_path, capsys):
     assert code == 0, text
     assert "demo: fig9c_consensus_de on virtual" in text
     assert "cycles: 1600 (/cycle records), seq 0..1599" in text
-    assert "tracking error q - q_ref per link (rad):" in text
+    assert "tracking error q_ref - q per link (rad):" in text
     assert "max disagreement max_ij |q_i - q_j|:" in text
     assert "final D_hat per link (A):" in text
     assert "the bus quantises: positions to 1048576 increments/rev" in text
