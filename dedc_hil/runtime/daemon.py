@@ -269,6 +269,9 @@ class Daemon:
             self.recording.warn(w)
         if self.realtime:  # before the enable too: its full collection takes a while
             self._interpreter.enter_context(rt.interpreter_for_cycling())
+        if self._stop_requested.is_set():  # a SIGTERM meanwhile: nothing enabled for it
+            self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
+            return
         try:
             words = buses.each_bus(self.units, _activate)
         except BringupError as exc:

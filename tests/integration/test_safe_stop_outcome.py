@@ -132,3 +132,24 @@ def test_a_drive_left_powered_without_its_pdos_is_disabled_by_sdo(tmp_path):
         in texts
     )
     assert run.report.final_statuswords == {1: 0x0240, 2: 0x0240, 3: 0x0240}
+
+
+def test_a_sigterm_after_configuration_enables_nothing(tmp_path, monkeypatch):
+    """SIGTERM while the realtime knobs are applied, after the check at CONFIGURED and before
+    the CiA 402 walk: the daemon stops without enabling a drive (before: it enabled them,
+    then shut them down)."""
+    from dedc_hil.runtime import daemon as daemon_mod
+
+    apply = daemon_mod.rt.apply_realtime
+
+    def then_sigterm(settings):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return apply(settings)
+
+    monkeypatch.setattr(daemon_mod.rt, "apply_realtime", then_sigterm)
+    run = run_hil(tmp_path, hil_scenario(), duration_s=0, install_signals=True)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    texts = event_texts(run.log)
+    assert "stopping: signal SIGTERM" in texts
+    assert not any(t.startswith("drives OPERATION ENABLED") for t in texts), texts
+    assert run.report.cycles == 0
