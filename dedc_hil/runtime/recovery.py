@@ -49,7 +49,13 @@ def recover_bus(
     last = ""
     while True:
         while not bus.try_reopen():
-            if time.monotonic() > give_up or stop_requested.is_set():
+            if stop_requested.is_set():  # a SIGTERM while the bus is off: said as itself
+                raise Fault(
+                    f"{label}CAN bus off ({reason}): a stop was requested before it recovered",
+                    "disable",
+                    frozenset(node_ids),
+                )
+            if time.monotonic() > give_up:
                 raise Fault(
                     f"{label}CAN bus off ({reason}): not recovered within {b.recover_timeout_s} s"
                     + (f" (last attempt: {last})" if last else ""),

@@ -153,3 +153,31 @@ def test_a_sigterm_after_configuration_enables_nothing(tmp_path, monkeypatch):
     assert "stopping: signal SIGTERM" in texts
     assert not any(t.startswith("drives OPERATION ENABLED") for t in texts), texts
     assert run.report.cycles == 0
+
+
+def test_a_sigterm_while_the_bus_is_off_is_said_as_itself(tmp_path):
+    """The interface is gone (every reopen fails) and SIGTERM comes 0.3 s later: the fault
+    says a stop was requested before the bus recovered (before: 'not recovered within
+    10.0 s', 0.3 s in, and no word of the signal)."""
+    opened = []
+
+    def opener(**kwargs):
+        if opened:
+            raise can.CanInitializationError("interface gone")
+        opened.append(1)
+        return can.Bus(**kwargs)
+
+    def during(d, emu):
+        assert wait_for(lambda: d.report.cycles > 200)
+        d.units[0].bus.mark_bus_off("test: interface removed")
+        time.sleep(0.3)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    run = run_hil(
+        tmp_path, hil_scenario(), duration_s=0, install_signals=True, during=during,
+        bus_opener=opener,
+    )  # fmt: skip
+    assert run.report.exit_code == ExitCode.FAULT
+    assert run.report.fault == (
+        "CAN bus off (test: interface removed): a stop was requested before it recovered"
+    )
