@@ -334,13 +334,17 @@ class DriveNode:
         if option == 2:
             self.state = State402.SWITCH_ON_DISABLED
         elif option == 3:
-            stays = self.od.held(0x605A, absent=2) in (5, 6, 7, 8)
+            stays = self._quick_stop_stays()
             self.state = State402.QUICK_STOP_ACTIVE if stays else State402.SWITCH_ON_DISABLED
         else:
             self.raise_fault(code, ErrorRegister.COMMUNICATION, reason)
             return
         if emcy:
             self._emcy(code, self.error_register | ErrorRegister.COMMUNICATION, reason)
+
+    def _quick_stop_stays(self) -> bool:
+        """0x605A 5..8 stay in QUICK STOP ACTIVE; 1..4 (2, CiA 402's default) do not."""
+        return self.od.held(0x605A, absent=2) in (5, 6, 7, 8)
 
     def on_sdo(self, data: bytes, timestamp: float) -> None:
         if self.nmt is NmtState.STOPPED:
@@ -405,6 +409,10 @@ class DriveNode:
         if controlword == previous and old is self._decided:
             return  # a cyclic RPDO repeating itself: device_step would give the same answer
         new = cia402.device_step(old, controlword, previous)
+        if new is State402.QUICK_STOP_ACTIVE and not self._quick_stop_stays():
+            # 0x605A 1..4: the drive stops and goes on to SWITCH ON DISABLED by itself (CiA
+            # 402 transition 12; the stop takes no time here), as the abort connection does
+            new = State402.SWITCH_ON_DISABLED
         self._decided = new
         if new is old:
             return

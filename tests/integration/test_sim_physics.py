@@ -240,3 +240,29 @@ def test_tpdo_transmission_type_n_sends_on_every_nth_sync():
             read(0.02)
         read(0.3)
     assert counts == {1: 9, 2: 3, 3: 9}
+
+
+def test_a_controlword_quick_stop_ends_as_0x605a_says(tmp_path):
+    """0x605A 5..8 stay in QUICK STOP ACTIVE (the shipped EDS: 6); 1..4, CiA 402's default 2
+    among them, stop and go on to SWITCH ON DISABLED (transition 12), as the abort connection
+    does; before, a controlword 0x02 left every drive in QUICK STOP ACTIVE, where 0x0F would
+    have enabled it again (a review of the emulator against the standard)."""
+    import dataclasses
+    import re
+
+    from tests.integration.test_drive_profiles import DRIVE_EDS
+
+    eds = re.sub(r"(\[605A\]\n(?:[^\n]+\n)*?DefaultValue=)6", r"\g<1>2", DRIVE_EDS)
+    eds = re.sub(r"(\[605A\]\n(?:[^\n]+\n)*?AccessType=)ro", r"\g<1>rw", eds)
+    assert eds != DRIVE_EDS
+    (tmp_path / "qs2.eds").write_text(eds)
+    for path, ends in ((None, "QUICK STOP ACTIVE"), (tmp_path / "qs2.eds", "SWITCH ON DISABLED")):
+        cfg = default_config() if path is None else dataclasses.replace(
+            default_config(), eds=str(path)
+        )
+        with Rig(make_scenario(), cfg) as rig:
+            m = rig.master
+            m.start_and_enable()
+            rows = [m.cycle({1: (0x02, 0), 2: (0x0F, 0), 3: (0x0F, 0)}) for _ in range(3)]
+            assert rows[-1][1].state.value == ends, (path, rows[-1][1])
+            assert rows[-1][2].state.value == "OPERATION ENABLED"
