@@ -115,6 +115,17 @@ def test_no_undesirable_cancellation(case):
     assert all(design.check(f"Theorem 1 ({n})") for n in ("i", "ii", "iii"))
 
 
+def test_eq29s_to_keeps_the_models_integrator_exactly():
+    """G = G* for eq. (29): To = G has the link's integrator. After the cancellation it came
+    out at -1.2e-9, past the axis tolerance, and To was reported stable with a 2.14e10 peak;
+    the model's own roots are taken as they are: not stable, stable apart from them,
+    unbounded at w = 0 (as the same C entered by --E already said)."""
+    to = de.paper_eq29_design().sensitivities["To"]
+    assert not to.stable and to.stable_except_model_poles
+    assert to.peak is None and to.peak_rad_s == 0.0
+    assert sorted(complex(p).real for p in to.model_poles) == [-2.0, 0.0]
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_four_sensitivities_are_stable_and_what_they_say(case):
     design = CASES[case][0]()

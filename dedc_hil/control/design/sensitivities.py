@@ -127,8 +127,12 @@ def make_response(name: str, equation: str, num, den, model_den=None) -> Respons
     for p in roots(model_den) if model_den is not None else ():
         i = nearest(p, rest, COINCIDE_REL_TOL)
         if i is not None:
-            kept.append(rest.pop(i))
-    peak, w_peak = peak_gain(num, den)
+            rest.pop(i)
+            kept.append(p)  # G*'s own root, exact: after a cancellation 0 came out -1.2e-9,
+            # past AXIS_REL_TOL, and passed for a stable pole (eq. 29's To "stable")
+    poles = np.array([*rest, *kept], dtype=complex) if kept else poles
+    on_axis = [p for p in kept if p.real == 0.0]
+    peak, w_peak = (None, float(abs(on_axis[0].imag))) if on_axis else peak_gain(num, den)
     return Response(
         name=name,
         equation=equation,
