@@ -168,6 +168,7 @@ class Daemon:
 
     def run(self) -> Report:
         started = time.monotonic()
+        self._missed_by_loop = 0  # set when the loop ends
         old_handlers = self._signals_on() if self._install_signals else {}
         try:
             self._run()
@@ -180,7 +181,7 @@ class Daemon:
             self.report.bus, self.report.bus_by_channel = buses.counters(self.units)
             self.report.late_us = self._late.summary() if self.realtime else {}
             self.report.exec_us = self._exec.summary()
-            self.report.missed_tpdo = sum(t.missed_total for t in self.io.tracks)
+            self.report.missed_tpdo = self._missed_by_loop
         return self.report
 
     # -- the lifecycle ------------------------
@@ -291,6 +292,8 @@ class Daemon:
             try:
                 self._loop()
             finally:  # before any safe stop: its SYNCs are the loop's again
+                # the held TPDOs of the cycles /cycle recorded, not of the stop's after them
+                self._missed_by_loop = sum(t.missed_total for t in self.io.tracks)
                 self._stop_kernel_sync()
                 if self.recording.writer is not None:  # its records no longer wait for a sleep
                     self.recording.writer.yield_to(None)

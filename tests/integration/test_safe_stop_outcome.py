@@ -132,6 +132,11 @@ def test_a_drive_left_powered_without_its_pdos_is_disabled_by_sdo(tmp_path):
         in texts
     )
     assert run.report.final_statuswords == {1: 0x0240, 2: 0x0240, 3: 0x0240}
+    # the summary's held TPDOs are the loop's (the logged cycles' and the one that tripped,
+    # one per drive at most), not also the stop's after them (before: 6 here, for none logged)
+    missed = run.log.cycles.missed
+    logged = 0 if missed is None else int(missed.sum())
+    assert logged <= run.report.missed_tpdo <= logged + 3, (run.report.missed_tpdo, logged)
 
 
 def test_a_sigterm_after_configuration_enables_nothing(tmp_path, monkeypatch):
