@@ -16,7 +16,13 @@ from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bus import CAN_ERR_BUSOFF, CAN_ERR_CRTL
 from dedc_hil.fieldbus.cia402 import State402
 from sim_device.config import FaultSpec
-from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
+from tests.integration.test_daemon_support import (
+    event_texts,
+    hil_scenario,
+    opens_once,
+    run_hil,
+    wait_for,
+)
 
 
 def _state(sw):
@@ -117,13 +123,7 @@ def test_bus_off_reopens_and_the_run_goes_on(tmp_path):
 
 
 def test_bus_that_never_comes_back_is_a_fault(tmp_path):
-    opened = []
-
-    def opener(**kwargs):
-        if opened:
-            raise can.CanInitializationError("interface gone")
-        opened.append(1)
-        return can.Bus(**kwargs)
+    opener = opens_once()
 
     def inject(daemon, emu):
         assert wait_for(lambda: daemon.report.cycles > 100)

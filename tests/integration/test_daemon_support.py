@@ -39,6 +39,19 @@ def hil_scenario(duration_s: float | None = None, path: Path = HIL_FIG9C) -> Sce
     return scenario
 
 
+def opens_once() -> Callable[..., can.BusABC]:
+    """A bus opener whose interface is gone after the first open: every reopen fails."""
+    opened = []
+
+    def opener(**kwargs):
+        if opened:
+            raise can.CanInitializationError("interface gone")
+        opened.append(1)
+        return can.Bus(**kwargs)
+
+    return opener
+
+
 def fresh_channel() -> str:
     return f"dedc-test-{next(_channels)}"
 

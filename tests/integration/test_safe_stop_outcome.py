@@ -17,7 +17,13 @@ from can.interfaces.virtual import VirtualBus
 
 from dedc_hil.config import ExitCode
 from dedc_hil.runtime.lifecycle import Lifecycle
-from tests.integration.test_daemon_support import event_texts, hil_scenario, run_hil, wait_for
+from tests.integration.test_daemon_support import (
+    event_texts,
+    hil_scenario,
+    opens_once,
+    run_hil,
+    wait_for,
+)
 
 
 def _sigterm_when_cycling(d, cycles: int = 300) -> None:
@@ -164,13 +170,7 @@ def test_a_sigterm_while_the_bus_is_off_is_said_as_itself(tmp_path):
     """The interface is gone (every reopen fails) and SIGTERM comes 0.3 s later: the fault
     says a stop was requested before the bus recovered (before: 'not recovered within
     10.0 s', 0.3 s in, and no word of the signal)."""
-    opened = []
-
-    def opener(**kwargs):
-        if opened:
-            raise can.CanInitializationError("interface gone")
-        opened.append(1)
-        return can.Bus(**kwargs)
+    opener = opens_once()
 
     def during(d, emu):
         assert wait_for(lambda: d.report.cycles > 200)
