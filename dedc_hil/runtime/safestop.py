@@ -237,7 +237,7 @@ def final_statuswords(
                 continue
             try:
                 words[n] = bringup.statusword(n, "final statusword 0x6041")
-                if powered({n: words[n]}):
+                if _power_on(words[n]):
                     # still powered (a drive that stopped its PDOs, gone pre-operational
                     # in QUICK STOP ACTIVE, got no controlword since): disable voltage by
                     # SDO, CiA 402's transition 12 or 9, and read again
@@ -263,15 +263,17 @@ def final_statuswords(
 
 
 def powered(words: dict) -> list:
-    """The drives of read-back statuswords whose power stage is on (OPERATION ENABLED or
-    QUICK STOP ACTIVE): a stop that leaves one so did not end it safely."""
-    return [
-        n
-        for n, sw in words.items()
-        if sw is not None
-        and cia402.state_from_statusword(sw)
-        in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE)
-    ]
+    """The drives of read-back statuswords whose power stage is on: a stop that leaves one
+    so did not end it safely."""
+    return [n for n, sw in words.items() if _power_on(sw)]
+
+
+def _power_on(sw: int | None) -> bool:
+    """OPERATION ENABLED or QUICK STOP ACTIVE: the power stage on."""
+    return sw is not None and cia402.state_from_statusword(sw) in (
+        State402.OPERATION_ENABLED,
+        State402.QUICK_STOP_ACTIVE,
+    )
 
 
 def _not_powered(sw: int | None) -> bool:
@@ -279,11 +281,8 @@ def _not_powered(sw: int | None) -> bool:
 
 
 def _disabled(sw: int | None) -> bool:
-    """Power stage off: any state but OPERATION ENABLED and QUICK STOP ACTIVE."""
-    if sw is None:
-        return False
-    state = cia402.state_from_statusword(sw)
-    return state not in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE, None)
+    """Power stage off: any CiA 402 state but OPERATION ENABLED and QUICK STOP ACTIVE."""
+    return sw is not None and cia402.state_from_statusword(sw) is not None and not _power_on(sw)
 
 
 def _state_name(sw: int | None) -> str:
