@@ -463,7 +463,7 @@ def drive_limits_A(metadata: dict[str, str], scenario) -> np.ndarray:
     drive's 0x6072 / 0x6073 as bring-up read them (metadata ``drives``); inf where neither."""
     import json
 
-    from dedc_hil.analysis.replay import _logged_drives
+    from dedc_hil.analysis.replay import logged_drives
     from dedc_hil.compose import controller_params
     from dedc_hil.fieldbus.bringup import DriveInfo
 
@@ -471,7 +471,7 @@ def drive_limits_A(metadata: dict[str, str], scenario) -> np.ndarray:
         [np.inf if link.current_limit_A is None else link.current_limit_A
          for link in scenario.plant.links]
     )
-    drives, order = metadata.get("drives"), _logged_drives(metadata)
+    drives, order = metadata.get("drives"), logged_drives(metadata)
     if not drives or not order or len(order) != len(out):
         return out
     infos = json.loads(drives)

@@ -177,7 +177,7 @@ class Replayer:
         self.params = controller_params(scenario)
         self.along = stepper.Along()
         self.scenario = scenario
-        self._reloads_taken = 0
+        self.reloads_taken = 0  # of the reloads `run` was given: switched to, or tried
         self.unreplayed_reloads = 0  # reload events without their gains (older logs)
         self.limits = limits  # control checks along the replay (None: not checked)
         self.sat_run = supervision.no_saturation(n_links_logged)
@@ -199,11 +199,11 @@ class Replayer:
         }
         derive_dq = self.params.velocity_from_position
         for k in range(n):
-            while reloads and self._reloads_taken < len(reloads):
-                at_ns, text = reloads[self._reloads_taken]
+            while reloads and self.reloads_taken < len(reloads):
+                at_ns, text = reloads[self.reloads_taken]
                 if at_ns >= int(c.log_time_ns[k]):
                     break
-                self._reloads_taken += 1
+                self.reloads_taken += 1
                 self.reloaded(text)
             o = self.step(int(c.seq[k]), c.q[k], None if derive_dq else c.dq[k])
             for name, column in out.items():
@@ -256,7 +256,6 @@ def replay_log(
     replayer: Replayer | None = None
     result: ReplayResult | None = None
     row0 = 0
-    reloads = 0
     fault: str | None = None
     tail = _FramesAfter()
     # A reload's event comes as the walk meets it, a batch of cycles once full: a batch is
@@ -286,7 +285,6 @@ def replay_log(
         if topic == EVENTS.topic:
             for e in part:
                 if e.message.startswith(RELOADED_PREFIX):
-                    reloads += 1
                     gains.append((e.log_time_ns, e.message))
                 m = CONTROL_FAULT.fullmatch(e.message)
                 if m and fault is None:
@@ -301,9 +299,9 @@ def replay_log(
         name = scenario.name if scenario is not None else scan.metadata.get("scenario", "?")
         result = ReplayResult(name, config_source or "the log's metadata")
     result.files = scan.files
-    result.reloads = reloads
+    result.reloads = len(gains)
     if replayer is not None and reload_gains:
-        taken = replayer._reloads_taken
+        taken = replayer.reloads_taken
         result.reloads_replayed = taken - replayer.unreplayed_reloads
         result.reloads_after_end = sum(
             reloaded_scenario(replayer.scenario, text) is not None for _, text in gains[taken:]
@@ -320,7 +318,7 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
         return None  # not a daemon log (simulate, demo without a daemon config)
     d = parse_yaml(text)
     f = d.get("faults") or {}
-    drives = _logged_drives(metadata)
+    drives = logged_drives(metadata)
     if not drives:
         return None
     limits = control_limits(
@@ -334,7 +332,7 @@ def _logged_limits(metadata: dict[str, str], scenario: Scenario):
     return limits if limits.active else None
 
 
-def _logged_drives(metadata: dict[str, str]) -> list[tuple[str | None, int]] | None:
+def logged_drives(metadata: dict[str, str]) -> list[tuple[str | None, int]] | None:
     """Each link's drive as (bus channel, node id), in link order, from the daemon's log
     metadata; the channel is None with one bus (its /can records name no bus)."""
     rows = metadata.get("buses")
@@ -381,7 +379,7 @@ def _check_fault(
     # The fault's cycle: the frames stamped with the first log time after the last cycle's
     # (the stop's cycles that follow carry their own).
     t_ns = min(f.log_time_ns for f in tail.frames)
-    drives = _logged_drives(metadata) or []
+    drives = logged_drives(metadata) or []
     if any(bus is not None for bus, _ in drives) and all(f.bus is None for f in tail.frames):
         # A log of several buses from before /can named the bus: equal node ids are ambiguous.
         check.note = "the /can records do not say their bus: the fault's TPDO1s are ambiguous"
