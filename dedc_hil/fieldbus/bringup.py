@@ -544,23 +544,20 @@ class Bringup:
         index (Elmo: read-only, -3, ms), and a profile's startup SDOs may give it
         (``given_index``): the value is then given in that index. One whose EDS lists no
         index counts the value in a unit of its own: nothing is written."""
-        missing = None
-        if eds_mod.variable(od, 0x60C2, 1) is None:
-            missing = "sub-index 1 (time period value)"
-        index_var = eds_mod.variable(od, 0x60C2, 2)
-        if index_var is None:
-            missing = "sub-index 2 (time index), so the unit of 0x60C2:01 is the drive's own"
-        if missing:
+        gap = eds_mod.interpolation_time_gap(od)
+        if gap is not None:
+            unit = ", so the unit of 0x60C2:01 is the drive's own" if gap == 2 else ""
             log.warning(
-                "drive node %d: 0x60C2 not written: its EDS has no %s; "
+                "drive node %d: 0x60C2 not written: its EDS has no %s%s; "
                 "give the cycle in startup_sdo",
                 n,
-                missing,
+                eds_mod.INTERPOLATION_SUBS[gap],
+                unit,
             )
             return
         index_step = "interpolation time index 0x60C2:02"
         fixed = given_index
-        if fixed is None and not index_var.writable:
+        if fixed is None and not eds_mod.variable(od, 0x60C2, 2).writable:
             fixed = self.read(n, 0x60C2, 2, index_step)
         try:
             value, index = cia402.interpolation_time(period_s, fixed)

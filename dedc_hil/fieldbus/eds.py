@@ -44,6 +44,15 @@ def read(path: str | Path, node_id: int = 1) -> ObjectDictionary:
     return od
 
 
+INTERPOLATION_SUBS = {1: "sub-index 1 (time period value)", 2: "sub-index 2 (time index)"}
+
+
+def interpolation_time_gap(od: ObjectDictionary) -> int | None:
+    """The first sub-index of 0x60C2 (1 the value, 2 its power of ten) an EDS that has the
+    object lacks, or None: without both the cycle cannot be written in a known unit."""
+    return next((sub for sub in INTERPOLATION_SUBS if variable(od, 0x60C2, sub) is None), None)
+
+
 def variable(od: ObjectDictionary, index: int, sub: int = 0) -> ODVariable | None:
     """The object index:sub, or None where the EDS has none."""
     try:

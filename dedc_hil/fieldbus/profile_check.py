@@ -268,14 +268,13 @@ def warnings(prof: DriveProfile, eds_path: str) -> list[Problem]:
     its value."""
     out = stays_valid(prof, eds_path)
     od = eds_mod.read(eds_path)
-    if 0x60C2 in od and prof.startup_value(0x60C2, 1) is None:
-        missing = [sub for sub in (1, 2) if eds_mod.variable(od, 0x60C2, sub) is None]
-        if missing:
-            what = (
-                f"no sub-index {missing[0]}: bring-up does not write the cycle to the "
-                "interpolation time period; give it in startup_sdo"
-            )
-            out.append(Problem(eds_path, "0x60c2", what))
+    gap = eds_mod.interpolation_time_gap(od) if 0x60C2 in od else None
+    if gap is not None and prof.startup_value(0x60C2, 1) is None:
+        what = (
+            f"no sub-index {gap}: bring-up does not write the cycle to the interpolation "
+            "time period; give it in startup_sdo"
+        )
+        out.append(Problem(eds_path, "0x60c2", what))
     return out
 
 
