@@ -233,10 +233,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out: folder {out.parent} does not exist")
-    import matplotlib.pyplot as plt
+    from matplotlib.backend_bases import FigureCanvasBase
 
-    kinds = plt.gcf().canvas.get_supported_filetypes()  # what savefig writes, by suffix
-    plt.close("all")
+    kinds = FigureCanvasBase.get_supported_filetypes()  # what savefig writes, by suffix
     if out.suffix.lstrip(".").lower() not in kinds:
         what = "no suffix" if not out.suffix else f"suffix {out.suffix}"
         raise ConfigError(

@@ -103,7 +103,7 @@ def _pd_gains(args: argparse.Namespace) -> tuple[float, float, str] | None:
     pd = load_scenario(args.scenario).controller.pd
     if pd is None:
         return None
-    n = 1 if args.link is None else int(_real(_complex(args.link, "--link"), "--link"))
+    n = _link_number(args)
     pick = [v[n - 1] if isinstance(v, tuple) else v for v in (pd.kp, pd.kd)]
     return float(pick[0]), float(pick[1]), f"{args.scenario}'s controller.pd"
 
@@ -182,7 +182,7 @@ def _linearised_scenario_link(args) -> tuple[str, de.Plant, de.Rational]:
         raise UsageError("--linearise-at needs --scenario FILE (and --link N)")
     q0_rad = _real(_complex(args.linearise_at, "--linearise-at"), "--linearise-at")
     scenario = load_scenario(args.scenario)
-    n = 1 if args.link is None else int(_real(_complex(args.link, "--link"), "--link"))
+    n = _link_number(args)
     if not 1 <= n <= scenario.n_links:
         raise UsageError(f"--link {n}: {args.scenario} has links 1..{scenario.n_links}")
     link = scenario.plant.links[n - 1]
@@ -196,6 +196,11 @@ def _linearised_scenario_link(args) -> tuple[str, de.Plant, de.Rational]:
         f"G* = its desired_model (K = {desired.K:g}, J = {desired.J:g}, B = {desired.B:g})"
     )
     return case, plant, model
+
+
+def _link_number(args) -> int:
+    """--link, 1-based (default 1)."""
+    return 1 if args.link is None else int(_real(_complex(args.link, "--link"), "--link"))
 
 
 def _model_from_args(args) -> de.Rational | None:
