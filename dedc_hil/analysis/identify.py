@@ -418,6 +418,7 @@ def identify_log(
     except ConfigError:
         pass
     period_s = scenario.period_s if scenario is not None else _period_from(c)
+    plant = scenario.plant if scenario is not None and scenario.n_links == c.n_links else None
     source = None
     if K is not None:
         if len(K) == 1:
@@ -425,11 +426,11 @@ def identify_log(
         if len(K) != c.n_links:
             raise ConfigError(f"--K: give 1 or {c.n_links} values, got {len(K)}")
         source = "--K"
-    elif scenario is not None and scenario.n_links == c.n_links:
-        K = [link.K for link in scenario.plant.links]
+    elif plant is not None:
+        K = [link.K for link in plant.links]
         source = "the log's scenario (plant.links[].K)"
     saturated, note = c.saturated, None
-    if scenario is not None and scenario.n_links == c.n_links:
+    if plant is not None:
         # /cycle's u is the command: where a drive's own limit is lower, it clipped what flowed
         clipped = np.abs(c.u) > drive_limits_A(log.metadata, scenario)
         if clipped.any():
@@ -449,11 +450,7 @@ def identify_log(
         result.notes.append(f"truncated log: recovered {len(c)} cycles")
     if note is not None:
         result.notes.append(note)
-    result.lever_m = (
-        [link.lever_m for link in scenario.plant.links]
-        if scenario is not None and scenario.n_links == c.n_links
-        else None
-    )
+    result.lever_m = None if plant is None else [link.lever_m for link in plant.links]
     return result
 
 
