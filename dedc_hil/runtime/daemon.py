@@ -29,6 +29,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -53,7 +54,7 @@ from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.fieldbus.cia402 import Controlword, State402
 from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.runtime import buses, rt
+from dedc_hil.runtime import buses, idle_poll, rt
 from dedc_hil.runtime.cycle import Sample
 from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_sync_problem
 from dedc_hil.runtime.kernelsync import KernelSyncClock
@@ -144,7 +145,7 @@ class Daemon:
             reload_loader,
         )
         self._ready_sent = False
-        self._interpreter = contextlib.ExitStack()  # rt.interpreter_for_cycling while cycling
+        self._while_cycling = contextlib.ExitStack()  # interpreter_for_cycling, idle pollers
 
     @property
     def bus(self):
@@ -173,7 +174,7 @@ class Daemon:
         try:
             self._run()
         finally:
-            self._interpreter.close()  # the interpreter's settings back (rt)
+            self._while_cycling.close()  # the interpreter's settings back (rt)
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
             self.report.wall_s = time.monotonic() - started
@@ -258,6 +259,14 @@ class Daemon:
         # over a second (measured under user-mode Linux), and enabled drives waiting that long
         # for their first SYNC fault on their SYNC watchdog. After the heartbeat's start, which
         # must not inherit the control thread's SCHED_FIFO and CPU (python-can starts its thread).
+        if cfg.realtime.idle_poll:  # before the knobs: no poller inherits SCHED_FIFO
+            cpus = cfg.realtime.cpus or os.sched_getaffinity(0)
+            pollers, problems = idle_poll.start_pollers(cpus)
+            self._while_cycling.enter_context(pollers)
+            for w in problems:
+                self.recording.warn(w)
+            if pollers.cpus:
+                self.recording.event(LogLevel.INFO, f"idle poll on CPUs {list(pollers.cpus)}")
         warnings = rt.apply_realtime(
             rt.RealtimeSettings(
                 cfg.realtime.priority,
@@ -269,7 +278,7 @@ class Daemon:
         for w in warnings:
             self.recording.warn(w)
         if self.realtime:  # before the enable too: its full collection takes a while
-            self._interpreter.enter_context(rt.interpreter_for_cycling())
+            self._while_cycling.enter_context(rt.interpreter_for_cycling())
         if self._stop_requested.is_set():  # a SIGTERM meanwhile: nothing enabled for it
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return

@@ -153,6 +153,7 @@ class RealtimeCfg:
     lock_memory: bool = False  # mlockall
     cpus: tuple[int, ...] | None = rule(None, ge=0, min_len=1)  # affinity of the control thread
     timer_slack_ns: int | None = rule(1, ge=1)  # control thread's timer slack; None = kernel's
+    idle_poll: bool = False  # a SCHED_IDLE poller on each CPU of the control thread
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ cycle, bit-identity with `simulate`, units from the drives, and the normal stop.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from dedc_hil.fieldbus.bringup import DriveMismatch
 from dedc_hil.fieldbus.cia402 import State402
 from dedc_hil.runtime.runplan import scenario_yaml
 from tests.integration.test_daemon_support import REPO, event_texts, hil_scenario, run_hil
+from tests.unit.helpers import idle_pollers_of
 
 
 def _simulated_u(scenario: Scenario, n: int) -> np.ndarray:
@@ -169,6 +171,18 @@ def test_a_refused_realtime_knob_is_one_clear_warning(tmp_path):
     assert run.report.exit_code == ExitCode.OK
     warnings = [t for t in event_texts(run.log) if t.startswith("CPU affinity [4095] not applied")]
     assert len(warnings) == 1
+
+
+def test_idle_poll_runs_a_poller_per_control_cpu_for_the_run_only(tmp_path):
+    cpu = min(os.sched_getaffinity(0))
+    run = run_hil(
+        tmp_path,
+        hil_scenario(duration_s=0.1),
+        daemon={"realtime.idle_poll": True, "realtime.cpus": (cpu,)},
+    )
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert f"idle poll on CPUs [{cpu}]" in event_texts(run.log)
+    assert idle_pollers_of(os.getpid()) == []
 
 
 def test_the_cycle_is_written_to_0x60c2_and_a_drive_on_another_refuses_it(tmp_path):

@@ -24,6 +24,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.unit.helpers import idle_pollers_of
+
 VENV = Path(os.environ.get("DEDC_SERVICE_VENV", "/opt/dedc-hil/.venv"))
 ETC = Path("/etc/dedc-hil")
 UNITS = Path("/etc/systemd/system")
@@ -110,8 +112,9 @@ def installed():
     SCENARIO.write_text(sine.replace("name: hil_fig9c", "name: hil_sine"))
     cfg = yaml.safe_load((ETC / "dedc-hil.yaml").read_text())
     cfg["scenario"] = str(SCENARIO)
-    # The limits of the unit allow both; the guest has one CPU.
-    cfg["realtime"].update(priority=50, lock_memory=True, cpus=[0])
+    # The limits of the unit allow both; the guest has one CPU. The idle poller is a process
+    # of its own, which the unit's sandbox and its stop must allow and end.
+    cfg["realtime"].update(priority=50, lock_memory=True, cpus=[0], idle_poll=True)
     (ETC / "dedc-hil.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     # The emulator keeps the shipped 0.5 s SYNC watchdog: the daemon locks its memory (over a
     # second under user-mode Linux) before it enables the drives, not between the enable and
@@ -145,6 +148,11 @@ def test_start_is_ready_with_sched_fifo_on_the_control_thread_only(installed):
     assert locked_kb > 10_000  # mlockall(MCL_CURRENT | MCL_FUTURE): the whole interpreter
     assert "not applied" not in journal()
     print(f"main pid {pid}: SCHED_FIFO 50 on CPU 0, VmLck {locked_kb} kB, threads {len(tids)}")
+    pollers = idle_pollers_of(pid)
+    assert len(pollers) == 1, journal()
+    assert os.sched_getscheduler(pollers[0]) == os.SCHED_IDLE
+    assert os.sched_getaffinity(pollers[0]) == {0}
+    assert "idle poll on CPUs [0]" in journal() and "idle poll on CPU 0 not" not in journal()
     assert cycle_count() >= count
 
 
@@ -183,6 +191,8 @@ def test_journal_priorities(installed):
 def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
     old_pid = main_pid()
     restarts = int(show("dedc-hil")["NRestarts"])
+    old_pollers = idle_pollers_of(old_pid)
+    assert len(old_pollers) == 1
     stopped = time.monotonic()
     os.kill(old_pid, signal.SIGSTOP)
     new_pid = wait_until(
@@ -197,6 +207,8 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
     ready_s = time.monotonic() - stopped
     cycling_past(0, 20)
     cycling_s = time.monotonic() - stopped
+    new_pollers = idle_pollers_of(new_pid)
+    assert len(new_pollers) == 1 and not Path(f"/proc/{old_pollers[0]}").exists()
     assert int(show("dedc-hil")["NRestarts"]) == restarts + 1
     # The new process took its reference from where the first left the links (the safe
     # start), and said so: the last start line of the journal is the new process's.
@@ -220,6 +232,8 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
         sh("journalctl -u dedc-hil -o short-monotonic --no-pager -n 25").stdout,
     )
     print(f"systemctl stop: exit 0 after {time.monotonic() - t0:.1f} s")
+    # the killed run's idle poller and the stopped run's ended with their runs
+    assert [p for p in old_pollers + new_pollers if Path(f"/proc/{p}").exists()] == []
 
     logs = sorted(LOGS.glob("*.mcap"))
     assert len(logs) >= 2  # the killed run's and the restarted run's

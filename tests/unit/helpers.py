@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 
 import numpy as np
@@ -100,3 +101,23 @@ def realtime_permitted() -> dict[str, bool]:
         check=True,
     )
     return json.loads(done.stdout)
+
+
+def idle_pollers_of(parent_pid: int) -> list[int]:
+    """The PIDs of the running processes that are ``parent_pid``'s realtime.idle_poll pollers
+    (their ``-c`` argument is the poller's source)."""
+    from dedc_hil.runtime.idle_poll import POLLER_SOURCE
+
+    found = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{entry}/stat") as stat:
+                ppid = int(stat.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as cmdline:
+                argv = cmdline.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile
+        if ppid == parent_pid and POLLER_SOURCE.encode() in argv:
+            found.append(int(entry))
+    return sorted(found)
+
