@@ -43,6 +43,7 @@ def test_every_benchmark_runs_briefly(tmp_path):
     # figures that are exact, not timing: the bus-load arithmetic of the default config
     assert sections["6"]["data"]["bits_per_cycle"] == 745
     assert sections["2"]["data"]["written"] > 0  # the recorder wrote what it was fed
+    assert "total_us" in sections["1"]["data"]["paced at 1 kHz, idle_poll"]  # its eighth loop
     # N links on B buses: every case with B <= N, its frames and per-bus loads (arithmetic)
     scaling = sections["8"]["data"]
     assert sorted(scaling) == ["12x1", "12x2", "12x4", "3x1", "3x2", "6x1", "6x2", "6x4"]

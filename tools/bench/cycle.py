@@ -26,7 +26,8 @@ the same stub bus and calls, codecs, `stepper.step_counts`, checks in their plai
 supervision) - the floor a hand-written loop in Python would reach. And the core's step
 alone (`_step_cycles`: no bus, no recorder, one thread), for what a sleep costs the cycle
 after it on this machine. Each runs paced and back to back, and the step alone once more
-paced by a busy wait (no sleep): all seven in alternating blocks of
+paced by a busy wait (no sleep), and the daemon's paced once more with
+`realtime.idle_poll` (`idlepoll.py`): all eight in alternating blocks of
 500 cycles (`time_alternating`), so a drift of the machine's speed falls on all of them; a
 back-to-back block first runs 1000 cycles it does not count (`_Pacing`: after the paced
 blocks' sleeps this machine is slower for 20-30 ms). The hand-written loop's stages are timed
@@ -47,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import idlepoll
 import numpy as np
 import yaml
 from stats import Section, Spread, ratio_text, verdict
@@ -177,14 +179,19 @@ def time_alternating(
     half within a minute (2026-12-23: the bare loop's median 72 to 123 µs in consecutive
     runs), and runs one after the other would put that drift into every ratio, the paced
     against back to back one too. Keys: ("daemon" | "bare" | "step", paced), and
-    ("step spun", True): the step alone paced by a busy wait instead of a sleep."""
+    ("step spun", True): the step alone paced by a busy wait instead of a sleep, and
+    ("daemon polled", True): the daemon's paced with a SCHED_IDLE poller on each CPU."""
     makers = {"daemon": _daemon_cycles, "bare": _bare_cycles, "step": _step_cycles}
     keys = [(who, paced) for paced in (True, False) for who in makers]
     runs = [makers[who](scenario, n_cycles, paced, block) for who, paced in keys]
     # the step alone paced by a busy wait: the same period with no sleep and no syscall
     keys.append(("step spun", True))
     runs.append(_step_cycles(scenario, n_cycles, True, block, wait_until=_spin_until_ns))
-    return dict(zip(keys, _alternate(runs), strict=True))
+    # the daemon's cycle paced with realtime.idle_poll: its CPUs never halt while it sleeps
+    with idlepoll.stopped_pollers() as pollers:
+        keys.append(("daemon polled", True))
+        runs.append(idlepoll.polled(_daemon_cycles(scenario, n_cycles, True, block), pollers))
+        return dict(zip(keys, _alternate(runs), strict=True))
 
 
 def _alternate(runs: list[Generator[None, None, Any]]) -> list[Any]:
@@ -510,6 +517,15 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
             target,
             verdict(ok),
         )
+    polled = Spread.of(timed["daemon polled", True].total_us)
+    s.add(
+        "whole cycle, paced at 1 kHz, realtime.idle_poll (a SCHED_IDLE poller on each CPU)",
+        polled.text("µs"),
+        f"without: median {Spread.of(runs['paced at 1 kHz'][0].total_us).median:.1f} µs",
+        f"median {ratio_text(polled.median, b2b.median)} back to back",
+        f"median <= {TARGET_PACED_RATIO:g}x back to back ({b2b.median:.1f} µs)",
+        verdict(polled.median <= TARGET_PACED_RATIO * b2b.median),
+    )
     for stage in STAGES:
         parts, bare_parts = [], []
         for label, (t, _) in runs.items():
@@ -582,7 +598,9 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "and back to back to show what the ~1 ms asleep costs the cycle after it here. A "
         "seventh loop paces the step alone by a busy wait in its own thread (clock reads in "
         "a loop until the deadline: no sleep and no syscall): what is left of that price "
-        "when the thread never leaves the CPU."
+        "when the thread never leaves the CPU. An eighth runs the daemon's loop paced with "
+        "realtime.idle_poll: a SCHED_IDLE poller on each CPU (dedc_hil.runtime.idle_poll), "
+        "running during that loop's blocks only (SIGSTOP / SIGCONT around them)."
     )
     for t, _ in runs.values():
         if t.daemon_faulted:
@@ -605,6 +623,7 @@ def bench_cycle_cost(n_cycles: int = 10_000) -> Section:
         "back_to_back": step_b2b.as_dict(),
         "paced_by_busy_wait": step_spun.as_dict(),
     }
+    s.data["paced at 1 kHz, idle_poll"] = {"total_us": polled.as_dict()}
     return s
 
 
