@@ -265,7 +265,8 @@ class Daemon:
             self._while_cycling.enter_context(pollers)
             for w in problems:
                 self.recording.warn(w)
-            if pollers.cpus:
+            if pollers.cpus:  # in the journal too: it explains CPUs shown 100 % busy
+                log.info("idle poll on CPUs %s", list(pollers.cpus))
                 self.recording.event(LogLevel.INFO, f"idle poll on CPUs {list(pollers.cpus)}")
         warnings = rt.apply_realtime(
             rt.RealtimeSettings(
