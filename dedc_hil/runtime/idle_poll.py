@@ -5,11 +5,12 @@ none, so ``/dev/cpu_dma_latency`` has no idle state to forbid), a vCPU with noth
 executes HLT and the host takes the core away. The cycle after ~0.9 ms asleep then pays a price
 of 17-21 µs over the same cycle back to back (BENCHMARKS.md, Rounds 10 and 12). The kernel's
 own cure is the boot option ``idle=poll``; this is the same cure from user space, for a daemon
-that cannot choose its host's boot line: one process per CPU, SCHED_IDLE (it runs only when
-nothing else on that CPU wants to, and any woken task preempts it at once), pinned to its CPU,
-looping. Its cost is every idle cycle of those CPUs: a busy-looking machine and the power of
-a core each. So it is off by default, and pinning the control thread (``realtime.cpus``) to one
-CPU keeps it to one core.
+that cannot choose its host's boot line: one process per CPU, SCHED_IDLE, pinned to its CPU,
+looping. A task of the daemon's own task group (its cgroup, or its session's autogroup) woken on
+that CPU preempts it at once; to other groups the daemon's group looks busy, as it would with
+any busy process of its own. Its cost is every idle cycle of those CPUs: a busy-looking machine
+and the power of a core each. So it is off by default, and pinning the control thread
+(``realtime.cpus``) to one CPU keeps it to one core.
 
 Why a Python loop and not a PAUSE loop in C: it needs nothing compiled, and it measured better
 (Round 12: the price 13.0-13.5 µs against 14.8-17.8 µs for ``for (;;) pause``), likely
@@ -87,8 +88,13 @@ def start_pollers(cpus) -> tuple[IdlePollers, list[str]]:
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
-                # a session of its own: a terminal's ^C goes to the daemon, which stops it
-                start_new_session=True,
+                # A process group of its own, so a terminal's ^C goes to the daemon, which
+                # stops it; but not a session of its own: with autogroup scheduling
+                # (/proc/sys/kernel/sched_autogroup_enabled) a new session is a new task
+                # group, whose SCHED_IDLE poller the kernel weighs as a whole group against
+                # the daemon's and does not preempt on a wake-up: the daemon's wake-ups were
+                # then late by up to a tick (4 ms at 250 Hz; BENCHMARKS.md, Round 12).
+                process_group=0,
             )
         except OSError as exc:
             warnings.append(f"idle poll on CPU {cpu} not started ({exc})")

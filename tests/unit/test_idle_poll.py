@@ -37,6 +37,11 @@ def test_one_sched_idle_poller_pinned_to_each_cpu_and_reaped_on_close():
         for cpu, pid in zip(pollers.cpus, pollers.pids, strict=True):
             assert os.sched_getscheduler(pid) == os.SCHED_IDLE
             assert os.sched_getaffinity(pid) == {cpu}
+            # the starter's session, so its autogroup: a SCHED_IDLE task in a task group of
+            # its own is weighed as a whole group and not preempted on a wake-up
+            assert os.getsid(pid) == os.getsid(0)
+            # a process group of its own: a terminal's ^C goes to the starter alone
+            assert os.getpgid(pid) != os.getpgid(0)
         pids = pollers.pids
     assert pollers.pids == ()
     for pid in pids:  # reaped: no such process, not even a zombie

@@ -20,6 +20,8 @@ side with `cyclictest` at the same period on the same machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import logging
 import shutil
 import subprocess
@@ -28,11 +30,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import idlepoll
 import numpy as np
 from gilwait import gil_wait_probe
 from stats import Section, ratio_text, verdict
 
 from dedc_hil import simulate
+from dedc_hil.runtime.daemon_config import load_config, with_overrides
 from dedc_hil.runtime.demo import demo_scenario, run_demo
 
 HISTOGRAM_BINS_US = 100_000  # cyclictest histogram range: lateness past 100 ms is "overflow"
@@ -211,31 +215,63 @@ def _measured_in_turns(seconds: float, period_us: int):
     n = JITTER_BLOCKS if seconds >= 30 else 1
     turn_s = seconds / n
     turn_cycles = int(round(turn_s * 1e6 / period_us))
-    reports, logged, waits, ct_runs, plain = [], [], [], [], []
-    for turn in range(n):
-        with tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp, gil_wait_probe() as w:
-            report, _ = run_demo(None, Path(tmp) / "rt.mcap", "realtime", duration_s=turn_s)
-            logged.append(logged_lateness_us(report.log_paths, period_us))
-        reports.append(report)
-        waits.extend(w or [])
-        ct = _cyclictest_run(period_us, turn_cycles)
-        if ct is not None:
-            ct_runs.append(ct)
-        plain.append(plain_python_loop(period_us, turn_cycles))
-        print(f"  bench 5: turn {turn + 1} of {n} done", file=sys.stderr, flush=True)
-    joined = {
-        k: np.concatenate([g[k] for g in logged if g]) if any(logged) else np.zeros(0)
-        for k in ("late", "unskipped", "exec")
-    }
-    merged = _cyclictest_figures(ct_runs, period_us) if ct_runs else None
-    return reports, joined, waits, merged, np.concatenate(plain)
+    plain = []
+    runs = {key: Turns() for key in ("", "idle_poll")}
+    polled_config = with_overrides(load_config(None), **{"realtime.idle_poll": True})
+    with idlepoll.stopped_pollers() as pollers:
+        for turn in range(n):
+            for key, base in (("", None), ("idle_poll", polled_config)):
+                run = runs[key]
+                with (
+                    tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp,
+                    gil_wait_probe() as w,
+                ):
+                    report, _ = run_demo(
+                        None, Path(tmp) / "rt.mcap", "realtime", duration_s=turn_s, base_config=base
+                    )
+                    run.logged.append(logged_lateness_us(report.log_paths, period_us))
+                run.reports.append(report)
+                run.waits.extend(w or [])
+                # cyclictest beside the same pollers as the daemon's run before it, or none
+                with idlepoll.running(pollers) if key else contextlib.nullcontext():
+                    ct = _cyclictest_run(period_us, turn_cycles)
+                if ct is not None:
+                    run.ct_runs.append(ct)
+            plain.append(plain_python_loop(period_us, turn_cycles))
+            print(f"  bench 5: turn {turn + 1} of {n} done", file=sys.stderr, flush=True)
+    return runs, np.concatenate(plain)
+
+
+@dataclasses.dataclass
+class Turns:
+    """One kind of realtime demo over the turns, and cyclictest's runs beside it."""
+
+    reports: list = dataclasses.field(default_factory=list)
+    logged: list = dataclasses.field(default_factory=list)
+    waits: list = dataclasses.field(default_factory=list)
+    ct_runs: list = dataclasses.field(default_factory=list)
+
+    def joined(self) -> dict[str, np.ndarray]:
+        """The logged lateness, lateness before skips and execution times (µs)."""
+        return {
+            k: np.concatenate([g[k] for g in self.logged if g])
+            if any(self.logged)
+            else np.zeros(0)
+            for k in ("late", "unskipped", "exec")
+        }
+
+    def cyclictest(self, period_us: int) -> dict | None:
+        return _cyclictest_figures(self.ct_runs, period_us) if self.ct_runs else None
 
 
 def bench_realtime_jitter(seconds: float = 60.0) -> Section:
     s = Section("5", "Realtime jitter at 1 kHz (demo, virtual bus) vs cyclictest")
     scenario, _ = demo_scenario(None)
     period_us = round(scenario.period_s * 1e6)
-    reports, logged, waits, ct, plain_us = _measured_in_turns(seconds, period_us)
+    runs, plain_us = _measured_in_turns(seconds, period_us)
+    default = runs[""]
+    reports, logged, waits = default.reports, default.joined(), default.waits
+    ct = default.cyclictest(period_us)
     late = _lateness_figures(logged["late"], period_us)
     unskipped = _lateness_figures(logged["unskipped"], period_us)
     ex = _lateness_figures(logged["exec"], period_us)
@@ -257,26 +293,21 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
             "rt-tests) and rerun; the benchmark installs nothing itself."
         )
     else:
-        cmp = unskipped or late
-        ok = cmp.get("p99", 0) <= P99_TARGET_FACTOR * max(ct["p99"], 1.0)
-        late_ok = cmp.get("over_period", 0) <= LATE_COUNT_TARGET_FACTOR * max(ct["over_period"], 1)
-        ok = ok and late_ok
         s.add("SYNC lateness as the daemon reports it (after overrun skips)", ours)
         s.add(
             "SYNC lateness against the first missed deadline (as cyclictest counts)",
-            f"p50 {cmp.get('p50', 0):.0f} / p99 {cmp.get('p99', 0):.0f} / "
-            f"max {cmp.get('max', 0):.0f} µs; {cmp.get('over_period', 0)} deadlines passed "
-            "late (a stall's every period)",
-            f"cyclictest: p50 {ct['p50']:.0f} / p99 {ct['p99']:.0f} / max {ct['max']:.0f} µs; "
-            f"{ct['over_period']} wake-ups later than a period",
-            f"p50 {ratio_text(cmp.get('p50', 0), ct['p50'])}, "
-            f"p99 {ratio_text(cmp.get('p99', 0), ct['p99'])}, late wake-ups "
-            f"{ratio_text(cmp.get('over_period', 0), max(ct['over_period'], 1))}",
-            f"p99 ≤ {P99_TARGET_FACTOR:g}x cyclictest's, wake-ups later than a period "
-            f"≤ {LATE_COUNT_TARGET_FACTOR:g}x its count (quiet machine)",
-            verdict(ok),
+            *_against_cyclictest(unskipped or late, ct),
         )
         s.notes.append(f"cyclictest command: `{ct['command']}` ({ct['cycles']} wake-ups).")
+    polled = runs["idle_poll"]
+    polled_late = _lateness_figures(polled.joined()["unskipped"], period_us)
+    polled_ct = polled.cyclictest(period_us)
+    if polled_ct is not None:
+        s.add(
+            "the same with realtime.idle_poll (a SCHED_IDLE poller on each CPU), cyclictest "
+            "beside the same pollers",
+            *_against_cyclictest(polled_late, polled_ct),
+        )
     s.add(
         "reference: a plain Python loop, nothing else (rt.CycleClock in one thread, no work)",
         f"p50 {plain['p50']:.0f} / p99 {plain['p99']:.0f} / max {plain['max']:.0f} µs; "
@@ -330,6 +361,8 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "writer yields to the loop's deadline), each followed by cyclictest for as many "
         "wake-ups, then a plain Python loop on rt.CycleClock for as many: the three take "
         "turns, never run together, so each sees the same mix of the machine's minutes. "
+        "Each turn also runs the demo with realtime.idle_poll, then cyclictest with a "
+        "SCHED_IDLE poller on each CPU (tools/bench/idlepoll.py). "
         "A wake-up later than a period counts every deadline it passed (cyclictest's timer "
         "fires once for each after a stall; the daemon skips them and counts them as "
         f"overruns). Exit {', '.join(map(str, exits))}"
@@ -349,8 +382,33 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "cyclictest": ct,
         "plain_python_loop": plain,
         "gil_wait_us": gil,
+        "idle_poll": {
+            "late_before_skips_us": polled_late,
+            "exec_us": _lateness_figures(polled.joined()["exec"], period_us),
+            "cyclictest": polled_ct,
+            "exits": sorted({int(r.exit_code) for r in polled.reports}),
+        },
     }
     return s
+
+
+def _against_cyclictest(cmp: dict, ct: dict) -> tuple[str, str, str, str, str]:
+    """A row's cells from the daemon's lateness (as cyclictest counts) and cyclictest's."""
+    ok = cmp.get("p99", 0) <= P99_TARGET_FACTOR * max(ct["p99"], 1.0)
+    late_ok = cmp.get("over_period", 0) <= LATE_COUNT_TARGET_FACTOR * max(ct["over_period"], 1)
+    return (
+        f"p50 {cmp.get('p50', 0):.0f} / p99 {cmp.get('p99', 0):.0f} / "
+        f"max {cmp.get('max', 0):.0f} µs; {cmp.get('over_period', 0)} deadlines passed "
+        "late (a stall's every period)",
+        f"cyclictest: p50 {ct['p50']:.0f} / p99 {ct['p99']:.0f} / max {ct['max']:.0f} µs; "
+        f"{ct['over_period']} wake-ups later than a period",
+        f"p50 {ratio_text(cmp.get('p50', 0), ct['p50'])}, "
+        f"p99 {ratio_text(cmp.get('p99', 0), ct['p99'])}, late wake-ups "
+        f"{ratio_text(cmp.get('over_period', 0), max(ct['over_period'], 1))}",
+        f"p99 ≤ {P99_TARGET_FACTOR:g}x cyclictest's, wake-ups later than a period "
+        f"≤ {LATE_COUNT_TARGET_FACTOR:g}x its count (quiet machine)",
+        verdict(ok and late_ok),
+    )
 
 
 def _gil_wait_us(waits_ns: list[int] | None) -> dict[str, float]:

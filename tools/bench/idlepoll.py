@@ -32,14 +32,22 @@ def polled(
     """``run`` (a loop that yields between its blocks) with the pollers running during its
     blocks and stopped at each yield."""
     while True:
-        _signal(pollers, signal.SIGCONT)
         try:
-            next(run)
+            with running(pollers):
+                next(run)
         except StopIteration as end:
             return end.value
-        finally:
-            _signal(pollers, signal.SIGSTOP)
         yield
+
+
+@contextlib.contextmanager
+def running(pollers: idle_poll.IdlePollers) -> Iterator[None]:
+    """The pollers running for the ``with`` block, stopped after it."""
+    _signal(pollers, signal.SIGCONT)
+    try:
+        yield
+    finally:
+        _signal(pollers, signal.SIGSTOP)
 
 
 def _signal(pollers: idle_poll.IdlePollers, sig: int) -> None:
