@@ -276,6 +276,8 @@ class Daemon:
                 cfg.realtime.timer_slack_ns,
             )
         )
+        if cfg.realtime.idle_poll:
+            warnings += idle_poll.scheduling_problems()
         for w in warnings:
             self.recording.warn(w)
         if self.realtime:  # before the enable too: its full collection takes a while

@@ -181,7 +181,11 @@ def test_idle_poll_runs_a_poller_per_control_cpu_for_the_run_only(tmp_path):
         daemon={"realtime.idle_poll": True, "realtime.cpus": (cpu,)},
     )
     assert run.report.exit_code == ExitCode.OK, run.report.fault
-    assert f"idle poll on CPUs [{cpu}]" in event_texts(run.log)
+    texts = event_texts(run.log)
+    assert f"idle poll on CPUs [{cpu}]" in texts
+    # no realtime.priority: the control thread is SCHED_OTHER, which the pollers hurt
+    warned = "realtime.idle_poll with the control thread SCHED_OTHER"
+    assert any(t.startswith(warned) for t in texts)
     assert idle_pollers_of(os.getpid()) == []
 
 

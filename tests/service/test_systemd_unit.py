@@ -153,6 +153,7 @@ def test_start_is_ready_with_sched_fifo_on_the_control_thread_only(installed):
     assert os.sched_getscheduler(pollers[0]) == os.SCHED_IDLE
     assert os.sched_getaffinity(pollers[0]) == {0}
     assert "idle poll on CPUs [0]" in journal() and "idle poll on CPU 0 not" not in journal()
+    assert "control thread SCHED_OTHER" not in journal()  # SCHED_FIFO, as it asks
     assert cycle_count() >= count
 
 

@@ -84,3 +84,26 @@ def test_the_pollers_die_with_the_process_that_started_them():
         starter.kill()
         starter.wait()
     assert [pid for pid in pids if not _wait_gone(pid)] == []
+
+
+def test_a_sched_other_control_thread_is_warned_and_a_sched_fifo_one_is_not():
+    import threading
+
+    seen = {}
+
+    def control_thread():
+        seen["other"] = idle_poll.scheduling_problems()
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))  # this thread only
+        except PermissionError:
+            return
+        seen["fifo"] = idle_poll.scheduling_problems()
+
+    thread = threading.Thread(target=control_thread)
+    thread.start()
+    thread.join()
+    assert len(seen["other"]) == 1 and "set realtime.priority" in seen["other"][0]
+    if "fifo" not in seen:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert seen["fifo"] == []
+

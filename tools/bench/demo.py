@@ -36,6 +36,7 @@ from gilwait import gil_wait_probe
 from stats import Section, ratio_text, verdict
 
 from dedc_hil import simulate
+from dedc_hil.runtime import rt
 from dedc_hil.runtime.daemon_config import load_config, with_overrides
 from dedc_hil.runtime.demo import demo_scenario, run_demo
 
@@ -90,12 +91,14 @@ def cyclictest(period_us: int, cycles: int) -> dict | None:
     return None if run is None else _cyclictest_figures([run], period_us)
 
 
-def _cyclictest_run(period_us: int, cycles: int) -> dict | None:
-    """One cyclictest run: its command, µs histogram, overflows and summary lines."""
+def _cyclictest_run(period_us: int, cycles: int, priority: int | None = None) -> dict | None:
+    """One cyclictest run (SCHED_FIFO at ``priority`` if given): its command, µs histogram,
+    overflows and summary lines."""
     exe = shutil.which("cyclictest")
     if exe is None:
         return None
     cmd = [exe, "-q", "-t1", f"-i{period_us}", f"-l{cycles}", f"-h{HISTOGRAM_BINS_US}"]
+    cmd += [f"-p{priority}"] if priority else []
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     counts = np.zeros(HISTOGRAM_BINS_US, dtype=np.int64)
     summary: dict[str, int] = {}
@@ -203,6 +206,14 @@ def plain_python_loop(period_us: int, cycles: int) -> np.ndarray:
 
 
 JITTER_BLOCKS = 6  # the demo, cyclictest and the plain loop take turns, this many each
+RT_PRIORITY = 50  # the tuned runs' SCHED_FIFO priority, the daemon's and cyclictest's
+# The demo's daemon settings, each followed by cyclictest as tuned: the defaults (SCHED_OTHER,
+# goal 7's row), SCHED_FIFO, and SCHED_FIFO with realtime.idle_poll.
+TUNED = {
+    "": {},
+    "fifo": {"realtime.priority": RT_PRIORITY},
+    "fifo_idle_poll": {"realtime.priority": RT_PRIORITY, "realtime.idle_poll": True},
+}
 
 
 def _measured_in_turns(seconds: float, period_us: int):
@@ -216,12 +227,12 @@ def _measured_in_turns(seconds: float, period_us: int):
     turn_s = seconds / n
     turn_cycles = int(round(turn_s * 1e6 / period_us))
     plain = []
-    runs = {key: Turns() for key in ("", "idle_poll")}
-    polled_config = with_overrides(load_config(None), **{"realtime.idle_poll": True})
+    runs = {key: Turns() for key in TUNED}
     with idlepoll.stopped_pollers() as pollers:
         for turn in range(n):
-            for key, base in (("", None), ("idle_poll", polled_config)):
+            for key, overrides in TUNED.items():
                 run = runs[key]
+                base = with_overrides(load_config(None), **overrides) if overrides else None
                 with (
                     tempfile.TemporaryDirectory(prefix="dedc-bench-rt-") as tmp,
                     gil_wait_probe() as w,
@@ -230,11 +241,20 @@ def _measured_in_turns(seconds: float, period_us: int):
                         None, Path(tmp) / "rt.mcap", "realtime", duration_s=turn_s, base_config=base
                     )
                     run.logged.append(logged_lateness_us(report.log_paths, period_us))
+                # the daemon left this thread (its control thread) SCHED_FIFO or not, and with
+                # the 1 ns timer slack it sets: back to SCHED_OTHER, which resets the slack, and
+                # the slack to 1 ns again, which cyclictest and the plain loop have had since
+                # the first runs (inherited from the default demo's)
+                rt.reset_calling_thread()
+                rt.apply_realtime(rt.RealtimeSettings(timer_slack_ns=1))
                 run.reports.append(report)
                 run.waits.extend(w or [])
-                # cyclictest beside the same pollers as the daemon's run before it, or none
-                with idlepoll.running(pollers) if key else contextlib.nullcontext():
-                    ct = _cyclictest_run(period_us, turn_cycles)
+                # cyclictest as the daemon's run before it: its priority, its pollers
+                polled = overrides.get("realtime.idle_poll", False)
+                with idlepoll.running(pollers) if polled else contextlib.nullcontext():
+                    ct = _cyclictest_run(
+                        period_us, turn_cycles, overrides.get("realtime.priority")
+                    )
                 if ct is not None:
                     run.ct_runs.append(ct)
             plain.append(plain_python_loop(period_us, turn_cycles))
@@ -299,15 +319,25 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
             *_against_cyclictest(unskipped or late, ct),
         )
         s.notes.append(f"cyclictest command: `{ct['command']}` ({ct['cycles']} wake-ups).")
-    polled = runs["idle_poll"]
-    polled_late = _lateness_figures(polled.joined()["unskipped"], period_us)
-    polled_ct = polled.cyclictest(period_us)
-    if polled_ct is not None:
-        s.add(
-            "the same with realtime.idle_poll (a SCHED_IDLE poller on each CPU), cyclictest "
-            "beside the same pollers",
-            *_against_cyclictest(polled_late, polled_ct),
-        )
+    tuned_data = {}
+    for key, label in (
+        ("fifo", f"realtime.priority {RT_PRIORITY} (SCHED_FIFO), cyclictest -p{RT_PRIORITY}"),
+        (
+            "fifo_idle_poll",
+            f"realtime.priority {RT_PRIORITY} and realtime.idle_poll (a SCHED_IDLE poller on "
+            f"each CPU), cyclictest -p{RT_PRIORITY} beside the same pollers",
+        ),
+    ):
+        tuned_late = _lateness_figures(runs[key].joined()["unskipped"], period_us)
+        tuned_ct = runs[key].cyclictest(period_us)
+        tuned_data[key] = {
+            "late_before_skips_us": tuned_late,
+            "exec_us": _lateness_figures(runs[key].joined()["exec"], period_us),
+            "cyclictest": tuned_ct,
+            "exits": sorted({int(r.exit_code) for r in runs[key].reports}),
+        }
+        if tuned_ct is not None:
+            s.add(f"the same with {label}", *_against_cyclictest(tuned_late, tuned_ct))
     s.add(
         "reference: a plain Python loop, nothing else (rt.CycleClock in one thread, no work)",
         f"p50 {plain['p50']:.0f} / p99 {plain['p99']:.0f} / max {plain['max']:.0f} µs; "
@@ -361,8 +391,10 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "writer yields to the loop's deadline), each followed by cyclictest for as many "
         "wake-ups, then a plain Python loop on rt.CycleClock for as many: the three take "
         "turns, never run together, so each sees the same mix of the machine's minutes. "
-        "Each turn also runs the demo with realtime.idle_poll, then cyclictest with a "
-        "SCHED_IDLE poller on each CPU (tools/bench/idlepoll.py). "
+        f"Each turn also runs the demo with realtime.priority {RT_PRIORITY}, then cyclictest "
+        f"-p{RT_PRIORITY}, and the demo with the priority and realtime.idle_poll, then "
+        f"cyclictest -p{RT_PRIORITY} with a SCHED_IDLE poller on each CPU "
+        "(tools/bench/idlepoll.py). "
         "A wake-up later than a period counts every deadline it passed (cyclictest's timer "
         "fires once for each after a stall; the daemon skips them and counts them as "
         f"overruns). Exit {', '.join(map(str, exits))}"
@@ -382,12 +414,7 @@ def bench_realtime_jitter(seconds: float = 60.0) -> Section:
         "cyclictest": ct,
         "plain_python_loop": plain,
         "gil_wait_us": gil,
-        "idle_poll": {
-            "late_before_skips_us": polled_late,
-            "exec_us": _lateness_figures(polled.joined()["exec"], period_us),
-            "cyclictest": polled_ct,
-            "exits": sorted({int(r.exit_code) for r in polled.reports}),
-        },
+        **tuned_data,
     }
     return s
 
