@@ -88,7 +88,7 @@ realtime:                    # each knob that the kernel refuses gives one warni
   lock_memory: false         # mlockall (LimitMEMLOCK=infinity in the unit)
   cpus: null                 # e.g. [2]: CPU affinity of the control thread
   timer_slack_ns: 1          # prctl timer slack of the control thread (kernel default: 50 us)
-  idle_poll: false           # true: its CPUs never halt between cycles (a core each; README)
+  idle_poll: false           # true, with priority: its CPUs never halt (a core each; README)
 
 record:
   folder: /var/log/dedc-hil  # must exist (the unit's LogsDirectory=); --out FILE.mcap instead
