@@ -174,15 +174,12 @@ def test_a_refused_realtime_knob_is_one_clear_warning(tmp_path):
 
 
 def test_idle_poll_runs_a_poller_per_control_cpu_for_the_run_only(tmp_path):
-    cpu = min(os.sched_getaffinity(0))
-    run = run_hil(
-        tmp_path,
-        hil_scenario(duration_s=0.1),
-        daemon={"realtime.idle_poll": True, "realtime.cpus": (cpu,)},
-    )
+    # realtime.cpus unset: the daemon would leave this (the test's) thread pinned
+    cpus = sorted(os.sched_getaffinity(0))
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.1), daemon={"realtime.idle_poll": True})
     assert run.report.exit_code == ExitCode.OK, run.report.fault
     texts = event_texts(run.log)
-    assert f"idle poll on CPUs [{cpu}]" in texts
+    assert f"idle poll on CPUs {cpus}" in texts
     # no realtime.priority: the control thread is SCHED_OTHER, which the pollers hurt
     warned = "realtime.idle_poll with the control thread SCHED_OTHER"
     assert any(t.startswith(warned) for t in texts)
