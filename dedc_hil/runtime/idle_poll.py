@@ -126,15 +126,15 @@ def _wait_up(proc: subprocess.Popen) -> str | None:
 
 def scheduling_problems() -> list[str]:
     """A warning when the calling (control) thread is not SCHED_FIFO. A SCHED_OTHER thread
-    shares its task group's CPU share with the pollers: the group is charged their time, and
-    other groups' tasks then run first for a slice. Measured in the in-process realtime demo
-    (BENCHMARKS.md, Round 12): wake-ups later than a period 274 in 60 s with the pollers
-    against 55 without, where with SCHED_FIFO they went down (12 against 69)."""
+    shares its task group's CPU share with the pollers: the group is charged their time, so a
+    busy task of another group (another session, another cgroup) runs first for a slice when
+    the loop wakes. Measured in the in-process realtime demo beside a CPU-bound process of
+    another session (BENCHMARKS.md, Round 12): 274 deadlines passed late in 60 s with the
+    pollers against 55 without; with nothing else running, 24 against 32."""
     if not hasattr(os, "sched_getscheduler") or os.sched_getscheduler(0) == os.SCHED_FIFO:
         return []
     return [
         "realtime.idle_poll with the control thread SCHED_OTHER: its task group is charged "
-        "the pollers' time, and late wake-ups grew fivefold in the in-process demo "
-        "(BENCHMARKS.md, Round 12); set realtime.priority"
+        "the pollers' time, so a busy process elsewhere delays its wake-ups (five times the "
+        "late cycles beside one, BENCHMARKS.md, Round 12); set realtime.priority"
     ]
-
