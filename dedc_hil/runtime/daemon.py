@@ -259,16 +259,16 @@ class Daemon:
         # over a second (measured under user-mode Linux), and enabled drives waiting that long
         # for their first SYNC fault on their SYNC watchdog. After the heartbeat's start, which
         # must not inherit the control thread's SCHED_FIFO and CPU (python-can starts its thread).
+        warnings = []
         if cfg.realtime.idle_poll:  # before the knobs: no poller inherits SCHED_FIFO
             cpus = cfg.realtime.cpus or os.sched_getaffinity(0)
-            pollers, problems = idle_poll.start_pollers(cpus)
+            pollers, warnings = idle_poll.start_pollers(cpus)
             self._while_cycling.enter_context(pollers)
-            for w in problems:
-                self.recording.warn(w)
             if pollers.cpus:  # in the journal too: it explains CPUs shown 100 % busy
-                log.info("idle poll on CPUs %s", list(pollers.cpus))
-                self.recording.event(LogLevel.INFO, f"idle poll on CPUs {list(pollers.cpus)}")
-        warnings = rt.apply_realtime(
+                polling = f"idle poll on CPUs {list(pollers.cpus)}"
+                log.info("%s", polling)
+                self.recording.event(LogLevel.INFO, polling)
+        warnings += rt.apply_realtime(
             rt.RealtimeSettings(
                 cfg.realtime.priority,
                 cfg.realtime.lock_memory,

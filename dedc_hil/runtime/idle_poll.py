@@ -3,7 +3,7 @@
 Why: on a KVM guest with no cpuidle driver (``/sys/devices/system/cpu/cpuidle/current_driver``
 none, so ``/dev/cpu_dma_latency`` has no idle state to forbid), a vCPU with nothing to run
 executes HLT and the host takes the core away. The cycle after ~0.9 ms asleep then pays a price
-of 17-21 µs over the same cycle back to back (BENCHMARKS.md, Rounds 10 and 12). The kernel's
+of 17-32 µs over the same cycle back to back (BENCHMARKS.md, Rounds 10 and 12). The kernel's
 own cure is the boot option ``idle=poll``; this is the same cure from user space, for a daemon
 that cannot choose its host's boot line: one process per CPU, SCHED_IDLE, pinned to its CPU,
 looping. A task of the daemon's own task group (its cgroup, or its session's autogroup) woken on
@@ -13,7 +13,8 @@ and the power of a core each. So it is off by default, and pinning the control t
 (``realtime.cpus``) to one CPU keeps it to one core.
 
 Why a Python loop and not a PAUSE loop in C: it needs nothing compiled, and it measured better
-(Round 12: the price 13.0-13.5 µs against 14.8-17.8 µs for ``for (;;) pause``), likely
+(Round 12, runs that had a stray busy process beside them: the price 13.0-13.5 µs against
+14.8-17.8 µs for ``for (;;) pause``), likely
 because it keeps the interpreter's own hot code warm in the core's caches.
 
 A poller never outlives the daemon: it asks the kernel for SIGKILL when the thread that
@@ -101,12 +102,12 @@ def start_pollers(cpus) -> tuple[IdlePollers, list[str]]:
     for cpu, proc in started.items():
         problem = _wait_up(proc)
         if problem is None:
-            proc.stderr.close()
             pollers.processes[cpu] = proc
         else:
             proc.kill()
             proc.wait()
             warnings.append(f"idle poll on CPU {cpu} not started: {problem}")
+        proc.stderr.close()
     return pollers, warnings
 
 
@@ -120,7 +121,6 @@ def _wait_up(proc: subprocess.Popen) -> str | None:
         return f"no answer within {UP_TIMEOUT_S:g} s"
     proc.wait()
     lines = proc.stderr.read().decode(errors="replace").strip().splitlines()
-    proc.stderr.close()
     return lines[-1] if lines else f"exit {proc.returncode}"
 
 

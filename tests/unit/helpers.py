@@ -120,4 +120,3 @@ def idle_pollers_of(parent_pid: int) -> list[int]:
         if ppid == parent_pid and POLLER_SOURCE.encode() in argv:
             found.append(int(entry))
     return sorted(found)
-

@@ -220,9 +220,9 @@ def _measured_in_turns(seconds: float, period_us: int):
     """The demo, cyclictest and the plain loop one after the other, in JITTER_BLOCKS turns
     of seconds / JITTER_BLOCKS each (one turn under 30 s): this machine's stalls change from
     minute to minute (cyclictest's late wake-ups: 14 and 99 in two runs three minutes apart,
-    2026-12-24), and one minute each would compare different minutes. Returns the demo's
-    reports, its logged lateness and execution times (µs, concatenated), its GIL waits,
-    cyclictest's result (None when missing) and the plain loop's lateness."""
+    2026-12-24), and one minute each would compare different minutes. Returns, by TUNED's
+    keys, the demo's turns (`Turns`: reports, logged lateness and execution times, GIL
+    waits, cyclictest's runs beside them), and the plain loop's lateness (µs)."""
     n = JITTER_BLOCKS if seconds >= 30 else 1
     turn_s = seconds / n
     turn_cycles = int(round(turn_s * 1e6 / period_us))
