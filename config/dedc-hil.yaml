@@ -89,6 +89,7 @@ realtime:                    # each knob that the kernel refuses gives one warni
   cpus: null                 # e.g. [2]: CPU affinity of the control thread
   timer_slack_ns: 1          # prctl timer slack of the control thread (kernel default: 50 us)
   idle_poll: false           # true, with priority: its CPUs never halt (a core each; README)
+  cpu_latency_us: null       # e.g. 0: no deep idle states while enabled (/dev/cpu_dma_latency)
 
 record:
   folder: /var/log/dedc-hil  # must exist (the unit's LogsDirectory=); --out FILE.mcap instead

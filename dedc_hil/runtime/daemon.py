@@ -29,7 +29,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import os
 import signal
 import threading
 import time
@@ -54,7 +53,7 @@ from dedc_hil.fieldbus.bus import BusOpenError
 from dedc_hil.fieldbus.cia402 import Controlword, State402
 from dedc_hil.fieldbus.profile import frame_dlcs
 from dedc_hil.recorder.schemas import LogLevel
-from dedc_hil.runtime import buses, idle_poll, rt
+from dedc_hil.runtime import buses, rt, tuning
 from dedc_hil.runtime.cycle import Sample
 from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_sync_problem
 from dedc_hil.runtime.kernelsync import KernelSyncClock
@@ -145,7 +144,7 @@ class Daemon:
             reload_loader,
         )
         self._ready_sent = False
-        self._while_cycling = contextlib.ExitStack()  # interpreter_for_cycling, idle pollers
+        self._while_cycling = contextlib.ExitStack()  # tuning's undos, interpreter_for_cycling
 
     @property
     def bus(self):
@@ -259,25 +258,10 @@ class Daemon:
         # over a second (measured under user-mode Linux), and enabled drives waiting that long
         # for their first SYNC fault on their SYNC watchdog. After the heartbeat's start, which
         # must not inherit the control thread's SCHED_FIFO and CPU (python-can starts its thread).
-        warnings = []
-        if cfg.realtime.idle_poll:  # before the knobs: no poller inherits SCHED_FIFO
-            cpus = cfg.realtime.cpus or os.sched_getaffinity(0)
-            pollers, warnings = idle_poll.start_pollers(cpus)
-            self._while_cycling.enter_context(pollers)
-            if pollers.cpus:  # in the journal too: it explains CPUs shown 100 % busy
-                polling = f"idle poll on CPUs {list(pollers.cpus)}"
-                log.info("%s", polling)
-                self.recording.event(LogLevel.INFO, polling)
-        warnings += rt.apply_realtime(
-            rt.RealtimeSettings(
-                cfg.realtime.priority,
-                cfg.realtime.lock_memory,
-                cfg.realtime.cpus,
-                cfg.realtime.timer_slack_ns,
-            )
-        )
-        if cfg.realtime.idle_poll:
-            warnings += idle_poll.scheduling_problems()
+        lines, warnings = tuning.tune_for_cycling(cfg.realtime, self._while_cycling)
+        for line in lines:  # in the journal too: they explain the machine's state
+            log.info("%s", line)
+            self.recording.event(LogLevel.INFO, line)
         for w in warnings:
             self.recording.warn(w)
         if self.realtime:  # before the enable too: its full collection takes a while

@@ -154,6 +154,8 @@ class RealtimeCfg:
     cpus: tuple[int, ...] | None = rule(None, ge=0, min_len=1)  # affinity of the control thread
     timer_slack_ns: int | None = rule(1, ge=1)  # control thread's timer slack; None = kernel's
     idle_poll: bool = False  # a SCHED_IDLE poller on each CPU of the control thread
+    # /dev/cpu_dma_latency held at this many µs while the drives are enabled; None = not held
+    cpu_latency_us: int | None = rule(None, ge=0, le=2_000_000_000)
 
 
 @dataclass(frozen=True)

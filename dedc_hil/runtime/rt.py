@@ -55,6 +55,8 @@ def _load_libc() -> ctypes.CDLL | None:
         libc.clock_nanosleep.restype = ctypes.c_int
         libc.mlockall.argtypes = [ctypes.c_int]
         libc.mlockall.restype = ctypes.c_int
+        libc.munlockall.argtypes = []
+        libc.munlockall.restype = ctypes.c_int
     except (OSError, AttributeError):
         return None
     return libc
@@ -255,6 +257,7 @@ def _apply_cpus(cpus: tuple[int, ...]) -> str | None:
 
 
 PR_SET_TIMERSLACK = 29
+PR_GET_TIMERSLACK = 30
 
 
 def _apply_timer_slack(slack_ns: int) -> str | None:
@@ -285,6 +288,50 @@ def apply_realtime(settings: RealtimeSettings) -> list[str]:
     if settings.timer_slack_ns is not None:
         results.append(_apply_timer_slack(settings.timer_slack_ns))
     return [warning for warning in results if warning is not None]
+
+
+def _memory_locked_kib() -> int | None:
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmLck:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+@contextlib.contextmanager
+def calling_thread_kept() -> Iterator[None]:
+    """The calling thread's scheduling policy and priority, CPU affinity and timer slack as
+    they were before the block, after it; and no memory lock left where the process held none.
+
+    ``apply_realtime`` changes the thread that calls it. A daemon process ends after its run,
+    but an in-process caller (the demo, the tests, the benchmarks) goes on in that thread: as a
+    SCHED_FIFO thread pinned to one CPU, it would starve its own helpers or be starved on
+    that CPU. Going back is always permitted (sched(7): leaving SCHED_FIFO needs no right);
+    a setting that cannot be given back is left, never raised for."""
+    policy = param = cpus = slack = None
+    with contextlib.suppress(OSError, AttributeError):
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    with contextlib.suppress(OSError, AttributeError):
+        cpus = os.sched_getaffinity(0)
+    if _LIBC is not None:
+        slack = _LIBC.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    locked_kib = _memory_locked_kib()
+    try:
+        yield
+    finally:
+        if policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, param)
+        if cpus is not None:
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setaffinity(0, cpus)
+        if slack is not None and slack > 0:
+            _LIBC.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack), 0, 0, 0)
+        if locked_kib == 0 and _LIBC is not None:
+            _LIBC.munlockall()
 
 
 # -- the interpreter while the loop is timed --------------------------------------------------

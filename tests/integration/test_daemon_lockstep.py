@@ -17,7 +17,7 @@ from dedc_hil.fieldbus.bringup import DriveMismatch
 from dedc_hil.fieldbus.cia402 import State402
 from dedc_hil.runtime.runplan import scenario_yaml
 from tests.integration.test_daemon_support import REPO, event_texts, hil_scenario, run_hil
-from tests.unit.helpers import idle_pollers_of
+from tests.unit.helpers import calling_thread_scheduling, cpu_latency_now_us, idle_pollers_of
 
 
 def _simulated_u(scenario: Scenario, n: int) -> np.ndarray:
@@ -174,7 +174,6 @@ def test_a_refused_realtime_knob_is_one_clear_warning(tmp_path):
 
 
 def test_idle_poll_runs_a_poller_per_control_cpu_for_the_run_only(tmp_path):
-    # realtime.cpus unset: the daemon would leave this (the test's) thread pinned
     cpus = sorted(os.sched_getaffinity(0))
     run = run_hil(tmp_path, hil_scenario(duration_s=0.1), daemon={"realtime.idle_poll": True})
     assert run.report.exit_code == ExitCode.OK, run.report.fault
@@ -184,6 +183,27 @@ def test_idle_poll_runs_a_poller_per_control_cpu_for_the_run_only(tmp_path):
     warned = "realtime.idle_poll with the control thread SCHED_OTHER"
     assert any(t.startswith(warned) for t in texts)
     assert idle_pollers_of(os.getpid()) == []
+
+
+def test_the_run_gives_back_the_thread_and_the_cpu_latency_it_took(tmp_path):
+    """The daemon's knobs change the thread that calls run(), here the test's; a caller that
+    goes on (the demo, the benchmarks) gets it back as it was, and the latency request ends."""
+    thread_before, latency_before = calling_thread_scheduling(), cpu_latency_now_us()
+    knobs = {
+        "realtime.priority": 10,
+        "realtime.cpus": [0],
+        "realtime.timer_slack_ns": 1,
+        "realtime.cpu_latency_us": 7,
+    }
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.1), daemon=knobs)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    texts = event_texts(run.log)
+    if os.access("/dev/cpu_dma_latency", os.W_OK):
+        assert any(t.startswith("CPU wake-up latency held at 7 µs") for t in texts), texts
+    else:
+        assert any(t.startswith("CPU wake-up latency 7 µs not held") for t in texts), texts
+    assert calling_thread_scheduling() == thread_before
+    assert cpu_latency_now_us() == latency_before
 
 
 def test_the_cycle_is_written_to_0x60c2_and_a_drive_on_another_refuses_it(tmp_path):

@@ -14,6 +14,7 @@ max_following_error_rad (0.5) away faults at cycle 0. Around 0 the links are nev
 
 from __future__ import annotations
 
+import grp
 import os
 import re
 import signal
@@ -24,7 +25,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.unit.helpers import idle_pollers_of
+from tests.unit.helpers import cpu_latency_now_us, idle_pollers_of
 
 VENV = Path(os.environ.get("DEDC_SERVICE_VENV", "/opt/dedc-hil/.venv"))
 ETC = Path("/etc/dedc-hil")
@@ -45,6 +46,9 @@ pytestmark = [
         reason=f"no {VENV}: tools/check-wheel {VENV} makes it (tools/test does, as root)",
     ),
 ]
+
+LATENCY_DEVICE = Path("/dev/cpu_dma_latency")
+UNCONSTRAINED_US = 2_000_000_000  # the kernel's value with no request held (PM_QOS_DEFAULT_VALUE)
 
 SIM_UNIT = f"""[Unit]
 Description=dedc-sim: three emulated CiA 402 drives on vcan0 (for the tests)
@@ -115,6 +119,15 @@ def installed():
     # The limits of the unit allow both; the guest has one CPU. The idle poller is a process
     # of its own, which the unit's sandbox and its stop must allow and end.
     cfg["realtime"].update(priority=50, lock_memory=True, cpus=[0], idle_poll=True)
+    # The CPU latency request: through the unit's BindPaths=-/DeviceAllow= and the shipped
+    # udev rule where the kernel has the device, as the README installs it; the vcan-vm
+    # guest's kernel (UML 6.1) has none, so there the unit must start without it
+    cfg["realtime"]["cpu_latency_us"] = 0
+    if LATENCY_DEVICE.exists():
+        assert cpu_latency_now_us() == UNCONSTRAINED_US
+        sh(f"cp {ETC}/60-dedc-hil.rules /etc/udev/rules.d/ && udevadm control --reload")
+        sh(f"udevadm trigger --action=change /sys/class/misc/{LATENCY_DEVICE.name}")
+        sh("udevadm settle")
     (ETC / "dedc-hil.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     # The emulator keeps the shipped 0.5 s SYNC watchdog: the daemon locks its memory (over a
     # second under user-mode Linux) before it enables the drives, not between the enable and
@@ -154,6 +167,17 @@ def test_start_is_ready_with_sched_fifo_on_the_control_thread_only(installed):
     assert os.sched_getaffinity(pollers[0]) == {0}
     assert "idle poll on CPUs [0]" in journal() and "idle poll on CPU 0 not" not in journal()
     assert "control thread SCHED_OTHER" not in journal()  # SCHED_FIFO, as it asks
+    if LATENCY_DEVICE.exists():
+        device = LATENCY_DEVICE.stat()
+        group = grp.getgrnam("dedc-hil").gr_gid
+        assert (device.st_gid, device.st_mode & 0o777) == (group, 0o660), device
+        assert "CPU wake-up latency held at 0 µs" in journal(), journal()
+        assert cpu_latency_now_us() == 0
+        print("CPU wake-up latency: held at 0 µs under the unit")
+    else:  # BindPaths=- let the unit start; the daemon warned once and went on
+        refused = f"CPU wake-up latency 0 µs not held ({LATENCY_DEVICE}: No such file"
+        assert journal("warning").count(refused) == 1, journal("warning")
+        print(f"CPU wake-up latency: no {LATENCY_DEVICE} in this kernel, one warning")
     assert cycle_count() >= count
 
 
@@ -210,6 +234,8 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
     cycling_s = time.monotonic() - stopped
     new_pollers = idle_pollers_of(new_pid)
     assert len(new_pollers) == 1 and not Path(f"/proc/{old_pollers[0]}").exists()
+    if LATENCY_DEVICE.exists():
+        assert cpu_latency_now_us() == 0  # the new process's request (the killed one's ended)
     assert int(show("dedc-hil")["NRestarts"]) == restarts + 1
     # The new process took its reference from where the first left the links (the safe
     # start), and said so: the last start line of the journal is the new process's.
@@ -233,8 +259,10 @@ def test_watchdog_kills_a_stalled_loop_and_the_restart_cycles_again(installed):
         sh("journalctl -u dedc-hil -o short-monotonic --no-pager -n 25").stdout,
     )
     print(f"systemctl stop: exit 0 after {time.monotonic() - t0:.1f} s")
-    # the killed run's idle poller and the stopped run's ended with their runs
+    # the killed run's idle poller and the stopped run's ended with their runs, and the
+    # CPU latency request with the last
     assert [p for p in old_pollers + new_pollers if Path(f"/proc/{p}").exists()] == []
+    assert cpu_latency_now_us() == (UNCONSTRAINED_US if LATENCY_DEVICE.exists() else None)
 
     logs = sorted(LOGS.glob("*.mcap"))
     assert len(logs) >= 2  # the killed run's and the restarted run's

@@ -120,3 +120,28 @@ def idle_pollers_of(parent_pid: int) -> list[int]:
         if ppid == parent_pid and POLLER_SOURCE.encode() in argv:
             found.append(int(entry))
     return sorted(found)
+
+
+def cpu_latency_now_us() -> int | None:
+    """The CPU latency QoS target the kernel applies now (the smallest request held), read
+    from the device itself, not through dedc_hil; None where there is none."""
+    import struct
+
+    try:
+        with open("/dev/cpu_dma_latency", "rb") as device:
+            return struct.unpack("=i", device.read(4))[0]
+    except OSError:
+        return None
+
+
+def calling_thread_scheduling() -> dict:
+    """The calling thread's policy, priority, CPUs and timer slack, asked of the kernel."""
+    import ctypes
+
+    pr_get_timerslack = 30
+    return {
+        "policy": os.sched_getscheduler(0),
+        "priority": os.sched_getparam(0).sched_priority,
+        "cpus": sorted(os.sched_getaffinity(0)),
+        "slack_ns": ctypes.CDLL(None).prctl(pr_get_timerslack, 0, 0, 0, 0),
+    }

@@ -228,6 +228,10 @@ def _measured_in_turns(seconds: float, period_us: int):
     turn_cycles = int(round(turn_s * 1e6 / period_us))
     plain = []
     runs = {key: Turns() for key in TUNED}
+    # cyclictest (a child of this thread) and the plain loop with the 1 ns timer slack of the
+    # daemon's control thread, as in every run since the first; the daemon itself gives this
+    # thread back as it found it after each run (rt.calling_thread_kept)
+    rt.apply_realtime(rt.RealtimeSettings(timer_slack_ns=1))
     with idlepoll.stopped_pollers() as pollers:
         for turn in range(n):
             for key, overrides in TUNED.items():
@@ -241,12 +245,6 @@ def _measured_in_turns(seconds: float, period_us: int):
                         None, Path(tmp) / "rt.mcap", "realtime", duration_s=turn_s, base_config=base
                     )
                     run.logged.append(logged_lateness_us(report.log_paths, period_us))
-                # the daemon left this thread (its control thread) SCHED_FIFO or not, and with
-                # the 1 ns timer slack it sets: back to SCHED_OTHER, which resets the slack, and
-                # the slack to 1 ns again, which cyclictest and the plain loop have had since
-                # the first runs (inherited from the default demo's)
-                rt.reset_calling_thread()
-                rt.apply_realtime(rt.RealtimeSettings(timer_slack_ns=1))
                 run.reports.append(report)
                 run.waits.extend(w or [])
                 # cyclictest as the daemon's run before it: its priority, its pollers
