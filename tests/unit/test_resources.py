@@ -25,7 +25,8 @@ def test_shipped_files_are_the_checkouts_config_folder():
     # The dev venv is an editable install: the package must resolve to this checkout's config/.
     assert config_dir().resolve() == (REPO / "config").resolve()
     names = {str(p) for p in shipped_files()}
-    for expected in ("dedc-hil.yaml", "sim.yaml", "drive.eds", "drive.dbc", "dedc-hil.service"):
+    shipped = ("dedc-hil.yaml", "sim.yaml", "drive.eds", "drive.dbc", "dedc-hil.service")
+    for expected in (*shipped, "60-dedc-hil.rules"):
         assert expected in names
     assert "scenarios/hil_fig9c.yaml" in names
     assert not any("__init__" in n or "__pycache__" in n for n in names)
