@@ -15,9 +15,7 @@ import os
 from dedc_hil.runtime import cpu_latency, idle_poll, rt
 
 
-def tune_for_cycling(
-    realtime, stack: contextlib.ExitStack
-) -> tuple[list[str], list[str]]:
+def tune_for_cycling(realtime, stack: contextlib.ExitStack) -> tuple[list[str], list[str]]:
     """Apply ``realtime`` (a RealtimeCfg) to this process and its calling thread, registering
     every undo on ``stack``. Returns (lines that explain the machine's state, for the journal
     and /events; one warning per knob the kernel refused). Never raises for a refusal."""
