@@ -20,10 +20,21 @@ from __future__ import annotations
 
 import os
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 DEVICE = "/dev/cpu_dma_latency"
-CPUIDLE_DRIVER = Path("/sys/devices/system/cpu/cpuidle/current_driver")
+CPU_ROOT = Path("/sys/devices/system/cpu")
+CPUIDLE_DRIVER = CPU_ROOT / "cpuidle" / "current_driver"
+
+
+@dataclass(frozen=True)
+class IdleState:
+    """A cpuidle state of one CPU, as sysfs lists it (cpuN/cpuidle/stateK)."""
+
+    cpu: int
+    name: str
+    exit_us: int  # its exit latency (sysfs 'latency', µs): what a wake-up from it costs
 
 
 class LatencyHold:
@@ -76,9 +87,46 @@ def cpuidle_driver(path: Path = CPUIDLE_DRIVER) -> str | None:
         return None
 
 
-def describe(held: LatencyHold, driver: str | None) -> str:
+def deepest_idle_state(cpus, root: Path = CPU_ROOT) -> IdleState | None:
+    """The enabled idle state slowest to leave on any of ``cpus``; None where the kernel lists
+    none (no cpuidle driver, or no sysfs)."""
+    deepest = None
+    for cpu in sorted(cpus):
+        for state in sorted((root / f"cpu{cpu}" / "cpuidle").glob("state*")):
+            try:
+                if (state / "disable").read_text().strip() == "1":
+                    continue
+                exit_us = int((state / "latency").read_text())
+                name = (state / "name").read_text().strip()
+            except (OSError, ValueError):
+                continue
+            if deepest is None or exit_us > deepest.exit_us:
+                deepest = IdleState(cpu, name, exit_us)
+    return deepest
+
+
+def _driver(driver: str | None) -> str:
+    return f"cpuidle driver {driver}" if driver else "cpuidle driver unknown"
+
+
+def describe(held: LatencyHold, driver: str | None, deepest: IdleState | None = None) -> str:
     """The /events and journal line for a hold: what it does on this kernel."""
     line = f"CPU wake-up latency held at {held.max_us} µs ({DEVICE}"
     if driver == "none":
         return line + "; no cpuidle driver here, so it changes nothing: see realtime.idle_poll)"
-    return line + (f"; cpuidle driver {driver})" if driver else ")")
+    if deepest is not None:
+        return line + f"; {_driver(driver)}, deepest idle state {_state(deepest)})"
+    return line + (f"; {_driver(driver)})" if driver else ")")
+
+
+def hint(deepest: IdleState, driver: str | None) -> str:
+    """The line for a realtime run that holds no request where a CPU may idle in a state that
+    costs its wake-up ``deepest.exit_us``."""
+    return (
+        f"CPU {deepest.cpu} may idle in {_state(deepest)} ({_driver(driver)}): the control "
+        "thread's wake-ups pay it; realtime.cpu_latency_us: 0 keeps the CPUs out of it (README)"
+    )
+
+
+def _state(state: IdleState) -> str:
+    return f"{state.name}, {state.exit_us} µs to leave"

@@ -21,19 +21,16 @@ def tune_for_cycling(realtime, stack: contextlib.ExitStack) -> tuple[list[str], 
     and /events; one warning per knob the kernel refused). Never raises for a refusal."""
     lines: list[str] = []
     warnings: list[str] = []
+    cpus = realtime.cpus or os.sched_getaffinity(0)  # the control thread's
     if realtime.idle_poll:  # before the knobs: no poller inherits SCHED_FIFO
-        pollers, refused = idle_poll.start_pollers(realtime.cpus or os.sched_getaffinity(0))
+        pollers, refused = idle_poll.start_pollers(cpus)
         stack.enter_context(pollers)
         warnings += refused
         if pollers.cpus:  # it explains CPUs shown 100 % busy
             lines.append(f"idle poll on CPUs {list(pollers.cpus)}")
-    if realtime.cpu_latency_us is not None:
-        held, refused_latency = cpu_latency.hold(realtime.cpu_latency_us)
-        if held is None:
-            warnings.append(refused_latency)
-        else:
-            stack.enter_context(held)
-            lines.append(cpu_latency.describe(held, cpu_latency.cpuidle_driver()))
+    latency_lines, refused = _cpu_latency(realtime, cpus, stack)
+    lines += latency_lines
+    warnings += refused
     stack.enter_context(rt.calling_thread_kept())
     warnings += rt.apply_realtime(
         rt.RealtimeSettings(
@@ -43,3 +40,20 @@ def tune_for_cycling(realtime, stack: contextlib.ExitStack) -> tuple[list[str], 
     if realtime.idle_poll:
         warnings += idle_poll.scheduling_problems()
     return lines, warnings
+
+
+def _cpu_latency(realtime, cpus, stack: contextlib.ExitStack) -> tuple[list[str], list[str]]:
+    """(lines, warnings) of the latency request where one is asked for. Where none is and the
+    run asks for SCHED_FIFO: a hint naming the idle state its wake-ups may pay for (none where
+    no CPU of the control thread has a state that costs anything to leave)."""
+    deepest = cpu_latency.deepest_idle_state(cpus)
+    driver = cpu_latency.cpuidle_driver()
+    if realtime.cpu_latency_us is None:
+        if realtime.priority is not None and deepest is not None and deepest.exit_us > 0:
+            return [cpu_latency.hint(deepest, driver)], []
+        return [], []
+    held, refused = cpu_latency.hold(realtime.cpu_latency_us)
+    if held is None:
+        return [], [refused]
+    stack.enter_context(held)
+    return [cpu_latency.describe(held, driver, deepest)], []

@@ -50,19 +50,19 @@ sys.stdin.read()  # until killed
 @writable
 def test_the_request_dies_with_its_process(unconstrained_us):
     """SIGKILL gives the daemon no exit path; the kernel closes the file and ends the request."""
-    holder = subprocess.Popen(
+    with subprocess.Popen(
         [sys.executable, "-c", _HOLDER],
         cwd=REPO,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
-    )
-    try:
-        assert holder.stdout.readline().strip() == "held"
-        assert cpu_latency_now_us() == HELD_US
-    finally:
-        holder.kill()
-        holder.wait(timeout=10)
+    ) as holder:
+        try:
+            assert holder.stdout.readline().strip() == "held"
+            assert cpu_latency_now_us() == HELD_US
+        finally:
+            holder.kill()
+            holder.wait(timeout=10)
     assert cpu_latency_now_us() == unconstrained_us
 
 
@@ -83,6 +83,10 @@ def test_the_line_says_when_the_hold_changes_nothing(tmp_path):
         assert "changes nothing" in cpu_latency.describe(held, "none")
         assert cpu_latency.describe(held, "intel_idle").endswith("; cpuidle driver intel_idle)")
         assert cpu_latency.describe(held, None).endswith("/dev/cpu_dma_latency)")
+        c6 = cpu_latency.IdleState(0, "C6", 133)
+        assert cpu_latency.describe(held, "intel_idle", c6).endswith(
+            "; cpuidle driver intel_idle, deepest idle state C6, 133 µs to leave)"
+        )
 
 
 _KEPT = """
@@ -125,3 +129,50 @@ def test_calling_thread_kept_gives_every_knob_back():
         warned = any(word in w for w in seen["warnings"])
         assert (knob in changed) != warned, (knob, seen)
 
+
+
+def _sysfs(root: Path, cpu: int, states: list[tuple[str, int, int]]) -> None:
+    """cpuN/cpuidle/stateK with name, latency (µs) and disable, as the kernel lists them."""
+    for k, (name, exit_us, disabled) in enumerate(states):
+        state = root / f"cpu{cpu}" / "cpuidle" / f"state{k}"
+        state.mkdir(parents=True)
+        (state / "name").write_text(name + "\n")
+        (state / "latency").write_text(f"{exit_us}\n")
+        (state / "disable").write_text(f"{disabled}\n")
+
+
+def test_the_deepest_enabled_idle_state_of_the_control_cpus(tmp_path):
+    _sysfs(tmp_path, 0, [("POLL", 0, 0), ("C1", 1, 0), ("C6", 133, 0), ("C10", 400, 1)])
+    _sysfs(tmp_path, 1, [("POLL", 0, 0), ("C1", 2, 0), ("C8", 290, 0)])
+    deepest = cpu_latency.deepest_idle_state({0}, root=tmp_path)
+    assert deepest == cpu_latency.IdleState(0, "C6", 133)  # C10 is disabled
+    assert cpu_latency.deepest_idle_state({0, 1}, root=tmp_path).name == "C8"
+    assert cpu_latency.deepest_idle_state({2}, root=tmp_path) is None  # no such CPU listed
+    assert cpu_latency.hint(deepest, "intel_idle").startswith(
+        "CPU 0 may idle in C6, 133 µs to leave (cpuidle driver intel_idle)"
+    )
+
+
+def test_a_realtime_run_without_a_request_is_told_what_its_wake_ups_pay(monkeypatch):
+    """The hint comes with realtime.priority and no cpu_latency_us, where a state costs
+    something to leave; never in a default run (a laptop's demo), never with a request."""
+    import contextlib
+
+    from dedc_hil.runtime import tuning
+    from dedc_hil.runtime.daemon_config import RealtimeCfg
+
+    c6 = cpu_latency.IdleState(0, "C6", 133)
+    monkeypatch.setattr(cpu_latency, "deepest_idle_state", lambda cpus: c6)
+    monkeypatch.setattr(cpu_latency, "cpuidle_driver", lambda: "intel_idle")
+    monkeypatch.setattr(cpu_latency, "hold", lambda us: (None, f"{us} µs not held"))
+
+    def lines_of(**knobs) -> tuple[list[str], list[str]]:
+        with contextlib.ExitStack() as stack:
+            return tuning._cpu_latency(RealtimeCfg(**knobs), (0,), stack)
+
+    hinted = lines_of(priority=10)[0]
+    assert len(hinted) == 1 and hinted[0].startswith("CPU 0 may idle in C6, 133 µs to leave")
+    assert lines_of() == ([], [])  # SCHED_OTHER: not a realtime run
+    assert lines_of(priority=10, cpu_latency_us=0) == ([], ["0 µs not held"])
+    monkeypatch.setattr(cpu_latency, "deepest_idle_state", lambda cpus: None)
+    assert lines_of(priority=10) == ([], [])  # nothing listed: nothing to say
