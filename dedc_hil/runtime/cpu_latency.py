@@ -1,7 +1,8 @@
 """The CPUs' wake-up latency held down while the loop runs (``realtime.cpu_latency_us``).
 
-Why: a CPU with nothing to run enters an idle state, and leaving a deep one (C6 and below on
-x86) takes tens to hundreds of µs, which the control thread's wake-up pays every cycle. The
+Why: a CPU with nothing to run enters an idle state, and leaving a deep one takes its exit
+latency (sysfs lists it per state: ``deepest_idle_state``), which the control thread's
+wake-up pays every cycle. The
 kernel's CPU latency QoS (Documentation/power/pm_qos_interface.rst) lets a process cap the
 exit latency the cpuidle governor may choose: open ``/dev/cpu_dma_latency``, write the cap in
 µs as a 32-bit integer, keep the file open. 0 leaves only polling idle. cyclictest does the
