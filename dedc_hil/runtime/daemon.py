@@ -260,8 +260,7 @@ class Daemon:
         # must not inherit the control thread's SCHED_FIFO and CPU (python-can starts its thread).
         lines, warnings = tuning.tune_for_cycling(cfg.realtime, self._while_cycling)
         for line in lines:  # in the journal too: they explain the machine's state
-            log.info("%s", line)
-            self.recording.event(LogLevel.INFO, line)
+            self.recording.info(line)
         for w in warnings:
             self.recording.warn(w)
         if self.realtime:  # before the enable too: its full collection takes a while
@@ -394,9 +393,7 @@ class Daemon:
             first = along.core is None
             along, out = stepper.step_counts(p, along, seq, sample.counts, cpr, sample.velocity)
             if first:  # where the reference started, for the journal, /events and replay
-                line = start.describe_core(p, out.q, along.core)
-                log.info("%s", line)
-                self.recording.event(LogLevel.INFO, line)
+                self.recording.info(start.describe_core(p, out.q, along.core))
             sat_run, trip = supervision.check_control(limits, sat_run, seq, out)
             if trip is not None:
                 raise Fault.of(trip)
@@ -441,8 +438,7 @@ class Daemon:
             f"SYNC by the kernel (SocketCAN BCM) every {self.period_s * 1e3:g} ms, at most "
             f"{c.kernel_sync_periods} unserviced"
         )
-        log.info("%s", line)
-        self.recording.event(LogLevel.INFO, line)
+        self.recording.info(line)
         return self.sync_clock
 
     def _stop_kernel_sync(self) -> None:

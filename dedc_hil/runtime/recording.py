@@ -96,6 +96,11 @@ class Recording:
         log.warning("%s", text)
         self.event(LogLevel.WARNING, text)
 
+    def info(self, text: str) -> None:
+        """An info line for the journal and for /events (kept until the log opens)."""
+        log.info("%s", text)
+        self.event(LogLevel.INFO, text)
+
     def early(self, level: int, text: str) -> None:
         """An event that may come before the log opens (kept until it does)."""
         if self.recorder is not None:

@@ -70,8 +70,7 @@ class Reloader:
             self.notifier.reloaded(text)
             return None
         self.report.reloads += 1
-        log.info("%s", text)
-        self.recording.event(LogLevel.INFO, text)
+        self.recording.info(text)
         self.notifier.reloaded(text)
         return taken
 

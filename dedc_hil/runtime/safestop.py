@@ -83,8 +83,7 @@ class SafeStop:
                 f"stop: ramping currents {np.round(u0, 4).tolist()} A to 0 over {s.ramp_s} s "
                 f"({steps} cycles)"
             )
-            log.info("%s", msg)
-            self.recording.event(LogLevel.INFO, msg)
+            self.recording.info(msg)
             for j in range(1, steps + 1):
                 _, _, target = ctl.limit_command(params, u0 * (1.0 - j / steps))
                 # 0x0F to a drive in QUICK STOP ACTIVE is CiA 402's transition 16, back to

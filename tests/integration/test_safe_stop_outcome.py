@@ -59,7 +59,9 @@ def test_a_drive_that_left_operation_enabled_in_the_ramp_is_not_enabled_again():
         collect=collect, take_events=lambda: [],
         command=lambda words, targets: sent.append((list(words), list(targets))),
     )  # fmt: skip
-    recording = SimpleNamespace(event=lambda level, text: None, log_time_ns=0)
+    recording = SimpleNamespace(
+        event=lambda level, text: None, info=lambda text: None, log_time_ns=0
+    )
     cfg = config_from_mapping({"stop": {"ramp_s": 0.1, "timeout_s": 0.05}}, REPO / "config")
     stop = SafeStop(cfg, io, SimpleNamespace(poll=lambda: None), recording, 0.001, False)
     params = controller_params(hil_scenario())

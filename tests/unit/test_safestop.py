@@ -14,6 +14,7 @@ import numpy as np
 
 from dedc_hil.compose import controller_params
 from dedc_hil.config import load_scenario
+from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.runtime.cycle import DriveTrack, Sample
 from dedc_hil.runtime.demo import demo_config
 from dedc_hil.runtime.safestop import SafeStop
@@ -67,6 +68,9 @@ class Recording:
 
     def event(self, level, text):
         self.events.append((int(level), text))
+
+    def info(self, text):  # as dedc_hil.runtime.recording.Recording.info, without the journal
+        self.event(LogLevel.INFO, text)
 
 
 def test_the_stop_drops_drives_that_fall_silent_and_still_commands_them():
