@@ -45,15 +45,18 @@ def tune_for_cycling(realtime, stack: contextlib.ExitStack) -> tuple[list[str], 
 def _cpu_latency(realtime, cpus, stack: contextlib.ExitStack) -> tuple[list[str], list[str]]:
     """(lines, warnings) of the latency request where one is asked for. Where none is and the
     run asks for SCHED_FIFO: a hint naming the idle state its wake-ups may pay for (none where
-    no CPU of the control thread has a state that costs anything to leave)."""
-    deepest = cpu_latency.deepest_idle_state(cpus)
-    driver = cpu_latency.cpuidle_driver()
-    if realtime.cpu_latency_us is None:
-        if realtime.priority is not None and deepest is not None and deepest.exit_us > 0:
-            return [cpu_latency.hint(deepest, driver)], []
+    no CPU of the control thread has a state that costs anything to leave). sysfs is read
+    only where a line says what it holds."""
+    if realtime.cpu_latency_us is not None:
+        held, refused = cpu_latency.hold(realtime.cpu_latency_us)
+        if held is None:
+            return [], [refused]
+        stack.enter_context(held)
+        deepest = cpu_latency.deepest_idle_state(cpus)
+        return [cpu_latency.describe(held, cpu_latency.cpuidle_driver(), deepest)], []
+    if realtime.priority is None:
         return [], []
-    held, refused = cpu_latency.hold(realtime.cpu_latency_us)
-    if held is None:
-        return [], [refused]
-    stack.enter_context(held)
-    return [cpu_latency.describe(held, driver, deepest)], []
+    deepest = cpu_latency.deepest_idle_state(cpus)
+    if deepest is None or deepest.exit_us == 0:
+        return [], []
+    return [cpu_latency.hint(deepest, cpu_latency.cpuidle_driver())], []
