@@ -21,7 +21,7 @@ from dedc_hil.runtime.rt import (
     monotonic_ns,
     sleep_until_ns,
 )
-from tests.unit.helpers import realtime_permitted
+from tests.unit.helpers import calling_thread_scheduling, realtime_permitted
 
 PERIOD_NS = 1_000_000
 
@@ -242,16 +242,13 @@ def test_apply_realtime_for_real_in_a_child_process():
 
 
 def test_timer_slack_is_applied_to_the_calling_thread():
-    import ctypes
     import threading
 
-    libc = ctypes.CDLL(None, use_errno=True)
-    pr_get_timerslack = 30
     seen = {}
 
     def worker():
         seen["warnings"] = rt.apply_realtime(rt.RealtimeSettings(timer_slack_ns=1000))
-        seen["slack"] = libc.prctl(pr_get_timerslack, 0, 0, 0, 0)
+        seen["slack"] = calling_thread_scheduling()["slack_ns"]
 
     thread = threading.Thread(target=worker)  # a thread of its own: pytest's keeps its slack
     thread.start()

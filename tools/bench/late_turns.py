@@ -24,6 +24,8 @@ from dedc_hil.runtime.demo import run_demo
 PERIOD_US = 1000
 TURN_CYCLES = 10_000
 
+# plain_python_loop's loop written out: importing it (tools/bench/demo.py) would load numpy
+# and the demo's modules, and the point of this process is to be small
 SMALL = f"""
 import json
 from dedc_hil.runtime import rt
