@@ -40,7 +40,7 @@ from dedc_hil.runtime.cycle import CyclicIO, DriveEvent, Sample, tpdo_ids
 from dedc_hil.runtime.daemon_config import DaemonConfig
 from dedc_hil.runtime.heartbeat import MasterHeartbeat
 from dedc_hil.runtime.recording import Recording
-from dedc_hil.runtime.recovery import recover_bus
+from dedc_hil.runtime.recovery import faults_after_outage, recover_bus
 from dedc_hil.runtime.report import Report
 from dedc_hil.runtime.watch import DriveWatch, Fault
 
@@ -186,6 +186,10 @@ class MultiIO:
     def any_active(self) -> bool:
         return any(u.bus.active for u in self.units)
 
+    def buses_down(self) -> list[tuple[str, range]]:
+        """(label, columns) of each bus that is down; the label is "" with one bus."""
+        return [(u.label, u.columns) for u in self.units if not u.bus.active]
+
     @property
     def syncs_sent(self) -> int:
         return sum(u.io.syncs_sent for u in self.units)
@@ -327,6 +331,7 @@ def recover(
 
     def enable(u: BusUnit) -> dict[int, int]:
         with u.bringup.pump():
+            faults_after_outage(u.bringup, u.node_ids, recording, u.label)
             return u.bringup.enable()
 
     try:

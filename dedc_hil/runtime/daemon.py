@@ -527,7 +527,8 @@ class Daemon:
         self.notifier.stopping(f"stopping: {why}")
         self.recording.event(LogLevel.INFO, f"stopping: {why}")
         try:
-            stopped = self.io.any_active and was_active
+            # With a bus down too: the stop then says so, and the run ends as a FAULT
+            stopped = was_active
             if stopped:
                 self._safe_stop("ramp" if not skip_ramp else self.cfg.stop.method, lost)
             self._pre_operational()
@@ -547,12 +548,15 @@ class Daemon:
 
     def _stop_problem(self) -> str | None:
         """Why the stop did not end the drives safely, or None: a drive whose read-back
-        statusword still has the power stage on; else, unless every drive was read back off,
-        the stop's own problems (not confirmed, no drive answering, the bus down)."""
+        statusword still has the power stage on; a drive fault during the stop; else, unless
+        every drive was read back off, the stop's own problems (not confirmed, no drive
+        answering, a bus down)."""
         words = self.report.final_statuswords
         on = powered(words)
         if on:
             return f"stop: drive node(s) {on} still powered at the end (statusword read back)"
+        if self.stopper.drive_faults:
+            return self.stopper.drive_faults[0]
         if len(words) == len(self.io.names) and None not in words.values():
             return None  # every drive read back with its power stage off: ended safely
         return self.stopper.problems[0] if self.stopper.problems else None

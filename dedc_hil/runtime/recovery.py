@@ -1,6 +1,12 @@
 """Bus-off recovery: the bus is gone, so no SYNC goes out and the drives' watchdogs cut their
 currents. Reopen with backoff, re-enable the drives, go on; give up (a Fault) after
 bus.recover_timeout_s, or at once when that is 0.
+
+Re-enabling walks a drive in FAULT through a fault reset. That is the outage's own doing only
+for a communication fault (the drive's SYNC, RPDO or heartbeat watchdog: CiA 301's error codes
+0x81xx and 0x82xx); any other fault (overcurrent, encoder, following error) happened while the
+master could not hear it, its EMCY lost with the bus, and resetting it would drive the link on
+as if nothing had happened. So such a drive ends the run, and every FAULT found is said.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bringup import Bringup, BringupError
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
@@ -73,6 +80,7 @@ def recover_bus(
                 # OPERATIONAL (CiA 301 0x1029:01, 0 by default: PRE-OPERATIONAL): no PDOs
                 # until an NMT start, which an OPERATIONAL drive ignores.
                 bringup.start_and_wait_operational()
+                faults_after_outage(bringup, node_ids, recording, label)
                 words = bringup.enable()
             break
         except BringupError as exc:
@@ -91,3 +99,47 @@ def recover_bus(
     if clock is not None:
         # The cycles spent recovering are overruns of the grid, counted as such.
         clock.wait_next()
+
+
+# CiA 301 table 21: 0x81xx communication (SYNC, heartbeat, CAN overrun, error passive,
+# bus-off recovered), 0x82xx protocol (PDO length, RPDO timeout, SYNC length)
+_OUTAGE_CODES = range(0x8100, 0x8300)
+
+
+def faults_after_outage(
+    bringup: Bringup, node_ids: tuple[int, ...], recording: Recording, label: str = ""
+) -> None:
+    """Before the re-enable walk (which resets a FAULT): each drive found in FAULT is said with
+    its error code; one whose fault is not a communication fault, or whose code cannot be
+    read, ends the run (a Fault, reaction disable) instead of being reset."""
+    for n in node_ids:
+        sw = bringup.statusword(n, "statusword 0x6041 after bus-off")
+        if not cia402.is_fault(sw):
+            continue
+        code = _error_code(bringup, n)
+        if code is not None and code in _OUTAGE_CODES:
+            recording.warn(
+                f"{label}after bus-off: drive node {n} in FAULT, error code {code:#06x} "
+                "(communication: the outage's): fault reset"
+            )
+            continue
+        what = "its error code unreadable" if code is None else f"error code {code:#06x}"
+        raise Fault(
+            f"{label}after bus-off: drive node {n} in FAULT, {what}: not a communication "
+            "fault of the outage (0x81xx, 0x82xx), so not reset",
+            "disable",
+        )
+
+
+def _error_code(bringup: Bringup, n: int) -> int | None:
+    """0x603F (CiA 402's error code), else the newest entry of 0x1003 (CiA 301's pre-defined
+    error field: the code in its low 16 bits); None where the drive has neither."""
+    od = bringup.nodes[n].object_dictionary
+    for index, sub, step in ((0x603F, 0, "error code 0x603F"), (0x1003, 1, "error field 0x1003")):
+        if index not in od:
+            continue
+        try:
+            return bringup.read(n, index, sub, step) & 0xFFFF
+        except (BringupError, KeyError):  # KeyError: no such sub in the EDS
+            continue
+    return None

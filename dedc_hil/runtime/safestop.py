@@ -54,9 +54,15 @@ class SafeStop:
         self.realtime = realtime
         self.seq = 0  # lockstep: the cycle number of the stop's cycles, after the loop's
         self._answering: tuple[bool, ...] = ()  # per column: the drives the stop waits for
-        # Why the stop did not end the drives safely (not confirmed, no drive answering, the
-        # bus down): the daemon ends such a stop as a FAULT, exit 1, however it began
+        # Why the stop did not end the drives safely (not confirmed, no drive answering, a
+        # bus down): the daemon ends such a stop as a FAULT, exit 1, however it began, unless
+        # every drive's statusword read back after it has the power stage off
         self.problems: list[str] = []
+        # A drive fault during the stop (an EMCY, a statusword in FAULT): exit 1 whatever the
+        # read-back says, since a drive that faults while it is being stopped is a runtime
+        # fault of that drive (DESIGN.md's exit 1), even with its power stage off at the end
+        self.drive_faults: list[str] = []
+        self._faulted: set[int] = set()  # columns whose FAULT is in drive_faults
         self._left: set[int] = set()  # columns that left OPERATION ENABLED during the ramp
 
     def run(
@@ -74,7 +80,7 @@ class SafeStop:
         s = self.cfg.stop
         n = len(self.node_ids)
         self._answering = tuple(j not in lost for j in range(n))
-        self.problems, self._left = [], set()
+        self.problems, self.drive_faults, self._faulted, self._left = [], [], set(), set()
         enable = int(Controlword.ENABLE_OPERATION)
         if reaction == "ramp" and last_u_A is not None and s.ramp_s > 0:
             steps = max(1, math.ceil(s.ramp_s / self.period_s - 1e-9))
@@ -85,19 +91,21 @@ class SafeStop:
             )
             self.recording.info(msg)
             for j in range(1, steps + 1):
+                sample = self._read()
+                if sample is None:
+                    return
+                # This cycle's statuswords before this cycle's command: 0x0F to a drive in
+                # QUICK STOP ACTIVE is CiA 402's transition 16, back to OPERATION ENABLED, so
+                # one that left it (its own quick stop, a fault) gets quick stop and no
+                # current from the cycle that shows it on, never 0x0F again
+                self._watch_ramp(sample)
                 _, _, target = ctl.limit_command(params, u0 * (1.0 - j / steps))
-                # 0x0F to a drive in QUICK STOP ACTIVE is CiA 402's transition 16, back to
-                # OPERATION ENABLED: one that left it (its own quick stop, a fault) is held
-                # in quick stop with no current from then on, never re-enabled
                 words = [int(Controlword.QUICK_STOP) if k in self._left else enable
                          for k in range(n)]  # fmt: skip
                 targets = target
                 if self._left:
                     targets = [0 if k in self._left else t for k, t in enumerate(target)]
-                sample = self._cycle(words, targets)
-                if sample is None:
-                    return
-                self._watch_ramp(sample)
+                self._write(words, targets)
             self.recording.event(LogLevel.INFO, "stop: ramp done, currents commanded 0")
         method = s.method if reaction == "ramp" else reaction
         zero = [0] * n
@@ -123,13 +131,14 @@ class SafeStop:
                 log.warning("%s", msg)
                 self.recording.event(LogLevel.WARNING, msg)
 
-    def _cycle(self, words, targets) -> Sample | None:
-        """One stop cycle, or None where no bus is left to send on (the stop is over)."""
-        if not self.io.any_active:
-            self._problem(
-                "stop: the bus is down: the drives' own watchdogs (RPDO, heartbeat) stop them"
-            )
-            return None
+    def _read(self) -> Sample | None:
+        """The read half of one stop cycle (SYNC out, TPDOs in; `_write` sends the cycle's
+        RPDOs), or None where no bus is left to send on (the stop is over). A bus that is
+        down is a problem of the stop, and its drives are not waited for."""
+        if not self.io.active:
+            self._buses_down()
+            if not self.io.any_active:
+                return None
         if not self.realtime:
             self.seq += 1
             self.recording.log_time_ns = self.seq * self.period_ns
@@ -143,13 +152,28 @@ class SafeStop:
         self._drop_silent()
         for event in self.io.take_events():
             if event.kind == "emcy" and event.code:
-                self.recording.event(
-                    LogLevel.WARNING,
-                    f"drive node {event.node_id}: EMCY {event.code:#06x} during the stop",
+                self._drive_fault(f"stop: drive node {event.node_id}: EMCY {event.code:#06x} "
+                                  f"register {event.register:#04x} during the stop")  # fmt: skip
+        for j, (fresh, sw) in enumerate(zip(sample.fresh, sample.statusword, strict=True)):
+            if fresh and j not in self._faulted and _in_fault(sw):
+                self._faulted.add(j)
+                self._drive_fault(
+                    f"stop: drive node {self.names[j]} in {_state_name(sw)} during the stop "
+                    f"(statusword {sw:#06x})"
                 )
+        return sample
+
+    def _write(self, words, targets) -> None:
         self.io.command(words, targets)
         self.petter.poll()
-        return sample
+
+    def _buses_down(self) -> None:
+        for label, columns in self.io.buses_down():
+            self._problem(
+                f"stop: {label}the bus is down: the drives' own watchdogs (RPDO, heartbeat) "
+                "stop them"
+            )
+            self._answering = tuple(a and j not in columns for j, a in enumerate(self._answering))
 
     def _drop_silent(self) -> None:
         """Stop waiting for the drives that no longer answer (see the module docstring)."""
@@ -176,13 +200,19 @@ class SafeStop:
         log.error("%s", msg)
         self.recording.event(LogLevel.ERROR, msg)
 
+    def _drive_fault(self, msg: str) -> None:
+        self.drive_faults.append(msg)
+        log.error("%s", msg)
+        self.recording.event(LogLevel.ERROR, msg)
+
     def _until(self, word, targets, done, what) -> None:
         n = len(self.node_ids)
         deadline = time.monotonic() + self.cfg.stop.timeout_s
         while True:
-            sample = self._cycle([word] * n, targets)
+            sample = self._read()
             if sample is None:
                 return
+            self._write([word] * n, targets)
             answering = self._answering
             if not any(answering):
                 # nothing confirmed, by nobody: not "confirmed by every answering drive"
@@ -272,6 +302,13 @@ def _power_on(sw: int | None) -> bool:
     return sw is not None and cia402.state_from_statusword(sw) in (
         State402.OPERATION_ENABLED,
         State402.QUICK_STOP_ACTIVE,
+    )
+
+
+def _in_fault(sw: int | None) -> bool:
+    return sw is not None and cia402.state_from_statusword(sw) in (
+        State402.FAULT_REACTION_ACTIVE,
+        State402.FAULT,
     )
 
 

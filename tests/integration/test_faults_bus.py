@@ -87,6 +87,36 @@ def test_link_down_for_half_a_second_then_up_recovers(tmp_path):
     assert any(t.startswith("CAN bus off (send failed") for t in texts)
     assert any(t.startswith("CAN bus reopened, drives re-enabled") for t in texts)
     assert run.log.cycles.seq[-1] == 399
+    # each FAULT the re-enable resets is said, with its code: the SYNC watchdog's
+    for n in (1, 2, 3):
+        assert (
+            f"after bus-off: drive node {n} in FAULT, error code 0x8100 (communication: the "
+            "outage's): fault reset"
+        ) in texts, texts
+
+
+def test_a_drive_that_faulted_on_its_own_while_the_link_was_down_ends_the_run(tmp_path):
+    """Node 2 faults by itself (overcurrent, 0x2310) while the link is down, its EMCY lost
+    with the bus: the recovery does not reset it and drive the link on, it ends the run
+    naming the drive and its code (before, from a review of the stop on 2026-12-24: reset
+    silently, 'drives re-enabled', exit 0)."""
+
+    def inject(daemon, emu):
+        assert wait_for(lambda: daemon.report.cycles > 100)
+        LINK_UP.clear()
+        assert wait_for(lambda: not daemon.bus.active)
+        emu.nodes[1].raise_named_fault("overcurrent")
+        LINK_UP.set()
+
+    run = _run_with_link_down(tmp_path, inject, sim={"watchdog": Watchdog(sync_timeout_s=0)})
+    r = run.report
+    assert r.exit_code == ExitCode.FAULT
+    assert r.fault == (
+        "after bus-off: drive node 2 in FAULT, error code 0x2310: not a communication fault "
+        "of the outage (0x81xx, 0x82xx), so not reset"
+    )
+    assert r.bus_recoveries == 0
+    assert r.final_statuswords[2] == 0x0208  # left in FAULT for its owner to look at
 
 
 def test_link_that_stays_down_is_a_fault_naming_the_last_attempt(tmp_path):

@@ -21,6 +21,7 @@ from dedc_hil.runtime.commands import _run_summary
 from dedc_hil.runtime.daemon import Daemon
 from dedc_hil.runtime.daemon_config import config_from_mapping, with_overrides
 from dedc_hil.runtime.runplan import check_setup, prepare
+from dedc_hil.runtime.safestop import powered
 from dedc_hil.runtime.sdnotify import Notifier
 from sim_device.__main__ import _truth_sink
 from sim_device.config import FaultSpec, build_scenario, default_config, link_subset
@@ -168,6 +169,43 @@ def test_a_bus_down_stops_the_whole_machine_and_names_the_bus(tmp_path):
     assert report.bus == {k: per_bus[first][k] + per_bus[ch][k] for k in per_bus[ch]}
     summary = _run_summary(report, SimpleNamespace(scenario=scenario, cfg=d.cfg))
     assert f"; bus {ch}: rx_frames " in summary and ", bus_off 1" in summary
+
+
+def test_a_bus_down_as_the_stop_begins_is_a_fault_naming_the_bus(tmp_path):
+    """Bus 2 goes down in the cycle a stop is requested, so the loop never sees it down: the
+    stop ramps and shuts down bus 1's drives, says bus 2's are left to their own watchdogs,
+    and the run is a FAULT naming bus 2 (before, from a review of the stop on 2026-12-24:
+    'finished', exit 0, bus 2's drives never stopped, since the stop said the bus was down
+    only when every bus was)."""
+    scenario = hil_scenario(duration_s=3.0, path=SIX)
+
+    def down_and_stop(d):
+        io, bus = d.units[1].io, d.units[1].bus
+        command, calls = io._command, []
+
+        def then_down(words, torques):
+            sent = command(words, torques)
+            calls.append(sent)
+            if len(calls) == 200:
+                bus.mark_bus_off("test: interface removed")
+                d.request_stop("test: stop requested")
+            return sent
+
+        io._command = then_down
+
+    report, log, d = _run(tmp_path, scenario, during=down_and_stop)
+    ch, first = d.units[1].cfg.bus.channel, d.units[0].cfg.bus.channel
+    down = (
+        f"stop: bus {ch}: the bus is down: the drives' own watchdogs (RPDO, heartbeat) stop them"
+    )
+    assert report.exit_code == ExitCode.FAULT
+    assert report.fault == down
+    texts = event_texts(log)
+    assert "stopping: test: stop requested" in texts
+    assert "stop: shutdown confirmed by every answering drive" in texts
+    ended = [report.final_statuswords[f"{first}:{n}"] for n in (1, 2, 3)]
+    assert None not in ended and powered(dict(enumerate(ended))) == [], ended
+    assert all(report.final_statuswords.get(f"{ch}:{n}") is None for n in (1, 2, 3))
 
 
 def test_a_bus_down_recovers_and_the_others_are_enabled_again(tmp_path):

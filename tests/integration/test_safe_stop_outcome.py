@@ -34,9 +34,11 @@ def _sigterm_when_cycling(d, cycles: int = 300) -> None:
 
 def test_a_drive_that_left_operation_enabled_in_the_ramp_is_not_enabled_again():
     """Node 2 reports QUICK STOP ACTIVE (its own quick stop: 0x6007 on a heartbeat loss, a
-    quick-stop input) in the middle of the ramp: from the next cycle it gets controlword
-    0x02 and no current, never 0x0F, which in QUICK STOP ACTIVE is CiA 402's transition 16
-    back to OPERATION ENABLED (before: the ramp's 0x0F re-enabled it and drove it on)."""
+    quick-stop input) in the middle of the ramp: from the cycle whose TPDO1 shows it, it gets
+    controlword 0x02 and no current, never 0x0F, which in QUICK STOP ACTIVE is CiA 402's
+    transition 16 back to OPERATION ENABLED (first: the ramp's 0x0F re-enabled it and drove
+    it on; then, until a review of the stop on 2026-12-24, the cycle that showed it still
+    sent 0x0F, its words being chosen before its TPDOs were read)."""
     from types import SimpleNamespace
 
     from dedc_hil.compose import controller_params
@@ -54,7 +56,7 @@ def test_a_drive_that_left_operation_enabled_in_the_ramp_is_not_enabled_again():
         return Sample((0x1237, quick, 0x1237), (0, 0, 0), (0, 0, 0), (True, True, True))
 
     io = SimpleNamespace(
-        node_ids=(1, 2, 3), names=("1", "2", "3"), any_active=True,
+        node_ids=(1, 2, 3), names=("1", "2", "3"), active=True, any_active=True,
         tracks=[SimpleNamespace(missed_run=0)] * 3, drain=lambda: None, sync=lambda: None,
         collect=collect, take_events=lambda: [],
         command=lambda words, targets: sent.append((list(words), list(targets))),
@@ -68,7 +70,7 @@ def test_a_drive_that_left_operation_enabled_in_the_ramp_is_not_enabled_again():
     stop.run("ramp", frozenset(), [1.0, 1.0, 1.0], params, 0)
     ramp = sent[:100]
     assert all(words[1] == 0x0F for words, _ in ramp[:40])
-    assert all(words[1] == 0x02 and targets[1] == 0 for words, targets in ramp[41:]), ramp[41]
+    assert all(words[1] == 0x02 and targets[1] == 0 for words, targets in ramp[40:]), ramp[40]
     assert all(words[0] == words[2] == 0x0F for words, _ in ramp)  # the others ramp on
     assert ramp[60][1][0] > 0
     # these drives never answer the shutdown (their statuswords are fixed): said, not hidden
@@ -188,3 +190,48 @@ def test_a_sigterm_while_the_bus_is_off_is_said_as_itself(tmp_path):
     assert run.report.fault == (
         "CAN bus off (test: interface removed): a stop was requested before it recovered"
     )
+
+
+def test_the_bus_lost_in_the_last_cycle_of_a_run_is_a_fault(tmp_path):
+    """The bus goes down while the last cycle of a --duration run sends its RPDOs: the loop
+    ends by its count before it sees the bus down, so the stop is where it shows. The run is
+    a FAULT, exit 1, saying the drives are left to their own watchdogs (before, from a review
+    of the stop on 2026-12-24: 'finished', exit 0, no stop tried and nothing in /events)."""
+
+    def during(d, emu):
+        io, bus = d.units[0].io, d.units[0].bus
+        command = io._command
+
+        def last_one_fails(words, torques):
+            sent = command(words, torques)
+            if d._seq == d.plan.n_cycles - 1:
+                bus.mark_bus_off("send failed: test: Network is down")
+            return sent
+
+        io._command = last_one_fails
+
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.3), during=during)
+    down = "stop: the bus is down: the drives' own watchdogs (RPDO, heartbeat) stop them"
+    assert run.report.exit_code == ExitCode.FAULT
+    assert run.report.fault == down
+    texts = event_texts(run.log)
+    assert "stopping: run complete" in texts
+    assert f"FAULT: {down}" in texts
+
+
+def test_a_drive_that_faults_during_the_stop_makes_the_run_a_fault(tmp_path):
+    """Node 2 faults (encoder, EMCY 0x7305) in the ramp of a run that ended by its duration:
+    its power stage is off at the end, but a drive fault is exit 1 (DESIGN.md) and the EMCY
+    is the reason (before, from a review of the stop on 2026-12-24: 'finished', exit 0, the
+    EMCY a warning only)."""
+    from sim_device.config import FaultSpec
+
+    # 300 cycles, then the stop's ramp of 200 (stop.ramp_s 0.2): its 50th cycle or so
+    fault = FaultSpec(kind="drive_fault", nodes=(2,), from_cycle=350, fault="encoder")
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.3), faults=(fault,))
+    assert run.report.exit_code == ExitCode.FAULT
+    assert run.report.fault == "stop: drive node 2: EMCY 0x7305 register 0x81 during the stop"
+    texts = event_texts(run.log)
+    assert "stopping: run complete" in texts
+    assert "stop: drive node 2 in FAULT during the stop (statusword 0x0208)" in texts
+    assert run.report.final_statuswords[2] == 0x0208  # read back: FAULT, the power stage off

@@ -28,7 +28,7 @@ class SilentDrives:
 
     node_ids = NODES
     names = NODES
-    any_active = True  # the bus is up: its drives are silent
+    active = any_active = True  # the bus is up: its drives are silent
 
     def __init__(self):
         self.tracks = [DriveTrack(n) for n in NODES]
