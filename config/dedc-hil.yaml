@@ -11,7 +11,8 @@ bus:
   interface: socketcan       # any python-can interface (socketcan, virtual, pcan, ...); --interface
   channel: vcan0             # can0 on a lab bench; --channel
   bitrate: null              # the link's bit rate, for the bus-load check (null: 1 Mbit/s
-                             # assumed); SocketCAN takes it from ip link, not from here;
+                             # assumed; at most 1000000, classical CAN's top, ISO 11898-1);
+                             # SocketCAN takes it from ip link, not from here;
                              # other python-can interfaces are opened with it
   reopen_initial_s: 0.1      # after a bus-off: first reopen attempt after this ...
   reopen_max_s: 2.0          # ... then doubling up to this
@@ -92,7 +93,8 @@ realtime:                    # each knob that the kernel refuses gives one warni
   cpu_latency_us: null       # e.g. 0: no deep idle states while enabled (/dev/cpu_dma_latency)
 
 record:
-  folder: /var/log/dedc-hil  # must exist (the unit's LogsDirectory=); --out FILE.mcap instead
+  folder: /var/log/dedc-hil  # must exist (the unit's LogsDirectory=) and take new files, as
+                             # check and run prove before the bus; --out FILE.mcap instead
   can: false                 # raw frames on /can (sent and received, error frames included)
   queue_size: 8192           # records between the control thread and the writer; full = dropped
   chunk_span_s: 0.1          # zstd chunk closed after this much log time: a crash loses <= ~0.1 s

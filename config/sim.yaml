@@ -11,6 +11,10 @@ mode: lockstep               # lockstep: one period per SYNC; realtime: CLOCK_MO
 interface: socketcan         # python-can interface; --interface overrides
 channel: vcan0               # --channel overrides
 heartbeat_ms: 100            # 0x1017 at boot (0 = no heartbeat)
+heartbeat_off_nodes: []      # nodes with 0x1017 = 0 (CiA 301's default) at boot and after a
+                             # reset until written: a drive power-cycled since the last run
+interpolation_time_index: null  # the only 0x60C2:02 the drives take (Nanotec, Delta: -3);
+                             # null: any index whose pair is the cycle
 boot_mapping: profile        # PDOs at power-on: the drive profile's (stored before), or
                              # eds: the EDS's DefaultValues (out of the box)
 

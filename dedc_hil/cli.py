@@ -23,12 +23,12 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from dedc_hil import simulate
     from dedc_hil.config import load_scenario, scenario_yaml
+    from dedc_hil.config.outputs import check_output_file, output_errors
     from dedc_hil.recorder.writer import McapLog
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out: folder {out.parent} does not exist")
+    check_output_file(out, "--out")
     simulate.check_start(scenario)  # before the log is opened: a refusal leaves no file
     metadata = {
         "version": __version__,
@@ -36,7 +36,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         "scenario": scenario.name,
         "mode": "simulate",
     }
-    with McapLog(out, metadata) as log:
+    with output_errors(out, "--out"), McapLog(out, metadata) as log:
         try:
             simulate.run(scenario, log, progress=True)
         except simulate.Stopped as stop:

@@ -13,6 +13,7 @@ from importlib.resources import files
 from pathlib import Path
 
 from dedc_hil.config import ConfigError, Plant, load_plant_part
+from dedc_hil.config.outputs import folder_problem, output_errors
 
 PACKAGE = "dedc_hil_config"
 # Not configuration: the package's own module files.
@@ -57,10 +58,14 @@ def export_config(dest: str | Path, *, force: bool = False) -> list[Path]:
     relative paths inside dedc-hil.yaml (drive.eds, scenarios/...) still resolve.
 
     Refuses (ConfigError, nothing written) when a file would be overwritten, unless ``force``:
-    an export is meant for a user to edit, and a second export must not undo the edits.
+    an export is meant for a user to edit, and a second export must not undo the edits. So
+    does a ``dest`` that is a file or takes no new file; an OSError while copying (a full
+    disk) is one line naming the file, as those are (ConfigError, exit 2).
     """
     dest = Path(dest)
     relative = shipped_files()
+    if dest.exists() and not dest.is_dir():
+        raise ConfigError(f"export: {dest} exists and is not a folder")
     if not force:
         existing = [str(dest / r) for r in relative if (dest / r).exists()]
         if existing:
@@ -68,9 +73,14 @@ def export_config(dest: str | Path, *, force: bool = False) -> list[Path]:
             raise ConfigError(f"{existing[0]}{more}: exists; use --force to overwrite")
     root = config_dir()
     written = []
-    for r in relative:
-        target = dest / r
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(root / r, target)
-        written.append(target)
+    with output_errors(dest, "export"):
+        dest.mkdir(parents=True, exist_ok=True)
+        problem = folder_problem(dest)  # before the first file: an export is all or nothing
+        if problem is not None:
+            raise ConfigError(f"export: {problem}")
+        for r in relative:
+            target = dest / r
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(root / r, target)
+            written.append(target)
     return written

@@ -30,6 +30,17 @@ DEFAULT_CONFIG = "config/sim.yaml"
 log = logging.getLogger("sim_device")
 
 
+def default_config_path() -> Path:
+    """The config without --config: ./config/sim.yaml where the working directory has one
+    (a checkout), else the shipped sim.yaml (package data), so that dedc-sim runs with the
+    same defaults from any folder; the schema's own are only the fallback of a file's keys."""
+    if Path(DEFAULT_CONFIG).is_file():
+        return Path(DEFAULT_CONFIG)
+    from dedc_hil.resources import shipped
+
+    return shipped("sim.yaml")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         print(f"{self.prog}: {message}", file=sys.stderr)
@@ -38,7 +49,10 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="dedc-sim", description="CANopen CiA 402 (CST) drive emulator")
-    p.add_argument("--config", help=f"emulator settings (default {DEFAULT_CONFIG} if present)")
+    p.add_argument(
+        "--config",
+        help=f"emulator settings (default {DEFAULT_CONFIG} if present, else the shipped sim.yaml)",
+    )
     p.add_argument("--scenario", help="scenario YAML: links, period, disturbances, drive units")
     p.add_argument("--mode", choices=("lockstep", "realtime"))
     p.add_argument("--interface", help="python-can interface (socketcan, virtual, ...)")
@@ -59,18 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
 def _load(args: argparse.Namespace):
     from sim_device.config import (
         build_scenario,
-        default_config,
         load_sim_config,
         parse_links,
         with_overrides,
     )
 
-    if args.config is not None:
-        cfg = load_sim_config(args.config)
-    elif Path(DEFAULT_CONFIG).is_file():
-        cfg = load_sim_config(DEFAULT_CONFIG)
-    else:
-        cfg = default_config()
+    cfg = load_sim_config(default_config_path() if args.config is None else args.config)
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration: must be > 0, got {args.duration}")
     node_ids = None

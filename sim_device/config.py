@@ -91,6 +91,7 @@ class NodeSettings:
     # None: the EDS's own defaults.
     profile: DriveProfile | None = None
     gear_ratio: tuple[int, int] | None = None  # 0x6091 motor revs : shaft revs, where it has one
+    interpolation_time_index: int | None = None  # the only 0x60C2:02 it takes; None: any
 
 
 @dataclass(frozen=True)
@@ -163,9 +164,19 @@ class SimConfig:
     node_ids: tuple[int, ...] = rule((1, 2, 3), ge=1, le=127, min_len=1, max_len=127)
     eds: str | None = None  # None: each link's drive profile's EDS; a path: every node's
     mode: Mode = "lockstep"
-    interface: str = "virtual"
+    # As config/sim.yaml and the daemon's bus: the drives dedc-sim stands in for are on a
+    # SocketCAN bus; an in-process virtual bus is for tests and the demo, which say so.
+    interface: str = "socketcan"
     channel: str = "vcan0"
     heartbeat_ms: int = rule(100, ge=0, le=0xFFFF)  # 0x1017 at boot; 0 = no heartbeat
+    # Nodes whose 0x1017 is CiA 301's default, 0, at power-on and after every reset until a
+    # master writes it: a drive power-cycled since the last run, silent while the others
+    # (heartbeat_ms: one stored, 0x1010) still heartbeat as the last run left them.
+    heartbeat_off_nodes: tuple[int, ...] = rule((), ge=1, le=127)
+    # The only 0x60C2:02 (interpolation time index) the drives take, though their EDS calls
+    # it rw: Nanotec PD4-E/-C "must have the value -3", Delta ASDA "always -3". Any other
+    # write aborts 0x06090030. None: any index whose pair with :01 is the cycle.
+    interpolation_time_index: int | None = rule(None, ge=-128, le=127)
     # The PDOs at power-on and after a reset: the drive profile's (a drive mapped and stored
     # before, 0x1010) or the EDS's DefaultValues (out of the box: the master must map it).
     boot_mapping: Literal["profile", "eds"] = "profile"
@@ -183,6 +194,9 @@ class SimConfig:
             return ("node_ids", "node ids must be unique")
         if self.watchdog.master_node_id in self.node_ids:
             return ("watchdog.master_node_id", "is one of the emulated node ids")
+        for node in self.heartbeat_off_nodes:
+            if node not in self.node_ids:
+                return ("heartbeat_off_nodes", f"node {node} is not emulated")
         for field_name, specs in (
             ("faults.plan", self.faults.plan),
             ("faults.on_sigusr1", self.faults.on_sigusr1),

@@ -131,7 +131,7 @@ class Emulator:
             settings = NodeSettings(
                 node_id=node_id,
                 eds=cfg.eds or (prof.eds if prof is not None else DEFAULT_EDS),
-                heartbeat_ms=cfg.heartbeat_ms,
+                heartbeat_ms=0 if node_id in cfg.heartbeat_off_nodes else cfg.heartbeat_ms,
                 watchdog=cfg.watchdog,
                 checks=cfg.checks,
                 rated_current_A=d.rated_current_A,
@@ -142,6 +142,7 @@ class Emulator:
                 period_s=scenario.period_s,
                 profile=prof if cfg.boot_mapping == "profile" else None,
                 gear_ratio=gear_fraction(d.gear_ratio),
+                interpolation_time_index=cfg.interpolation_time_index,
             )
             self.nodes.append(DriveNode(settings, self, self.counters))
         self.by_id = {n.node_id: n for n in self.nodes}

@@ -42,6 +42,7 @@ from dedc_hil.fieldbus.cia402 import (
     SdoAbort,
     State402,
 )
+from dedc_hil.fieldbus.interpolation import interpolation_time
 from sim_device.config import NodeSettings
 from sim_device.dictionary import DriveDictionary, PdoChannel, compile_pdo
 from sim_device.emcy import DRIVE_FAULTS, Reason, reason_name
@@ -181,7 +182,7 @@ class DriveNode:
             self.od.store(0x6091, 2, s.gear_ratio[1])
         if self.od.has(0x60C2, 2):  # its cycle, as it reports 0x1006 too; without the index
             with contextlib.suppress(ValueError):  # (or a whole period) the EDS default
-                value, index = cia402.interpolation_time(s.period_s)
+                value, index = interpolation_time(s.period_s, s.interpolation_time_index)
                 self.od.store(0x60C2, 1, value)
                 self.od.store(0x60C2, 2, index)
         self.od.store_present(0x6073, 0, s.max_current_per_mille)
@@ -638,6 +639,9 @@ class DriveNode:
             if value not in (0, 1, 2):  # CiA 301's; the rest is the manufacturer's
                 raise SdoAbortedError(SdoAbort.VALUE_INVALID)
         elif index == 0x60C2 and subindex == 2:
+            fixed = self.settings.interpolation_time_index
+            if fixed is not None and value != fixed:  # the drive's one index (Nanotec: -3)
+                raise SdoAbortedError(SdoAbort.VALUE_INVALID)
             # The index comes last (value x 10^index s): the pair must be this drive's cycle,
             # or the master runs another period than the physics here.
             period_s = self.od.stored(0x60C2, 1) * 10.0**value

@@ -31,7 +31,9 @@ class ConfigError(ValueError):
 
 
 def rule(default: Any = dataclasses.MISSING, **checks: Any) -> Any:
-    """A dataclass field with range checks (gt, ge, lt, le, min_len, max_len) and a doc."""
+    """A dataclass field with range checks (gt, ge, lt, le, min_len, max_len); ``why``: the
+    reason for a bound, added to its message (a limit the user did not choose, e.g. a
+    standard's)."""
     kwargs: dict[str, Any] = {"metadata": checks}
     if isinstance(default, list | dict):
         kwargs["default_factory"] = lambda d=default: type(d)(d)
@@ -140,17 +142,18 @@ def _check_range(value: Any, checks: dict[str, Any], where: str) -> None:
     if value is None:
         return
     items = value if isinstance(value, tuple) else (value,)
+    why = f" ({checks['why']})" if "why" in checks else ""
     for v in items:
         if not isinstance(v, int | float) or isinstance(v, bool):
             continue
         if "gt" in checks and not v > checks["gt"]:
-            raise ConfigError(f"{where}: must be > {checks['gt']}, got {v!r}")
+            raise ConfigError(f"{where}: must be > {checks['gt']}, got {v!r}{why}")
         if "ge" in checks and not v >= checks["ge"]:
-            raise ConfigError(f"{where}: must be >= {checks['ge']}, got {v!r}")
+            raise ConfigError(f"{where}: must be >= {checks['ge']}, got {v!r}{why}")
         if "lt" in checks and not v < checks["lt"]:
-            raise ConfigError(f"{where}: must be < {checks['lt']}, got {v!r}")
+            raise ConfigError(f"{where}: must be < {checks['lt']}, got {v!r}{why}")
         if "le" in checks and not v <= checks["le"]:
-            raise ConfigError(f"{where}: must be <= {checks['le']}, got {v!r}")
+            raise ConfigError(f"{where}: must be <= {checks['le']}, got {v!r}{why}")
     if isinstance(value, tuple):
         if "min_len" in checks and len(value) < checks["min_len"]:
             raise ConfigError(f"{where}: needs at least {checks['min_len']} entries")

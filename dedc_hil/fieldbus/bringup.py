@@ -33,7 +33,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from dedc_hil.config import ConfigError
 from dedc_hil.control.units import I16_MAX
-from dedc_hil.fieldbus import cia402
+from dedc_hil.fieldbus import cia402, interpolation
 from dedc_hil.fieldbus import eds as eds_mod
 from dedc_hil.fieldbus import profile as profile_mod
 from dedc_hil.fieldbus.bus import FieldBus
@@ -168,6 +168,7 @@ class BusPump:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.bad_sdo_frames = 0  # SDO responses of the wrong length, dropped
+        self.bad_frames = 0  # other frames that could not be taken (`_take`), dropped
 
     def start(self) -> BusPump:
         self._stop.clear()
@@ -191,18 +192,35 @@ class BusPump:
         try:
             while not self._stop.is_set():
                 msg = self.bus.recv(0.02)
-                if msg is None:
-                    continue
-                self._watch(msg)
-                if SDO_TX_FIRST <= msg.arbitration_id <= SDO_TX_LAST and len(msg.data) != 8:
-                    # CiA 301: every SDO frame has 8 bytes; canopen's client would index past
-                    # a short one (struct.error) instead of timing out.
-                    self.bad_sdo_frames += 1
-                    continue
-                self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+                if msg is not None:
+                    self._take(msg)
         except Exception as exc:  # noqa: BLE001 - reported by the step that times out
             self.error = exc
             log.exception("bus pump stopped")
+
+    def _take(self, msg: can.Message) -> None:
+        """One frame to the watches and to canopen. A frame that cannot be taken (a heartbeat
+        or EMCY of the wrong length, anything canopen's handlers raise on) is counted and
+        warned of, and dropped: one frame from a drive must not end the pump, or every SDO
+        step after it fails as "no SDO answer"."""
+        try:
+            self._watch(msg)
+            if SDO_TX_FIRST <= msg.arbitration_id <= SDO_TX_LAST and len(msg.data) != 8:
+                # CiA 301: every SDO frame has 8 bytes; canopen's client would index past
+                # a short one (struct.error) instead of timing out.
+                self.bad_sdo_frames += 1
+                return
+            self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+        except Exception as exc:  # noqa: BLE001 - this frame only; the next is read
+            self.bad_frames += 1
+            log.warning(
+                "bus pump: frame 0x%03X of %d bytes dropped: %s: %s",
+                msg.arbitration_id,
+                len(msg.data),
+                type(exc).__name__,
+                exc,
+                exc_info=not isinstance(exc, cia402.FrameError),  # a bug's traceback only
+            )
 
     def _watch(self, msg: can.Message) -> None:
         split = cia402.split_cob_id(msg.arbitration_id)
@@ -210,15 +228,16 @@ class BusPump:
             return
         function, node = split
         w = self.watch[node]
-        if function is cia402.Function.HEARTBEAT and len(msg.data) >= 1:
+        if function is cia402.Function.HEARTBEAT:
+            state = cia402.decode_heartbeat(bytes(msg.data))  # FrameError: not 1 byte
             with w.changed:
-                w.nmt_state = cia402.decode_heartbeat(bytes(msg.data))
+                w.nmt_state = state
                 w.heartbeats += 1
                 if w.nmt_state == NmtState.INITIALISING:
                     w.bootups += 1
                 w.changed.notify_all()
-        elif function is cia402.Function.EMCY and len(msg.data) == 8:
-            w.emcy.append(cia402.decode_emcy(bytes(msg.data)))
+        elif function is cia402.Function.EMCY:
+            w.emcy.append(cia402.decode_emcy(bytes(msg.data)))  # FrameError: not 8 bytes
 
     def wait_for(self, node: int, predicate: Callable[[NodeWatch], bool], timeout_s: float) -> bool:
         w = self.watch[node]
@@ -400,10 +419,19 @@ class Bringup:
         s = self.settings
         od = self.nodes[n].object_dictionary
         device_type = self.read(n, 0x1000, 0, "device type 0x1000")
-        if device_type != s.device_type:
+        if not cia402.same_device_profile(device_type, s.device_type):
             raise DriveMismatch(
                 f"{s.config_where}: drives.device_type: expects {s.device_type:#010x}, "
-                f"drive node {n} reports 0x1000 = {device_type:#010x}"
+                f"drive node {n} reports 0x1000 = {device_type:#010x} (another device "
+                "profile, bits 0-15)"
+            )
+        if device_type != s.device_type:  # bits 16-31: the drive type or the vendor's
+            log.warning(
+                "drive node %d: 0x1000 = %#010x, drives.device_type %#010x: the same device "
+                "profile (bits 0-15), other additional information (bits 16-31); taken",
+                n,
+                device_type,
+                s.device_type,
             )
         prof = self.profiles[n]
         units_read = set(prof.unit_objects())
@@ -539,34 +567,8 @@ class Bringup:
     def _interpolation_time(
         self, n: int, od, period_s: float, given_index: int | None = None
     ) -> None:
-        """CiA 402's interpolation time period 0x60C2: the cycle a CSx drive interpolates (or
-        watches) its targets over, value (sub 1) x 10^index (sub 2) s. Some drives fix the
-        index (Elmo: read-only, -3, ms), and a profile's startup SDOs may give it
-        (``given_index``): the value is then given in that index. One whose EDS lists no
-        index counts the value in a unit of its own: nothing is written."""
-        gap = eds_mod.interpolation_time_gap(od)
-        if gap is not None:
-            unit = ", so the unit of 0x60C2:01 is the drive's own" if gap == 2 else ""
-            log.warning(
-                "drive node %d: 0x60C2 not written: its EDS has no %s%s; "
-                "give the cycle in startup_sdo",
-                n,
-                eds_mod.INTERPOLATION_SUBS[gap],
-                unit,
-            )
-            return
-        index_step = "interpolation time index 0x60C2:02"
-        fixed = given_index
-        if fixed is None and not eds_mod.variable(od, 0x60C2, 2).writable:
-            fixed = self.read(n, 0x60C2, 2, index_step)
-        try:
-            value, index = cia402.interpolation_time(period_s, fixed)
-        except ValueError as exc:
-            log.warning("drive node %d: 0x60C2 not written: %s", n, exc)
-            return
-        self.write(n, 0x60C2, 1, value, "interpolation time period 0x60C2:01")
-        if fixed is None:
-            self.write(n, 0x60C2, 2, index, index_step)
+        """The cycle to CiA 402's 0x60C2 (`interpolation.write_cycle`)."""
+        interpolation.write_cycle(self, n, od, period_s, given_index)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""

@@ -191,6 +191,25 @@ def decode_heartbeat(data: bytes) -> int:
     return data[0] & 0x7F
 
 
+# -- SDO: the one request built here (bring-up's SDO is canopen's) --------------------------
+
+SDO_UPLOAD_STRUCT = struct.Struct("<BHB4x")  # command | index | sub | 4 bytes unused
+SDO_UPLOAD_REQUEST = 2 << 5  # CiA 301 initiate upload (a read): ccs 2, no size
+SDO_SCS_UPLOAD, SDO_SCS_ABORT = 2, 4  # the server's command specifiers that end an upload
+
+
+def encode_sdo_upload(index: int, sub: int) -> bytes:
+    return SDO_UPLOAD_STRUCT.pack(SDO_UPLOAD_REQUEST, index, sub)
+
+
+def answers_sdo_upload(data: bytes, index: int, sub: int) -> bool:
+    """Whether ``data`` (on 0x580+id) answers an upload of ``index``:``sub``: the initiate
+    upload response or an abort, naming the object. Either proves the node is there."""
+    if len(data) != 8 or data[0] >> 5 not in (SDO_SCS_UPLOAD, SDO_SCS_ABORT):
+        return False
+    return SDO_UPLOAD_STRUCT.unpack(data)[1:] == (index, sub)
+
+
 # -- SYNC -----------------------------------------------------------------------------------
 
 SYNC_COUNTER_MIN, SYNC_COUNTER_MAX = 1, 240
@@ -290,18 +309,6 @@ def torque_limit_per_mille(
     per-mille in both units from flooring one below."""
     by_current = math.floor(max_current * rated_current_A / full_scale_A + 1e-6)
     return min(max_torque, by_current)
-
-
-def interpolation_time(period_s: float, index: int | None = None) -> tuple[int, int]:
-    """0x60C2's (time period value u8, time index i8) for a cycle: period = value x 10^index
-    s, the coarsest index from 0 (s) down to -6 (µs) that gives a whole value up to 255; or
-    with ``index`` given (a drive whose 0x60C2:02 is fixed), the value for that index."""
-    for i in range(0, -7, -1) if index is None else (index,):
-        value = period_s * 10.0**-i
-        if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
-            return round(value), i
-    at = "" if index is None else f" at index {index}"
-    raise ValueError(f"{period_s} s is no 0x60C2 time period{at} (1..255 x 10^0..10^-6 s)")
 
 
 @dataclass(frozen=True)
@@ -670,3 +677,11 @@ SUPPORTED_MODE_BIT: dict[OpMode, int] = {
 }
 
 DEVICE_TYPE_SERVO_402 = 0x00020192  # 0x1000: profile 402, servo drive (additional info 0x0002)
+# CiA 301 0x1000: bits 0-15 the device profile (0x0192: CiA 402), bits 16-31 additional
+# information: the profile's (CiA 402: the drive type) or the vendor's (Kollmorgen AKD: bits
+# 28-31 manufacturer specific, "may change"). Only the profile says what the device speaks.
+DEVICE_PROFILE_MASK = 0xFFFF
+
+
+def same_device_profile(device_type: int, expected: int) -> bool:
+    return (device_type ^ expected) & DEVICE_PROFILE_MASK == 0

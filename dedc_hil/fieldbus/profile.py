@@ -149,21 +149,30 @@ class DriveProfile:
         return tuple(out)
 
 
+def profile_candidates(name: str, folder: str | Path | None = None) -> tuple[Path, ...]:
+    """The files a profile reference may mean, in the order they are searched: a file
+    (``x.yaml``, relative to the working directory) is itself; a name is ``folder/NAME.yaml``
+    (a config's own profile folder: a user's edited or added profile), then the shipped
+    config/drives/NAME.yaml."""
+    if name.endswith((".yaml", ".yml")):
+        return (Path(name),)
+    local = () if folder is None else (Path(folder) / f"{name}.yaml",)
+    return (*local, PROFILES_DIR / f"{name}.yaml")
+
+
 def profile_path(name: str) -> Path:
     """A profile named by its file (``x.yaml``, relative to the working directory) or by its
     name in config/drives/."""
-    if name.endswith((".yaml", ".yml")):
-        return Path(name)
-    return PROFILES_DIR / f"{name}.yaml"
+    return profile_candidates(name)[-1]
 
 
 def find_profile(name: str, folder: str | Path | None) -> str:
     """A profile name as the file it means: ``folder/NAME.yaml`` where a config's own
-    profile folder has it (a user's edited or added profile), else the name (the shipped
-    one). Files (``x.yaml``) stay as they are."""
+    profile folder has it, else the name (the shipped one). Files (``x.yaml``) stay as they
+    are."""
     if folder is None or name.endswith((".yaml", ".yml")):
         return name
-    local = Path(folder) / f"{name}.yaml"
+    local = profile_candidates(name, folder)[0]
     return str(local) if local.is_file() else name
 
 
@@ -182,11 +191,17 @@ def with_profiles_from(scenario: Scenario, folder: str | Path | None) -> Scenari
 _CACHE: dict[Path, tuple[float, DriveProfile]] = {}
 
 
-def load_profile(name: str) -> DriveProfile:
-    """The profile, with its EDS path made absolute (ConfigError naming the file)."""
-    path = profile_path(name)
-    if not path.is_file():
-        raise ConfigError(f"{path}: drive profile not found")
+def load_profile(name: str, folder: str | Path | None = None) -> DriveProfile:
+    """The profile, with its EDS path made absolute (ConfigError naming the file): the first
+    of `profile_candidates` that is a file. Found nowhere, the error names every file looked
+    for, in order (a typo in an exported config's name is not only the shipped folder's)."""
+    candidates = profile_candidates(name, folder)
+    path = next((c for c in candidates if c.is_file()), None)
+    if path is None:
+        if len(candidates) == 1:
+            raise ConfigError(f"{candidates[0]}: drive profile not found")
+        looked = ", then ".join(map(str, candidates))
+        raise ConfigError(f"{name}: drive profile not found (looked for {looked})")
     key = path.resolve()
     mtime = key.stat().st_mtime
     hit = _CACHE.get(key)

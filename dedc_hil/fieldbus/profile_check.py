@@ -84,16 +84,23 @@ def load_eds(path: str | Path, node_id: int, prof: DriveProfile | None = None) -
     return od
 
 
-def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = None) -> None:
-    """The checks done before the bus is opened: readable, complete, the right device type."""
-    prof = prof or profile.load_profile(profile.DEFAULT_PROFILE)
-    od = load_eds(path, 1, prof)
+def eds_device_type(od: ObjectDictionary) -> int | None:
+    """0x1000 as the EDS gives it (None: no DefaultValue, CiA 301's then)."""
     obj = od[0x1000]
     default = getattr(obj, "default", None) if isinstance(obj, ODVariable) else None
-    if default is not None and int(default) != device_type:
+    return None if default is None else int(default)
+
+
+def check_eds(path: str | Path, device_type: int, prof: DriveProfile | None = None) -> None:
+    """The checks done before the bus is opened: readable, complete, the right device type
+    (its profile number, bits 0-15: `cia402.same_device_profile`; the rest is `warnings`')."""
+    prof = prof or profile.load_profile(profile.DEFAULT_PROFILE)
+    od = load_eds(path, 1, prof)
+    default = eds_device_type(od)
+    if default is not None and not cia402.same_device_profile(default, device_type):
         raise ConfigError(
-            f"{path}: 0x1000 device type: EDS says {int(default):#010x}, "
-            f"the config expects {device_type:#010x}"
+            f"{path}: 0x1000 device type: EDS says {default:#010x}, "
+            f"the config expects {device_type:#010x} (another device profile, bits 0-15)"
         )
     # CiA 301 makes the PDO parameters RECORDs and CiA 402 0x608F / 0x6091 ARRAYs; vendors'
     # EDS files use either for any of them, and the SDO access is the same: sub-indices.
@@ -262,12 +269,25 @@ def stays_valid(prof: DriveProfile, eds_path: str) -> list[Problem]:
     return out
 
 
-def warnings(prof: DriveProfile, eds_path: str) -> list[Problem]:
-    """What bring-up will warn of and go on: the PDOs that stay valid (`stays_valid`), and an
+def warnings(prof: DriveProfile, eds_path: str, device_type: int | None = None) -> list[Problem]:
+    """What bring-up will warn of and go on: the PDOs that stay valid (`stays_valid`), an
     0x60C2 it cannot write the cycle to (no sub-index of the two), unless a startup SDO writes
-    its value."""
+    its value, and a device type (``device_type``: the config's) that differs from the EDS's
+    only in its additional information (bits 16-31)."""
     out = stays_valid(prof, eds_path)
     od = eds_mod.read(eds_path)
+    default = eds_device_type(od)
+    if (
+        device_type is not None
+        and default is not None
+        and default != device_type
+        and cia402.same_device_profile(default, device_type)  # else refused (`check_eds`)
+    ):
+        what = (
+            f"EDS says {default:#010x}, the config expects {device_type:#010x}: the same "
+            "device profile (bits 0-15), other additional information (bits 16-31); taken"
+        )
+        out.append(Problem(eds_path, "0x1000", what))
     gap = eds_mod.interpolation_time_gap(od) if 0x60C2 in od else None
     if gap is not None and prof.startup_value(0x60C2, 1) is None:
         what = (

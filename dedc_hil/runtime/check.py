@@ -1,6 +1,7 @@
 """`dedc-hil check`: the daemon config, its scenario, the drive profiles and their EDS files
 validated together, offline (no bus). `dedc-hil run` runs the same checks before it opens the
-bus (`runplan.prepare`), so what `check` passes, `run` accepts, and the other way round.
+bus (`runplan.check_run`, for both, adds the interfaces and the log's folder), so what `check`
+passes, `run` accepts, and the other way round.
 
 One line per problem, naming the file, the object and the nodes it concerns.
 """
@@ -104,7 +105,7 @@ def _check_bus(
     problems, warnings, loaded = [], [], {}
     for name, nodes in users.items():
         try:
-            prof = load_profile(name)
+            prof = load_profile(name, cfg.drives.profile_folder)
         except ConfigError as exc:
             problems.append(f"{config_where}: {_nodes(nodes)}: no drive profile: {exc}")
             continue
@@ -122,7 +123,7 @@ def _check_bus(
             obj = "" if p.obj == "EDS" else f"{p.obj}: "
             problems.append(f"{p.file}: {obj}{p.what} ({_nodes(nodes)})")
         if not found:
-            for p in profile_check.warnings(prof, eds):
+            for p in profile_check.warnings(prof, eds, cfg.drives.device_type):
                 warnings.append(f"{p.file}: {p.obj}: {p.what} ({_nodes(nodes)})")
     profiles = tuple(loaded.get(name) for name in names)
     if problems:

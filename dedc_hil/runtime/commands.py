@@ -51,16 +51,21 @@ def register(subparsers) -> None:
 
     c = subparsers.add_parser(
         "check",
-        help="validate the daemon config, scenario, drive profiles and EDS files (no bus)",
-        description="Offline: every mapped object in its EDS, PDO-mappable with the right "
-        "access and size; each PDO within 8 bytes; startup SDOs writable and in range; units; "
-        "the bus load of the configured frames. One line per problem and exit 2, or a summary "
-        "and exit 0. `dedc-hil run` runs the same checks before it opens the bus.",
+        help="validate the daemon config, scenario, drive profiles, EDS files and the log's "
+        "folder (no bus)",
+        description="Offline: the bus interfaces; every mapped object in its EDS, PDO-mappable "
+        "with the right access and size; each PDO within 8 bytes; startup SDOs writable and in "
+        "range; units; the bus load of the configured frames; the log's folder (record.folder, "
+        "or --out's) takes a new file. One line per problem and exit 2, or a summary and exit "
+        "0. `dedc-hil run` runs the same checks before it opens the bus.",
     )
     c.add_argument(
         "--config", help=f"daemon config (default {DEFAULT_CONFIG} when it exists, else built-in)"
     )
     c.add_argument("--scenario", help="scenario YAML (default: the config's `scenario`)")
+    c.add_argument(
+        "--out", help="the MCAP log file run will be given (default: check record.folder)"
+    )
     c.set_defaults(func=cmd_check)
 
     d = subparsers.add_parser(
@@ -119,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     from dedc_hil.config import ExitCode, load_controller_part
     from dedc_hil.runtime.daemon_config import load_config
-    from dedc_hil.runtime.runplan import check_setup
+    from dedc_hil.runtime.runplan import check_run
 
     config_path = args.config
     if config_path is None and Path(DEFAULT_CONFIG).is_file():
@@ -127,7 +132,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     where = config_path or "built-in config"
     cfg = load_config(config_path)
     scenario_path = args.scenario or cfg.scenario
-    _, result = check_setup(cfg, load_controller_part(scenario_path), where)
+    _, result = check_run(cfg, load_controller_part(scenario_path), where, args.out)
     for line in (*result.problems, *result.warnings):
         print(line, file=sys.stderr)
     if result.problems:
@@ -183,9 +188,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from dedc_hil.runtime.logsetup import setup_logging
 
     setup_logging(args.log_level.upper(), stream=sys.stderr)
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out: folder {out.parent} does not exist")
+    out = Path(args.out)  # checked, as run's, by `runplan.prepare` before the bus is opened
     channel = args.channel
     if channel is None:
         channel = DEMO_CHANNEL if args.interface == "virtual" else "vcan0"

@@ -40,7 +40,7 @@ import numpy as np
 
 from dedc_hil import __version__
 from dedc_hil.compose import control_limits, controller_params
-from dedc_hil.config import ExitCode, Scenario
+from dedc_hil.config import ConfigError, ExitCode, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import start, stepper, supervision
 from dedc_hil.fieldbus import busload, cia402
@@ -248,7 +248,12 @@ class Daemon:
             # Not configured: nothing was enabled, and a drive that failed may not answer SDO.
             self._fault_now(str(exc), reaction=None, read_back=False)
             return
-        self._start_recorder()
+        try:
+            self._start_recorder()
+        except ConfigError:  # a log folder that changed since `prepare`: exit 2, as a mismatch
+            self._pre_operational()
+            self._close_buses()
+            raise
         self.lifecycle.to(Lifecycle.CONFIGURED, f"{len(self.node_ids)} drives configured by SDO")
         if self._stop_requested.is_set():
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)

@@ -17,6 +17,7 @@ from typing import Literal
 import yaml
 
 from dedc_hil.config import ConfigError, Scenario, from_mapping, load, rule, to_plain
+from dedc_hil.fieldbus import busload
 from dedc_hil.fieldbus.profile import find_profile
 from dedc_hil.resources import config_dir
 
@@ -28,8 +29,14 @@ Reaction = Literal["quick_stop", "disable", "ramp"]
 class BusCfg:
     interface: str = "socketcan"  # any python-can interface name (socketcan, virtual, pcan...)
     channel: str = "vcan0"
-    # The bus-load check's bit rate; passed to python-can (SocketCAN ignores it: ip link)
-    bitrate: int | None = rule(None, gt=0)
+    # The bus-load check's bit rate; passed to python-can (SocketCAN ignores it: ip link).
+    # At most 1 Mbit/s: a higher figure would pass the load check for frames that cannot fit.
+    bitrate: int | None = rule(
+        None,
+        gt=0,
+        le=busload.CLASSICAL_MAX_BITRATE,
+        why="classical CAN, and CAN FD's arbitration phase, run at 1 Mbit/s at most: ISO 11898-1",
+    )
     reopen_initial_s: float = rule(0.1, gt=0)  # first reopen this long after a bus-off
     reopen_max_s: float = rule(2.0, gt=0)  # backoff doubles up to this
     recover_timeout_s: float = rule(10.0, ge=0)  # give up (fault) after this; 0 = never reopen
@@ -160,7 +167,9 @@ class RealtimeCfg:
 
 @dataclass(frozen=True)
 class RecordCfg:
-    folder: str = "/var/log/dedc-hil"  # must exist; relative paths from this file
+    # Must exist and take new files (`runplan.check_run` proves it before the bus is opened);
+    # relative paths from this file.
+    folder: str = "/var/log/dedc-hil"
     can: bool = False  # raw frames on /can
     queue_size: int = rule(8192, ge=16)  # records; a full queue drops (counted, an event)
     # A crash loses at most about this much; closing a chunk holds the GIL for its message

@@ -17,6 +17,7 @@ from typing import Any
 
 import can
 
+from dedc_hil.config.outputs import output_errors
 from dedc_hil.recorder.schemas import LogLevel
 from dedc_hil.recorder.writer import McapLog, ThreadedRecorder
 from dedc_hil.runtime.daemon_config import RecordCfg
@@ -53,8 +54,12 @@ class Recording:
             rotate_s=r.rotate_s,
             keep_existing=self._keep_existing,
         )
-        self.recorder = ThreadedRecorder(mcap_log, r.queue_size, on_failure=_log_failed)
-        self.recorder.start()
+        recorder = ThreadedRecorder(mcap_log, r.queue_size, on_failure=_log_failed)
+        # `prepare` proved the folder; one changed since (or a full disk) is the same bad
+        # output, one line and exit 2 (ConfigError), and leaves no recorder to close
+        with output_errors(self.out_path, "MCAP log"):
+            recorder.start()
+        self.recorder = recorder
         self.writer = self.recorder  # the file's own writer thread, also behind a live tee
         if self._live is not None:
             self.recorder = self._live.tee(self.recorder)  # same records, also to Foxglove

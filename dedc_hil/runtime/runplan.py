@@ -16,6 +16,7 @@ import can
 import yaml
 
 from dedc_hil.config import ConfigError, DriveUnits, Scenario, load_controller_part, to_plain
+from dedc_hil.config.outputs import file_problem, folder_problem
 from dedc_hil.fieldbus.bringup import DriveInfo, DriveMismatch
 from dedc_hil.fieldbus.profile import (
     DriveProfile,
@@ -55,7 +56,8 @@ class RunPlan:
 
 def node_profiles(cfg: DaemonConfig, scenario: Scenario) -> tuple[DriveProfile, ...]:
     """Each node's drive profile: the config's, else the scenario's, else the default."""
-    return tuple(load_profile(name) for name in node_profile_names(cfg, scenario))
+    folder = cfg.drives.profile_folder
+    return tuple(load_profile(name, folder) for name in node_profile_names(cfg, scenario))
 
 
 def check_setup(
@@ -72,7 +74,8 @@ def check_setup(
     check_against_scenario(cfg, scenario, config_where)
     for d in scenario.drive_units() or ():
         if d.profile is not None and not d.resolved:
-            load_profile(d.profile)  # a missing or broken file says so, as itself
+            # a missing or broken file says so, as itself (a name: every file looked for)
+            load_profile(d.profile, cfg.drives.profile_folder)
     try:  # a drive section naming a profile takes its numbers from the EDS's DefaultValues
         resolve_scenario(scenario)
     except ConfigError as exc:
@@ -82,6 +85,33 @@ def check_setup(
             "them in the scenario, or name the profile in the config's drives.profile only)"
         ) from None
     return scenario, check_drives(cfg, scenario, config_where)
+
+
+def check_run(
+    cfg: DaemonConfig, scenario: Scenario, config_where: str, out: str | Path | None = None
+) -> tuple[Scenario, CheckResult]:
+    """Everything `run` refuses before it opens a bus, for `dedc-hil check` and `prepare`
+    alike (what check passes, run takes): the interfaces (one line, ConfigError),
+    `check_setup`, and the folder the log goes to (``out``'s, else record.folder), proved to
+    take a new file: run opens its log only after bring-up, too late to refuse it without
+    having reset the drives. A bad output is one more of the result's problem lines."""
+    for i, b in enumerate(bus_configs(cfg)):
+        if b.bus.interface not in can.interfaces.VALID_INTERFACES:
+            key = "bus" if cfg.buses is None else f"buses[{i}]"
+            raise ConfigError(
+                f"{config_where}: {key}.interface: unknown python-can interface {b.bus.interface!r}"
+            )
+    scenario, checked = check_setup(cfg, scenario, config_where)
+    if out is not None:
+        problem, key = file_problem(out), "--out"
+    else:
+        problem, key = folder_problem(cfg.record.folder), f"{config_where}: record.folder"
+        if problem is not None and not Path(cfg.record.folder).exists():
+            # check may run before the service that would make it: say who does
+            problem += " (the unit's LogsDirectory= makes it; or create it, or give --out)"
+    if problem is not None:
+        checked = dataclasses.replace(checked, problems=(*checked.problems, f"{key}: {problem}"))
+    return scenario, checked
 
 
 def prepare(
@@ -113,30 +143,20 @@ def prepare(
     )
     if cfg.cycle.duration_s is not None and cfg.cycle.duration_s < 0:
         raise ConfigError("--duration: must be >= 0 (0 = until SIGTERM)")
-    for i, b in enumerate(bus_configs(cfg)):
-        if b.bus.interface not in can.interfaces.VALID_INTERFACES:
-            key = "bus" if cfg.buses is None else f"buses[{i}]"
-            raise ConfigError(
-                f"{config_where}: {key}.interface: unknown python-can interface {b.bus.interface!r}"
-            )
     if scenario is None:
         path = Path(scenario_path) if scenario_path is not None else Path(cfg.scenario)
         scenario = load_controller_part(path)
         where = str(path)
     else:
         where = f"embedded scenario {scenario.name}"
-    scenario, checked = check_setup(cfg, scenario, config_where)
+    scenario, checked = check_run(cfg, scenario, config_where, out)
     if checked.problems:
         raise ConfigError("\n".join(checked.problems))
     profiles = checked.profiles
     if out is not None:
         out_path = Path(out)
-        if not out_path.parent.is_dir():
-            raise ConfigError(f"--out: folder {out_path.parent} does not exist")
     else:
         folder = Path(cfg.record.folder)
-        if not folder.is_dir():
-            raise ConfigError(f"{config_where}: record.folder: {folder} does not exist")
         stamp = time.strftime("%Y%m%d-%H%M%S")
         # The name comes from the scenario file: "../x" or "/etc/x" must not steer the log
         # out of record.folder, so only a safe file name is made of it.

@@ -8,11 +8,13 @@ from __future__ import annotations
 import logging
 import time
 
+import can
 import numpy as np
 
 from dedc_hil.config import ConfigError, Scenario
 from dedc_hil.control import controller as ctl
 from dedc_hil.control import start, units
+from dedc_hil.fieldbus import cia402
 from dedc_hil.fieldbus.bringup import Bringup, BringupSettings, DriveInfo
 from dedc_hil.fieldbus.bus import FieldBus
 from dedc_hil.recorder.schemas import LogLevel
@@ -31,9 +33,14 @@ def presence_check(
 ) -> None:
     """Listen before talking: heartbeats (or any frame) tell which drives are there.
 
-    A configured node that says nothing while others are heard is a wrong node id, a
-    config error found before a single frame is sent. If nobody is heard (heartbeats off
-    until configured), the NMT reset and its boot-up timeout decide instead.
+    A wrong node id is a config error found before the daemon configures, resets or starts
+    anything. A configured node that says nothing while others are heard
+    is asked once whether it is there: one SDO read of 0x1000 (`ask_by_sdo`), which changes
+    nothing on any device. It is silent by right when its heartbeat is off: CiA 301's default
+    0x1017 is 0, so a drive power-cycled since the last run says nothing until configured
+    while its neighbours still heartbeat at the rate the last run wrote. Only a node that
+    does not answer that read either is refused: a wrong node id. If nobody is heard
+    (heartbeats off until configured), the NMT reset and its boot-up timeout decide instead.
     """
     listen_s = d.presence_check_s
     if listen_s <= 0:
@@ -55,12 +62,54 @@ def presence_check(
             listen_s,
         )
         return
+    answered = ask_by_sdo(bus, missing, d.sdo_timeout_s)
+    absent = [n for n in missing if n not in answered]
+    if answered:
+        log.info(
+            "%snode %s silent within %.2f s (heartbeat off?) but answered an SDO read of "
+            "0x1000: on the bus",
+            label,
+            _ids(sorted(answered)),
+            listen_s,
+        )
+    if not absent:
+        return
     bus.close()
     raise ConfigError(
-        f"{config_where}: {key}: node "
-        f"{', '.join(map(str, missing))} not on the bus (heard node "
-        f"{', '.join(map(str, sorted(heard)))} within {listen_s} s); nothing was sent"
+        f"{config_where}: {key}: node {_ids(absent)} not on the bus (heard node "
+        f"{_ids(sorted(heard))} within {listen_s} s; asked node {_ids(missing)} by one SDO "
+        f"read of 0x1000 each (0x600+id): no answer within {d.sdo_timeout_s} s); nothing "
+        "else was sent"
     )
+
+
+def ask_by_sdo(bus: FieldBus, node_ids: list[int], timeout_s: float) -> set[int]:
+    """Of ``node_ids``, those that answer an SDO upload of 0x1000:00 within ``timeout_s``: one
+    request each, all sent at once, no retry. An abort answers too (the node is there).
+
+    Raw frames, not bring-up's canopen client: that needs each node's EDS and its pump, and
+    this runs before either exists (and must stay a single read per node)."""
+    request = cia402.encode_sdo_upload(0x1000, 0)
+    waiting = {}
+    for n in node_ids:
+        msg = can.Message(arbitration_id=cia402.sdo_rx_id(n), data=request, is_extended_id=False)
+        if bus.send(msg):  # not sent (queue full, bus off): not asked, so not answered
+            waiting[cia402.sdo_tx_id(n)] = n
+    answered: set[int] = set()
+    end = time.monotonic() + timeout_s
+    while waiting and (left := end - time.monotonic()) > 0:
+        msg = bus.recv(left)
+        if msg is None:  # the timeout, or the bus gone
+            break
+        n = waiting.get(msg.arbitration_id)
+        if n is not None and cia402.answers_sdo_upload(bytes(msg.data), 0x1000, 0):
+            answered.add(n)
+            del waiting[msg.arbitration_id]
+    return answered
+
+
+def _ids(nodes: list[int]) -> str:
+    return ", ".join(map(str, nodes))
 
 
 def bringup_settings(

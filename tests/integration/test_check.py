@@ -27,6 +27,12 @@ def _profile(tmp_path, name: str, **changes) -> str:
     return str(path)
 
 
+def _logs(tmp_path) -> dict:
+    """A record.folder that exists: `check` refuses a config whose log run could not write
+    (the schema's /var/log/dedc-hil is made by the unit, and is not on a test machine)."""
+    return {"record": {"folder": str(tmp_path)}}
+
+
 def _tpdo(*entries):
     return [{"number": 1, "map": [{"index": i, "type": t} for i, t in entries]}]
 
@@ -108,7 +114,8 @@ def test_run_refuses_the_same_before_the_bus(tmp_path, capsys, listener, case): 
 )
 def test_check_of_each_shipped_profile_passes_with_a_summary(tmp_path, capsys, profile):
     path = tmp_path / "dedc-hil.yaml"
-    path.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))
+    data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}, **_logs(tmp_path)}
+    path.write_text(yaml.safe_dump(data))
     assert cli_main(["check", "--config", str(path)]) == 0
     out = capsys.readouterr()
     if profile == "geared_velocity":  # 10 frames per ms: 1030 bits, 103 % of 1 Mbit/s
@@ -129,6 +136,7 @@ def test_check_refuses_a_bus_load_over_100_percent_naming_the_bus(tmp_path, caps
                 "scenario": str(HIL_FIG9C),
                 "bus": {"interface": "socketcan", "channel": "can1", "bitrate": 500000},
                 "drives": {"profile": "geared_velocity"},
+                **_logs(tmp_path),
             }
         )
     )
@@ -195,7 +203,8 @@ def test_the_encoder_resolution_may_be_an_array_or_a_record_not_a_variable(
     eds = _eds_with_608f(tmp_path, section)
     config = tmp_path / "dedc-hil.yaml"
     profile = _profile(tmp_path, "encoder", eds=eds)
-    config.write_text(yaml.safe_dump({"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}))
+    data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}, **_logs(tmp_path)}
+    config.write_text(yaml.safe_dump(data))
     code = cli_main(["check", "--config", str(config)])
     err = capsys.readouterr().err
     if refused:
@@ -213,7 +222,7 @@ def _check_lines(
     path = tmp_path / "dedc-hil.yaml"
     sdo = list(startup_sdo)
     profile = _profile(tmp_path, "ro", eds=str(tmp_path / "ro.eds"), startup_sdo=sdo)
-    data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}}
+    data = {"scenario": str(HIL_FIG9C), "drives": {"profile": profile}, **_logs(tmp_path)}
     path.write_text(yaml.safe_dump({**data, **config}))
     code = cli_main(["check", "--config", str(path)])
     return code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
@@ -313,3 +322,116 @@ def test_an_interpolation_time_without_its_index_is_a_warning(tmp_path, capsys):
     in_ms = [{"index": 0x60C2, "sub": 1, "value": 1}]  # the lab's drive counts in ms
     code, lines = _check_lines(tmp_path, capsys, eds_without_time_index(), startup_sdo=in_ms)
     assert (code, lines) == (0, [])
+
+
+def test_a_device_type_that_differs_only_above_bit_15_is_a_warning(tmp_path, capsys):
+    """CiA 301 0x1000: bits 0-15 the device profile, 16-31 additional information (Kollmorgen
+    AKD: bits 28-31 manufacturer specific, and they may change). An EDS of 0x10020192 for a
+    config of 0x00020192 is the same CiA 402 device: `check` says so and exits 0 (before:
+    refused, exit 2); another profile number (0x0191) is still refused."""
+    from tests.integration.test_drive_profiles import DRIVE_EDS, _with
+
+    code, lines = _check_lines(tmp_path, capsys, _with(DRIVE_EDS, "1000", "0x10020192"))
+    assert code == 0
+    assert lines == [
+        f"{tmp_path / 'ro.eds'}: 0x1000: EDS says 0x10020192, the config expects 0x00020192: "
+        "the same device profile (bits 0-15), other additional information (bits 16-31); "
+        "taken (nodes 1, 2, 3)"
+    ]
+    code, lines = _check_lines(tmp_path, capsys, _with(DRIVE_EDS, "1000", "0x00020191"))
+    assert code == 2
+    assert lines == [
+        f"{tmp_path / 'ro.eds'}: 0x1000 device type: EDS says 0x00020191, the config expects "
+        "0x00020192 (another device profile, bits 0-15) (nodes 1, 2, 3)"
+    ]
+
+
+def _exported(tmp_path, **changes) -> str:
+    """`dedc-hil config export` into tmp_path/etc, with top-level sections of dedc-hil.yaml
+    changed (each a mapping merged into the file's)."""
+    from dedc_hil.resources import export_config
+
+    etc = tmp_path / "etc"
+    export_config(etc)
+    path = etc / "dedc-hil.yaml"
+    data = yaml.safe_load(path.read_text())
+    for key, value in changes.items():
+        data[key] = {**(data.get(key) or {}), **value} if isinstance(value, dict) else value
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("changes", "line"),
+    [
+        ({"record": {"folder": "NOWHERE"}}, "record.folder: NOWHERE does not exist"),
+        ({"bus": {"interface": "socketcann"}}, "bus.interface: unknown python-can interface"),
+        (
+            {
+                "buses": [
+                    {"channel": "can0", "node_ids": [1, 2]},
+                    {"interface": "socketcann", "channel": "can1", "node_ids": [1]},
+                ]
+            },
+            "buses[1].interface: unknown python-can interface 'socketcann'",
+        ),
+    ],
+)
+def test_check_refuses_what_run_refuses_with_the_same_line(tmp_path, capsys, changes, line):
+    """Before, `check` said OK to a log folder that did not exist and to a misspelt python-can
+    interface, which `run` refused (exit 2): the README's steps passed check, then failed."""
+    nowhere = str(tmp_path / "nowhere")
+    changes = yaml.safe_load(yaml.safe_dump(changes).replace("NOWHERE", nowhere))
+    line = line.replace("NOWHERE", nowhere)
+    config = _exported(tmp_path, **changes)
+    assert cli_main(["check", "--config", config]) == 2
+    checked = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    # run's config-only refusals, before any bus (this config's socketcan would be exit 1)
+    assert cli_main(["run", "--config", config, "--duration", "0.1"]) == 2
+    ran = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(checked) == 1 and line in checked[0], checked
+    assert len(ran) == 1 and ran[0].endswith(checked[0].removeprefix("dedc-hil check: ")), ran
+
+
+def test_the_shipped_config_passes_check_where_run_could_record(tmp_path, capsys):
+    """config/dedc-hil.yaml logs to /var/log/dedc-hil, which the unit's LogsDirectory= makes:
+    without it, check refuses as run would, and says who makes it; `--out` names the log as
+    run's --out does, and then the rest of the shipped config passes."""
+    config = str(REPO / "config" / "dedc-hil.yaml")
+    code = cli_main(["check", "--config", config])
+    err = capsys.readouterr().err
+    from dedc_hil.config.outputs import folder_problem
+
+    if folder_problem("/var/log/dedc-hil") is None:
+        assert code == 0, err
+    else:
+        assert code == 2
+        assert f"{config}: record.folder: /var/log/dedc-hil " in err
+        assert "LogsDirectory=" in err
+    assert cli_main(["check", "--config", config, "--out", str(tmp_path / "run.mcap")]) == 0
+    out = capsys.readouterr()
+    assert out.err == "" and "OK: 3 nodes [1, 2, 3], profiles cst_default" in out.out
+
+
+@pytest.mark.parametrize("where", ["drives.profile", "scenario drive"])
+def test_a_profile_found_nowhere_names_every_folder_searched_in_order(tmp_path, capsys, where):
+    """A typo in an exported config's profile name: its own drives/ folder was searched first,
+    then the shipped one; the message named only the shipped one."""
+    from dedc_hil.fieldbus.profile import PROFILES_DIR
+
+    if where == "drives.profile":
+        config = _exported(tmp_path, drives={"profile": "cst_defualt"}, **_logs(tmp_path))
+        prefix = f"{config}: nodes 1, 2, 3: no drive profile: "
+    else:
+        config = _exported(tmp_path, **_logs(tmp_path))
+        scenario = tmp_path / "etc" / "scenarios" / "hil_fig9c.yaml"
+        data = yaml.safe_load(scenario.read_text())
+        scenario.write_text(yaml.safe_dump({**data, "drive": {"profile": "cst_defualt"}}))
+        prefix = "dedc-hil check: "
+    assert cli_main(["check", "--config", config]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    etc = tmp_path / "etc"
+    assert lines == [
+        f"{prefix}cst_defualt: drive profile not found (looked for "
+        f"{etc / 'drives' / 'cst_defualt.yaml'}, then {PROFILES_DIR / 'cst_defualt.yaml'})"
+    ]

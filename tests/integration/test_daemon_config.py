@@ -190,9 +190,31 @@ def test_unknown_drive_id_is_found_by_listening_first(tmp_path, capsys, listener
     assert code == 2
     assert lines == [
         f"dedc-hil run: {config}: drives.node_ids: node 4 not on the bus (heard node 1, 2 "
-        "within 0.5 s); nothing was sent"
+        "within 0.5 s; asked node 4 by one SDO read of 0x1000 each (0x600+id): no answer "
+        "within 0.5 s); nothing else was sent"
     ]
-    assert _master_frames(bus) == []
+    # Node 4 was asked once whether it is there (an SDO upload of 0x1000:00); nothing else.
+    sent = [(m.arbitration_id, bytes(m.data)) for m in _master_frames(bus)]
+    assert sent == [(0x604, bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]))]
+
+
+def test_a_silent_drive_that_answers_sdo_is_on_the_bus(tmp_path, caplog):
+    """Drive 2 was power-cycled since the last run: its 0x1017 is CiA 301's default 0, so it
+    says nothing while drives 1 and 3 still heartbeat. Asked by an SDO read of 0x1000 it
+    answers: not a wrong node id; bring-up configures it with the others and the run ends
+    OK (before: refused, exit 2, "node 2 not on the bus")."""
+    from dedc_hil.config import ExitCode
+    from tests.integration.test_daemon_support import hil_scenario, run_hil
+
+    with caplog.at_level("INFO", logger="dedc_hil.daemon"):
+        run = run_hil(tmp_path, hil_scenario(duration_s=0.2), sim={"heartbeat_off_nodes": (2,)})
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert run.report.cycles == 200
+    said = [r.getMessage() for r in caplog.records if "SDO read" in r.getMessage()]
+    assert said == [
+        "node 2 silent within 0.50 s (heartbeat off?) but answered an SDO read of 0x1000: "
+        "on the bus"
+    ]
 
 
 def test_a_drive_that_never_boots_is_a_runtime_fault_naming_it(tmp_path, capsys, listener):

@@ -16,6 +16,7 @@ import yaml
 from dedc_hil import simulate
 from dedc_hil.config import DriveUnits, ExitCode
 from dedc_hil.fieldbus import cia402, profile
+from dedc_hil.fieldbus.bringup import DriveMismatch
 from sim_device.config import DriveChecks, default_config
 from sim_device.emulator import Emulator
 from sim_device.truth import MemoryTruth
@@ -297,6 +298,49 @@ def test_a_fixed_interpolation_time_index_is_read_and_the_value_given_in_it(tmp_
     scenario = dataclasses.replace(hil_scenario(duration_s=0.1), drive=DriveUnits(profile=own))
     run = run_hil(tmp_path, scenario)
     assert run.report.exit_code == ExitCode.OK, run.report.fault
+
+
+@pytest.mark.parametrize(("period_s", "value"), [(0.01, 10), (0.001, 1)])
+def test_a_drive_that_takes_only_ms_is_given_the_cycle_in_ms(
+    tmp_path, monkeypatch, period_s, value
+):
+    """Nanotec PD4-E/-C ("must have the value -3") and Delta ASDA: 0x60C2:02 rw in the EDS
+    (as config/drive.eds), but an index other than -3 is aborted (0x06090030). Bring-up reads
+    the index first and gives the cycle in it: 10 ms is 10 x 10^-3, the index written back
+    as it is (before: (1, -2), refused, bring-up stopped with the drive at 1 ms)."""
+    written = _writes_counted(monkeypatch, 0x60C2, 0x60C2)
+    scenario = dataclasses.replace(hil_scenario(duration_s=0.2), period_s=period_s)
+    run = run_hil(tmp_path, scenario, sim={"interpolation_time_index": -3})
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    assert written == [(n, 0x60C2, sub, v) for n in (1, 2, 3) for sub, v in ((1, value), (2, -3))]
+
+
+def test_a_device_type_with_other_additional_information_is_taken_and_said(tmp_path, caplog):
+    """A drive whose 0x1000 sets bits the config's does not (0x10020192: Kollmorgen AKD's bits
+    28-31 are manufacturer specific) is the same CiA 402 device profile (bits 0-15): one
+    warning line per drive, naming both values, and the run goes on (before: refused, exit
+    2). A drive of another profile (0x00020191) is still refused, naming both."""
+    eds = _with(DRIVE_EDS, "1000", "0x10020192")
+    scenario = dataclasses.replace(
+        hil_scenario(duration_s=0.1), drive=DriveUnits(profile=_own_profile(tmp_path, "akd", eds))
+    )
+    with caplog.at_level("WARNING", logger="dedc_hil.fieldbus.bringup"):
+        run = run_hil(tmp_path, scenario)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    warned = [r.getMessage() for r in caplog.records if "0x1000" in r.getMessage()]
+    assert warned == [
+        f"drive node {n}: 0x1000 = 0x10020192, drives.device_type 0x00020192: the same device "
+        "profile (bits 0-15), other additional information (bits 16-31); taken"
+        for n in (1, 2, 3)
+    ]
+    other = tmp_path / "other.eds"
+    other.write_text(_with(DRIVE_EDS, "1000", "0x00020191"))
+    with pytest.raises(DriveMismatch) as info:
+        run_hil(tmp_path, hil_scenario(duration_s=0.1), sim={"eds": str(other)})
+    assert str(info.value).endswith(
+        "drives.device_type: expects 0x00020192, drive node 1 reports 0x1000 = 0x00020191 "
+        "(another device profile, bits 0-15)"
+    )
 
 
 def test_an_interpolation_time_without_its_index_is_not_written_and_said(tmp_path, caplog):

@@ -180,3 +180,40 @@ def _wait_for_line(p: subprocess.Popen, text: str, timeout_s: float = 15.0) -> N
         if text in line:
             return
     raise AssertionError(f"{text!r} not seen; stderr: {''.join(seen)}")
+
+
+def test_the_defaults_are_the_shipped_sim_yaml_from_any_folder(tmp_path, monkeypatch):
+    """Outside the checkout dedc-sim took the schema's defaults instead: an in-process
+    `virtual` bus ("on Virtual bus channel vcan0", exit 0, nobody to talk to) where the
+    shipped config/sim.yaml, the installed wheel's, and the daemon say socketcan."""
+    from dedc_hil.resources import shipped
+    from sim_device.__main__ import _load, build_parser
+    from sim_device.config import default_config, load_sim_config
+
+    monkeypatch.chdir(tmp_path)
+    cfg, _ = _load(build_parser().parse_args([]))
+    assert cfg == load_sim_config(shipped("sim.yaml"))
+    assert cfg.interface == "socketcan" == default_config().interface  # the schema's agrees
+    cfg, _ = _load(build_parser().parse_args(["--interface", "virtual"]))
+    assert cfg.interface == "virtual"
+    # As a process from that folder: SocketCAN (no such interface here: exit 1, one line) ...
+    p = subprocess.run(
+        [*SIM, "--channel", "dedc-absent0", "--duration", "0.3"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert p.returncode == 1
+    assert one_line(p.stderr).startswith("dedc-sim: cannot open socketcan channel dedc-absent0")
+    # ... and an explicit virtual bus still works from anywhere
+    p = subprocess.run(
+        [*SIM, "--interface", "virtual", "--channel", "cli-c", "--duration", "0.3"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert p.returncode == 0 and "boot-up" in p.stderr, p.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 from pathlib import Path
@@ -145,3 +146,34 @@ def calling_thread_scheduling() -> dict:
         "cpus": sorted(os.sched_getaffinity(0)),
         "slack_ns": ctypes.CDLL(None).prctl(pr_get_timerslack, 0, 0, 0, 0),
     }
+
+
+@contextlib.contextmanager
+def unwritable(folder: Path):
+    """``folder`` refusing new files while inside, for root too: chattr +i as root (root
+    passes any mode), mode 0555 otherwise; undone on the way out.
+    Skips the test where neither holds (a file system without the immutable flag)."""
+    import subprocess
+
+    import pytest
+
+    root = os.geteuid() == 0
+    if root:
+        done = subprocess.run(["chattr", "+i", str(folder)], capture_output=True, check=False)
+        if done.returncode != 0:
+            pytest.skip(f"chattr +i {folder}: {done.stderr.decode().strip()}")
+    else:
+        folder.chmod(0o555)
+    try:
+        try:  # the premise, asked of the kernel: not even root makes a file here
+            (folder / ".premise").touch()
+        except OSError:
+            pass
+        else:
+            pytest.skip(f"{folder} still takes new files")
+        yield folder
+    finally:
+        if root:
+            subprocess.run(["chattr", "-i", str(folder)], check=True)
+        else:
+            folder.chmod(0o755)

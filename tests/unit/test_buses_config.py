@@ -73,6 +73,16 @@ def test_profiles_per_link_come_from_the_bus_else_drives_else_the_scenario():
             {"drives": {"profile": ["x", "y", "z"]}, "buses": [{"channel": "a"}]},
             "drives.profile: a list per node goes in each bus's buses[i].profile",
         ),
+        # 5 Mbit/s passed, and made the bus-load check pass for frames no CAN bus carries
+        (
+            {"bus": {"bitrate": 5_000_000}},
+            "bus.bitrate: must be <= 1000000, got 5000000 (classical CAN, and CAN FD's "
+            "arbitration phase, run at 1 Mbit/s at most: ISO 11898-1)",
+        ),
+        (
+            {"buses": [{"channel": "a"}, {"channel": "b", "bitrate": 1_000_001}]},
+            "buses[1].bitrate: must be <= 1000000, got 1000001 (classical CAN",
+        ),
     ],
 )
 def test_bad_bus_lists_are_one_line(data, line):

@@ -526,30 +526,6 @@ def test_dbc_nmt_sync_heartbeat(dbc):
 
 
 @pytest.mark.parametrize(
-    ("period_s", "pair"),
-    [
-        (0.001, (1, -3)),
-        (0.01, (1, -2)),
-        (0.0005, (5, -4)),
-        (0.0025, (25, -4)),
-        (0.000125, (125, -6)),
-        (0.3, (3, -1)),
-        (0.004, (4, -3)),
-    ],
-)
-def test_interpolation_time_is_value_times_ten_to_the_index(period_s, pair):
-    value, index = cia402.interpolation_time(period_s)
-    assert (value, index) == pair
-    assert 1 <= value <= 255 and abs(value * 10.0**index - period_s) < 1e-12
-
-
-@pytest.mark.parametrize("period_s", [0.0000005, 300.0, 0.0012345])
-def test_interpolation_time_refuses_a_period_it_cannot_state(period_s):
-    with pytest.raises(ValueError, match="0x60C2"):
-        cia402.interpolation_time(period_s)
-
-
-@pytest.mark.parametrize(
     ("statusword", "hint"),
     [
         (0x0040, "bit 9 (remote) is 0"),  # SWITCH ON DISABLED, local control
@@ -569,16 +545,3 @@ def test_a_stuck_walk_is_explained_by_the_statusword_bits(statusword, hint):
 @pytest.mark.parametrize("state", list(State402))
 def test_the_emulated_drives_words_give_no_hint(state):
     assert cia402.stuck_hint(cia402.STATUSWORD[state] | cia402.SW.REMOTE) == ""
-
-
-@pytest.mark.parametrize(
-    ("period_s", "index", "expected"),
-    [(0.001, None, (1, -3)), (0.002, -3, (2, -3)), (0.001, -4, (10, -4)), (0.0005, -4, (5, -4))],
-)
-def test_interpolation_time_in_a_given_index(period_s, index, expected):
-    assert cia402.interpolation_time(period_s, index) == expected
-
-
-def test_interpolation_time_that_the_fixed_index_cannot_give():
-    with pytest.raises(ValueError, match="at index -3"):
-        cia402.interpolation_time(0.0005, -3)  # 0.5 ms in ms

@@ -219,3 +219,89 @@ def test_sdo_client_turns_any_answer_into_a_value_or_a_bringup_error(eds, answer
         t.join(1.0)
         drive.shutdown()
         bus.close()
+
+
+def _frame(can_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+
+
+def _pump_rig(eds: str, answer_6041: bool = False):
+    """A Bringup of node 2 on a fresh virtual channel, the drive's end of it, and (with
+    ``answer_6041``) a responder that answers every SDO request with 0x6041 = 0x0250."""
+    channel = f"fuzz-pump-{next(_channels)}"
+    bus = FieldBus(BusSettings(interface="virtual", channel=channel, node_ids=(2,)))
+    bus.open()
+    drive = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+
+    def respond():
+        while not stop.is_set():
+            msg = drive.recv(0.01)
+            if msg is not None and msg.arbitration_id == 0x602 and answer_6041:
+                drive.send(_frame(0x582, bytes([0x4B, 0x41, 0x60, 0x00, 0x50, 0x02, 0, 0])))
+
+    t = threading.Thread(target=respond, daemon=True)
+    t.start()
+    b = Bringup(
+        bus, BringupSettings(node_ids=(2,), eds_path=eds, sdo_timeout_s=0.2, sdo_retries=0)
+    )
+
+    def close():
+        stop.set()
+        t.join(1.0)
+        drive.shutdown()
+        bus.close()
+
+    return b, drive, close
+
+
+def test_a_heartbeat_of_two_bytes_is_counted_and_the_pump_goes_on(eds, caplog):
+    """A 2-byte frame on 0x702 (a padded heartbeat, an "extended boot-up") during bring-up:
+    dropped, counted and warned of; the boot-up after it is seen and SDO still answers
+    (before: the FrameError ended the pump thread, and every SDO step after failed as "no
+    SDO answer")."""
+    b, drive, close = _pump_rig(eds, answer_6041=True)
+    try:
+        with caplog.at_level("WARNING", logger="dedc_hil.fieldbus.bringup"), b.pump() as pump:
+            drive.send(_frame(0x702, b"\x00\x00"))
+            drive.send(_frame(0x702, b"\x00"))  # the real boot-up
+            assert pump.wait_for(2, lambda w: w.bootups == 1, 2.0)
+            assert pump._thread.is_alive() and pump.error is None
+            assert pump.bad_frames == 1
+            assert b.read(2, 0x6041, 0, "statusword 0x6041") == 0x0250
+    finally:
+        close()
+    assert [r.getMessage() for r in caplog.records] == [
+        "bus pump: frame 0x702 of 2 bytes dropped: FrameError: heartbeat carries 1 bytes, got 2"
+    ]
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from([0x082, 0x182, 0x582, 0x702]), st.binary(max_size=8)),
+        min_size=1,
+        max_size=6,
+    )
+)
+@example([(0x702, b"\x00\x00")])  # the review's: decode_heartbeat's FrameError
+# Found by this test: an empty EMCY went past the watch to canopen's EMCY consumer, whose
+# struct.error ended the pump as well.
+@example([(0x082, b"")])
+def test_no_frame_of_a_drive_ends_the_bring_up_pump(eds, frames):
+    """Any payload on node 2's EMCY, TPDO1, SDO response or heartbeat id: the pump (canopen's
+    handlers of the node included, e.g. its EMCY consumer) takes the next frame, a boot-up."""
+    b, drive, close = _pump_rig(eds)
+    try:
+        with b.pump() as pump:
+            for can_id, data in frames:
+                drive.send(_frame(can_id, data))
+            # boot-ups among them: 1 byte, state 0 (bit 7, the guarding toggle, aside)
+            before = sum(1 for i, d in frames if i == 0x702 and len(d) == 1 and not d[0] & 0x7F)
+            drive.send(_frame(0x702, b"\x00"))
+            assert pump.wait_for(2, lambda w: w.bootups > before, 2.0)
+            assert pump._thread.is_alive() and pump.error is None
+    finally:
+        close()
