@@ -32,7 +32,7 @@ drives:
                              # per node, or null: the scenario's drive section's (cst_default)
   profile_folder: drives      # profile names are looked up here first (NAME.yaml), then shipped
   eds: null                  # null: each profile's EDS; a path: every node's object dictionary
-  device_type: 0x00020192    # 0x1000 must read this (CiA 402, servo drive)
+  device_type: 0x00020192    # 0x1000: its device profile (bits 0-15, CiA 402) must match
   heartbeat_ms: 100          # producer heartbeat 0x1017 written to every drive (0 = off)
   heartbeat_timeout_ms: 1000 # no heartbeat for this long while cycling -> drive lost (0 = no check)
   rpdo_transmission_type: null  # 0x1400:02; null = 1 (act at next SYNC) in lockstep, 255 in realtime

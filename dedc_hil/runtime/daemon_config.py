@@ -77,7 +77,9 @@ class DrivesCfg:
     # drives/ holds editable copies.
     profile_folder: str = "drives"
     eds: str | None = None  # None: each profile's EDS; a path (relative to this file): every node's
-    device_type: int = rule(0x00020192, ge=0)  # 0x1000 must read this (CiA 402 servo)
+    # 0x1000 of every drive: its device profile (bits 0-15, 0x0192 = CiA 402) must be this
+    # one's; other bits 16-31 (drive type, vendor's) are a warning (bringup)
+    device_type: int = rule(0x00020192, ge=0)
     heartbeat_ms: int = rule(100, ge=0, le=65535)  # producer heartbeat 0x1017 set on each drive
     heartbeat_timeout_ms: int = rule(1000, ge=0)  # fault after this without one; 0 = no check
     # 0x1400:02. None: 1 in lockstep (act at the next SYNC: the command holds over the next
@@ -88,8 +90,9 @@ class DrivesCfg:
     # cycle's. None: as long as the cycle waits for TPDOs (realtime tpdo_deadline_fraction of
     # the period, lockstep lockstep_timeout_s); 0: no window.
     sync_window_us: int | None = rule(None, ge=0, le=0xFFFFFFFF)
-    # Before sending anything, listen this long: a configured node that stays silent while
-    # other drives are heard is an unknown drive id (exit 2, nothing sent). 0 = no check.
+    # Before configuring anything, listen this long: a configured node that stays silent
+    # while other drives are heard is asked by one SDO read of 0x1000, and one that does not
+    # answer that either is an unknown drive id (exit 2, nothing else sent). 0 = no check.
     presence_check_s: float = rule(0.5, ge=0)
     boot_timeout_s: float = rule(3.0, gt=0)  # NMT reset -> boot-up message
     sdo_timeout_s: float = rule(0.5, gt=0)  # per SDO request
