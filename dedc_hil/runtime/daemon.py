@@ -59,6 +59,7 @@ from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_s
 from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording
+from dedc_hil.runtime.recovery import faults_of
 from dedc_hil.runtime.reload import Reloader, ReloadLoader
 from dedc_hil.runtime.report import Report, Stats
 from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
@@ -274,10 +275,17 @@ class Daemon:
             self._finish_stop(self._stop_why, lost=frozenset(), skip_ramp=True)
             return
         try:
-            words = buses.each_bus(self.units, _activate)
+            found, words = zip(*buses.each_bus(self.units, _activate), strict=True)
         except BringupError as exc:
             self._fault_now(str(exc), reaction="disable")
             return
+        for u, faults in zip(self.units, found, strict=True):
+            for n, code in faults.items():  # reset by _activate's CiA 402 walk: said
+                what = "its error code unreadable" if code is None else f"error code {code:#06x}"
+                self.recording.warn(
+                    f"{u.label}drive node {n} was in FAULT at the start, {what}: fault reset "
+                    "by the CiA 402 walk"
+                )
         self.recording.event(
             LogLevel.INFO,
             "drives OPERATION ENABLED: "
@@ -651,9 +659,10 @@ def _configure(u: buses.BusUnit) -> dict:
         return u.bringup.configure()
 
 
-def _activate(u: buses.BusUnit) -> dict:
+def _activate(u: buses.BusUnit) -> tuple[dict[int, int | None], dict]:
+    """The drives found in FAULT (with their codes), then NMT start and the CiA 402 walk."""
     with u.bringup.pump():
-        return u.bringup.activate()
+        return faults_of(u.bringup, u.node_ids, "at the start"), u.bringup.activate()
 
 
 def _positions(u: buses.BusUnit, cpr: np.ndarray) -> np.ndarray:

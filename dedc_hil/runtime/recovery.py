@@ -112,11 +112,7 @@ def faults_after_outage(
     """Before the re-enable walk (which resets a FAULT): each drive found in FAULT is said with
     its error code; one whose fault is not a communication fault, or whose code cannot be
     read, ends the run (a Fault, reaction disable) instead of being reset."""
-    for n in node_ids:
-        sw = bringup.statusword(n, "statusword 0x6041 after bus-off")
-        if not cia402.is_fault(sw):
-            continue
-        code = _error_code(bringup, n)
+    for n, code in faults_of(bringup, node_ids, "after bus-off").items():
         if code is not None and code in _OUTAGE_CODES:
             recording.warn(
                 f"{label}after bus-off: drive node {n} in FAULT, error code {code:#06x} "
@@ -129,6 +125,15 @@ def faults_after_outage(
             "fault of the outage (0x81xx, 0x82xx), so not reset",
             "disable",
         )
+
+
+def faults_of(bringup: Bringup, node_ids: tuple[int, ...], when: str) -> dict[int, int | None]:
+    """The drives in FAULT, by statusword, with their error codes (None: unreadable)."""
+    found: dict[int, int | None] = {}
+    for n in node_ids:
+        if cia402.is_fault(bringup.statusword(n, f"statusword 0x6041 {when}")):
+            found[n] = _error_code(bringup, n)
+    return found
 
 
 def _error_code(bringup: Bringup, n: int) -> int | None:

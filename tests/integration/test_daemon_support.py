@@ -81,6 +81,7 @@ def run_hil(
     scenario_file: Path | None = None,  # run from this file (reloadable on SIGHUP)
     out_name: str = "run.mcap",
     truth=None,  # a sim_device TruthSink for the emulator's /sim/truth
+    before: Callable[[Emulator], None] | None = None,  # on the emulator, before the daemon
 ) -> HilRun:
     channel = fresh_channel()
     cfg = load_config(None)
@@ -108,6 +109,8 @@ def run_hil(
     try:
         emulated = scenario_for_emulator or scenario
         with Emulator(sim_cfg, emulated, emulator_bus, mode=mode, truth=truth) as emu:
+            if before is not None:
+                before(emu)
             d = Daemon(
                 plan,
                 notifier=notifier if notifier is not None else Notifier(None),

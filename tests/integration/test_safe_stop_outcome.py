@@ -235,3 +235,34 @@ def test_a_drive_that_faults_during_the_stop_makes_the_run_a_fault(tmp_path):
     assert "stopping: run complete" in texts
     assert "stop: drive node 2 in FAULT during the stop (statusword 0x0208)" in texts
     assert run.report.final_statuswords[2] == 0x0208  # read back: FAULT, the power stage off
+
+
+def test_a_drive_in_fault_at_the_start_is_said_with_its_code_before_its_reset(
+    tmp_path, monkeypatch
+):
+    """Node 2 is in FAULT (overcurrent, 0x2310) when the daemon enables the drives (a fault
+    an NMT reset does not clear on a real drive; the emulator's reset does, so it faults
+    after the configuration here): the CiA 402 walk resets it, as a master does, and /events
+    says which drive was in FAULT and why (before, from a review of the stop on 2026-12-24:
+    reset without a word, its code lost)."""
+    from dedc_hil.fieldbus.bringup import Bringup
+
+    emulators, configure = [], Bringup.configure
+
+    def then_fault(self):
+        info = configure(self)
+        emulators[0].nodes[1].raise_named_fault("overcurrent")
+        return info
+
+    monkeypatch.setattr(Bringup, "configure", then_fault)
+    run = run_hil(tmp_path, hil_scenario(duration_s=0.1), before=emulators.append)
+    assert run.report.exit_code == ExitCode.OK, run.report.fault
+    texts = event_texts(run.log)
+    said = [t for t in texts if "at the start" in t]
+    assert said == [
+        "drive node 2 was in FAULT at the start, error code 0x2310: fault reset by the CiA 402 "
+        "walk"
+    ]
+    assert texts.index(said[0]) < next(
+        i for i, t in enumerate(texts) if t.startswith("drives OPERATION ENABLED")
+    )
