@@ -105,9 +105,17 @@ def _load(args: argparse.Namespace):
         raise ConfigError(f"{args.config or 'sim config'}: eds: file {cfg.eds} not found")
     links = parse_links(args.links) if args.links is not None else None
     scenario = build_scenario(cfg, args.scenario, links)
-    if cfg.truth.enabled and not Path(cfg.truth.path).resolve().parent.is_dir():
-        raise ConfigError(f"--truth: folder of {cfg.truth.path} does not exist")
+    if cfg.truth.enabled:  # before the bus is opened
+        from dedc_hil.config.outputs import check_output_file
+
+        check_output_file(cfg.truth.path, _truth_where(args))
     return cfg, scenario
+
+
+def _truth_where(args: argparse.Namespace) -> str:
+    if args.truth is not None:
+        return "--truth"
+    return f"{args.config or default_config_path()}: truth.path"
 
 
 def _truth_sink(cfg, scenario, args):
@@ -154,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import can
 
+    from dedc_hil.config.outputs import output_errors
     from sim_device.control import ControlServer
     from sim_device.emulator import Emulator, EmulatorState
 
@@ -165,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return ExitCode.FAULT
     try:
-        emu = Emulator(cfg, scenario, bus, truth=_truth_sink(cfg, scenario, args))
+        truth = _truth_sink(cfg, scenario, args)
+        emu = Emulator(cfg, scenario, bus, truth=truth)
         on_usr1 = cfg.faults.on_sigusr1
 
         def stop(signum, frame):
@@ -178,16 +188,23 @@ def main(argv: list[str] | None = None) -> int:
         )
         signal.signal(signal.SIGUSR2, lambda s, f: emu.submit_nowait({"op": "clear"}))
         timer = None
-        if args.duration is not None:
-            timer = threading.Timer(args.duration, emu.request_stop)
-            timer.daemon = True
-            timer.start()
         with contextlib.ExitStack() as stack:
             if cfg.faults.control_socket:
                 stack.enter_context(ControlServer(cfg.faults.control_socket, emu.submit))
+            # opened here, not in emu.run (a no-op there then), which takes any error as an
+            # internal one: a traceback and exit 1 for what is a bad output
+            with output_errors(cfg.truth.path or "", _truth_where(args)):
+                truth.start()
+            if args.duration is not None:
+                timer = threading.Timer(args.duration, emu.request_stop)
+                timer.daemon = True
+                timer.start()
             emu.run()
         if timer is not None:
             timer.cancel()
+        if emu.state != EmulatorState.FAILED:  # a bus fault is the exit code to tell first
+            with output_errors(cfg.truth.path or "", _truth_where(args)):
+                truth.raise_failure()
     except ConfigError as exc:
         print(f"dedc-sim: {exc}", file=sys.stderr)
         return ExitCode.USAGE

@@ -26,6 +26,9 @@ class TruthSink(ABC):
     def finish(self) -> None:  # noqa: B027
         pass
 
+    def raise_failure(self) -> None:  # noqa: B027
+        """After finish(): raise the OSError that stopped the recording, if one did."""
+
     def __enter__(self) -> TruthSink:
         self.start()
         return self
@@ -62,6 +65,8 @@ class McapTruth(TruthSink):
         self._started = False
 
     def start(self) -> None:
+        if self._started:  # dedc-sim opens the file before Emulator.run starts it again
+            return
         self._recorder.start()
         self._started = True
         log.info("truth: recording /sim/truth to %s", self.path)
@@ -81,3 +86,9 @@ class McapTruth(TruthSink):
             log.warning("truth: %d records dropped (queue full)", self._recorder.dropped)
         if self._recorder.failed is not None:
             log.error("truth: writing %s failed: %s", self.path, self._recorder.failed)
+
+    def raise_failure(self) -> None:
+        # the writer thread kept the error from the emulation (a slow or full disk must not
+        # hold up a SYNC); the caller tells it once the run is over
+        if isinstance(self._recorder.failed, OSError):
+            raise self._recorder.failed

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dedc_hil.config import ConfigError, ExitCode
+from dedc_hil.config.outputs import check_output_file, folder_problem, output_errors
 
 
 def register(subparsers: Any) -> None:
@@ -231,8 +232,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if args.truth and len(args.logs) != 1:
         raise ConfigError(f"--truth: goes with one log, got {len(args.logs)}")
     out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out: folder {out.parent} does not exist")
+    check_output_file(out, "--out")  # before every log is read and drawn, not after
     from matplotlib.backend_bases import FigureCanvasBase
 
     kinds = FigureCanvasBase.get_supported_filetypes()  # what savefig writes, by suffix
@@ -244,15 +244,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
         )
     specs = [_resolve(log) for log in args.logs]
     truth = [_resolve(t) for t in args.truth or ()]
-    logs = _guarded(
-        plot_logs,
-        ", ".join(args.logs),
-        specs,
-        out,
-        titles=args.title,
-        max_points=args.max_points,
-        truth_paths=truth,
-    )
+    with output_errors(out, "--out"):
+        logs = _guarded(
+            plot_logs,
+            ", ".join(args.logs),
+            specs,
+            out,
+            titles=args.title,
+            max_points=args.max_points,
+            truth_paths=truth,
+        )
     for spec, log in zip(args.logs, logs, strict=True):
         note = _recovered_note(log.files)
         truth = f", {log.n_truth} truth samples" if log.n_truth else ""
@@ -287,22 +288,43 @@ def cmd_export(args: argparse.Namespace) -> int:
             raise ConfigError(f"--csv: {out} exists and is not a folder")
         if not out.parent.is_dir():
             raise ConfigError(f"--csv: folder {out.parent} does not exist")
-        result = _guarded(export_csv, args.log, paths, out, truth)
+        _check_csv_folder(out)
+        with output_errors(out, "--csv"):
+            result = _guarded(export_csv, args.log, paths, out, truth)
         for topic, path in result.outputs.items():
             print(f"export: {topic}: {result.rows[topic]} rows -> {path}")
     else:
         out = Path(args.candump)
-        if not out.parent.is_dir():
-            raise ConfigError(f"--candump: folder {out.parent} does not exist")
+        check_output_file(out, "--candump")
         directions = ("rx", "tx") if args.direction == "both" else (args.direction,)
-        result = _guarded(
-            export_candump, args.log, paths, out, interface=args.interface, directions=directions
-        )
+        with output_errors(out, "--candump"):
+            result = _guarded(
+                export_candump,
+                args.log,
+                paths,
+                out,
+                interface=args.interface,
+                directions=directions,
+            )
         print(f"export: /can: {result.rows['/can']} frames -> {out}")
     note = _recovered_note(result.files)
     if note:
         print(f"export: {note}")
     return ExitCode.OK
+
+
+def _check_csv_folder(out: Path) -> None:
+    """--csv DIR takes the CSV files: each one writable if DIR is there, else DIR's parent
+    takes a new folder (export_csv makes it)."""
+    from dedc_hil.analysis.export import CSV_NAMES
+
+    if not out.is_dir():
+        problem = folder_problem(out.parent)
+        if problem is not None:
+            raise ConfigError(f"--csv: {problem}")
+        return
+    for name in CSV_NAMES.values():
+        check_output_file(out / name, "--csv")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -322,8 +344,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise ConfigError(f"--window: must be finite and > 0, got {args.window}")
     if not math.isfinite(args.after):
         raise ConfigError(f"--after: must be a finite number of seconds, got {args.after}")
-    if args.out and not Path(args.out).parent.is_dir():
-        raise ConfigError(f"--out: folder {Path(args.out).parent} does not exist")
+    if args.out:  # before the fit: a long log takes minutes
+        check_output_file(args.out, "--out")
     settings = identify.Settings(window_s=args.window, after_s=args.after)
     paths = _resolve(args.log)
     result = _guarded(identify.identify_log, args.log, paths, settings, K)
@@ -334,6 +356,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
                 print(f"dedc-hil identify: {f.problem}", file=sys.stderr)
         return ExitCode.FAULT
     if args.out:
-        Path(args.out).write_text(identify.plant_fragment(result))
+        text = identify.plant_fragment(result)
+        with output_errors(args.out, "--out"):
+            Path(args.out).write_text(text)
         print(f"identify: plant -> {args.out}", file=sys.stderr if args.json else sys.stdout)
     return ExitCode.OK

@@ -21,6 +21,7 @@ import numpy as np
 
 from dedc_hil.analysis.design_args import UsageError, fail
 from dedc_hil.config import ExitCode
+from dedc_hil.config.outputs import check_output_file, output_errors
 from dedc_hil.control import design as de
 
 JSON_SCHEMA = "dedc-hil.design/2"
@@ -50,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
     from dedc_hil.config import ConfigError
 
     try:
+        for option, path in (("--out", args.out), ("--plot", args.plot)):
+            if path:
+                check_output_file(path, option)  # before the design and the slowest-rate scan
         request = _request_from_args(args)
         design = de.design_de(
             request["plant"],
@@ -591,8 +595,6 @@ def _with_pd_json(kp, kd, source, loop, loop_slowest) -> dict:
 
 def write_de_section(path: Path, design: de.DEDesign, case: str) -> None:
     """``de: {compensate: true, C: {num, den}}`` as config/scenarios/*.yaml write it."""
-    if not path.parent.is_dir():
-        raise UsageError(f"--out: folder {path.parent} does not exist")
     zeros, poles, gain = design.zpk()
     num = ", ".join(repr(float(c)) for c in design.num)
     den = ", ".join(repr(float(c)) for c in design.den)
@@ -605,10 +607,8 @@ def write_de_section(path: Path, design: de.DEDesign, case: str) -> None:
         f"  C: {{num: [{num}], den: [{den}]}}"
         f"   # {format_factored(gain, zeros, poles)}\n"
     )
-    try:
+    with output_errors(path, "--out"):
         path.write_text(text)
-    except OSError as exc:
-        raise UsageError(f"--out: cannot write {path}: {exc.strerror or exc}") from None
 
 
 def plot_design(design: de.DEDesign, path: Path) -> None:
@@ -616,8 +616,6 @@ def plot_design(design: de.DEDesign, path: Path) -> None:
     from matplotlib.figure import Figure  # lazily: the service never draws
     from scipy import signal
 
-    if not path.parent.is_dir():
-        raise UsageError(f"--plot: folder {path.parent} does not exist")
     g = design.plant.g
     loop_num, loop_den = np.polymul(design.num, g.num), np.polymul(design.den, g.den)
     w = de.sensitivities.frequency_grid(loop_num, loop_den)
@@ -645,4 +643,5 @@ def plot_design(design: de.DEDesign, path: Path) -> None:
         t, y = signal.step((error.num, error.den), T=t)
         step.plot(t, y)
         step.set(xlabel="t (s)", ylabel="E (rad) per unit step of U", title="shaping error (23)")
-    fig.savefig(path, dpi=110)
+    with output_errors(path, "--plot"):
+        fig.savefig(path, dpi=110)

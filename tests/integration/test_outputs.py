@@ -28,7 +28,7 @@ from tests.integration.test_daemon_support import (
     enabling_frames,
     hil_scenario,
 )
-from tests.unit.helpers import unwritable
+from tests.unit.helpers import scenario_dict, unwritable
 
 REFUSED = ("(EPERM)", "(EACCES)")  # root meets the immutable flag, a user the mode
 
@@ -159,3 +159,219 @@ def test_config_export_into_a_folder_that_takes_no_file_or_onto_a_file(tmp_path,
     assert cli_main(["config", "export", str(a_file)]) == 2
     assert _one_line(capsys) == f"dedc-hil config: export: {a_file} exists and is not a folder"
     assert a_file.read_text() == "mine"
+
+
+# -- the log commands, design and dedc-sim: refused before the work, one line during it --------
+
+SWEEP_SPEC = """\
+base: base.yaml
+vary:
+  - {name: J, path: "plant.links[*].J", scale: true,
+     distribution: {kind: uniform, low: 0.8, high: 1.2}}
+runs: 2
+seed: 1
+"""
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """A short simulate log and a two-member sweep spec: what the commands read."""
+    folder = tmp_path_factory.mktemp("inputs")
+    base = scenario_dict("fig9c_consensus_de")
+    base["duration_s"] = 0.05
+    (folder / "base.yaml").write_text(yaml.safe_dump(base))
+    log = folder / "log.mcap"
+    assert cli_main(["simulate", str(folder / "base.yaml"), "--out", str(log)]) == 0
+    (folder / "spec.yaml").write_text(SWEEP_SPEC)
+    return {"LOG": str(log), "SPEC": str(folder / "spec.yaml")}
+
+
+# command line (OUT: the folder that takes no file), the option named, what does the work
+REFUSED_BEFORE = {
+    "plot": (["plot", "LOG", "-o", "OUT/p.png"], "--out", "dedc_hil.analysis.plot.plot_logs"),
+    "identify": (
+        ["identify", "LOG", "--out", "OUT/plant.yaml"],
+        "--out",
+        "dedc_hil.analysis.identify.identify_log",
+    ),
+    "export --csv into": (["export", "LOG", "--csv", "OUT"], "--csv", "EXPORT.export_csv"),
+    "export --csv new": (["export", "LOG", "--csv", "OUT/csv"], "--csv", "EXPORT.export_csv"),
+    "export --candump": (
+        ["export", "LOG", "--candump", "OUT/can.log"],
+        "--candump",
+        "EXPORT.export_candump",
+    ),
+    "sweep into": (["sweep", "SPEC", "--out", "OUT"], "--out", "SWEEP.in_process"),
+    "sweep new": (["sweep", "SPEC", "--out", "OUT/sweep"], "--out", "SWEEP.in_process"),
+    "design --out": (["design", "--out", "OUT/de.yaml"], "--out", "DESIGN.design_de"),
+    "design --plot": (["design", "--plot", "OUT/de.png"], "--plot", "DESIGN.design_de"),
+    "dedc-sim --truth": (
+        ["dedc-sim", "--interface", "virtual", "--truth", "OUT/truth.mcap"],
+        "--truth",
+        "can.Bus",
+    ),
+}
+MODULES = {
+    "EXPORT": "dedc_hil.analysis.export",
+    "SWEEP": "dedc_hil.analysis.sweep.engines",
+    "DESIGN": "dedc_hil.control.design",
+}
+
+
+def _main(argv: list[str]) -> tuple[int, str]:
+    """The exit code, and the prefix of its error lines."""
+    if argv[0] == "dedc-sim":
+        from sim_device.__main__ import main as sim_main
+
+        return sim_main(argv[1:]), "dedc-sim: "
+    return cli_main(argv), f"dedc-hil {argv[0]}: "
+
+
+def _argv(command: list[str], inputs: dict, out) -> list[str]:
+    return [
+        a.replace("OUT", str(out)) if "OUT" in a else inputs.get(a, a) for a in command
+    ]
+
+
+@pytest.mark.parametrize("case", sorted(REFUSED_BEFORE))
+def test_an_output_that_takes_no_file_is_refused_before_the_work(
+    tmp_path, capsys, monkeypatch, inputs, case
+):
+    """Before: identify, sweep and plot found it once the fit, the members or the figure were
+    done (minutes), dedc-sim once the bus was open (a traceback, exit 1)."""
+    command, where, work = REFUSED_BEFORE[case]
+    if command[0] == "sweep":
+        pytest.importorskip("pyarrow")
+    if command[0] in ("plot", "design"):
+        pytest.importorskip("matplotlib")
+    module, _, name = work.rpartition(".")
+
+    def started(*args, **kwargs):
+        raise AssertionError(f"{work} ran before the output was proved")
+
+    monkeypatch.setattr(f"{MODULES.get(module, module)}.{name}", started)
+    out = tmp_path / "out"
+    out.mkdir()
+    with unwritable(out):
+        code, prefix = _main(_argv(command, inputs, out))
+        assert list(out.iterdir()) == []
+    line = _one_line(capsys)
+    assert code == 2
+    assert line.startswith(f"{prefix}{where}: cannot create a file in {out}: "), line
+    assert _refused(line), line
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["plot", "LOG", "-o", "OUT/p.png"], ["design", "--plot", "OUT/p.png"]],
+    ids=["plot", "design --plot"],
+)
+def test_a_full_disk_under_the_figure_is_one_line_exit_2(
+    tmp_path, capsys, monkeypatch, inputs, command
+):
+    pytest.importorskip("matplotlib")
+    from matplotlib.figure import Figure
+
+    def full(self, fname, *args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full)
+    code, prefix = _main(_argv(command, inputs, tmp_path))
+    where = "--out" if command[0] == "plot" else "--plot"
+    assert code == 2
+    line = _one_line(capsys)
+    assert line == f"{prefix}{where}: {tmp_path / 'p.png'}: No space left on device (ENOSPC)"
+
+
+class _FullDisk:
+    """A file on a full disk: what was written was buffered, the flush at close fails."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def write(self, data):
+        return len(data)
+
+    def close(self):
+        raise OSError(28, "No space left on device")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+@pytest.mark.parametrize("option", ["--csv", "--candump"])
+def test_export_onto_a_full_disk_is_one_line_exit_2(tmp_path, capsys, monkeypatch, inputs, option):
+    from dedc_hil.analysis import export
+
+    monkeypatch.setattr(export, "open", _FullDisk, raising=False)  # the export's files only
+    out = tmp_path / ("csv" if option == "--csv" else "can.log")
+    assert cli_main(["export", inputs["LOG"], option, str(out)]) == 2
+    assert _one_line(capsys) == (
+        f"dedc-hil export: {option}: {out}: No space left on device (ENOSPC)"
+    )
+
+
+def test_identify_out_that_became_a_folder_during_the_fit_is_one_line_exit_2(
+    tmp_path, capsys, monkeypatch, inputs
+):
+    """Before: an IsADirectoryError traceback (exit 1) after the fit."""
+    from types import SimpleNamespace
+
+    from dedc_hil.analysis import identify
+
+    out = tmp_path / "plant.yaml"
+
+    def fit(*args, **kwargs):
+        out.mkdir()  # the path changed while the fit ran
+        return SimpleNamespace(ok=True, links=[], as_dict=lambda: {})
+
+    monkeypatch.setattr(identify, "identify_log", fit)
+    monkeypatch.setattr(identify, "plant_fragment", lambda result: "plant: {}\n")
+    assert cli_main(["identify", inputs["LOG"], "--json", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"dedc-hil identify: --out: {out}: Is a directory (EISDIR)\n"
+
+
+def test_sweep_onto_a_full_disk_is_one_line_exit_2(tmp_path, capsys, monkeypatch, inputs):
+    """Before: an OSError traceback when the first part was saved."""
+    pytest.importorskip("pyarrow")
+    from dedc_hil.analysis.sweep import engines, results
+
+    def rows(spec, work, batch):
+        for ids in work:
+            yield [{"member": k} for k in ids]
+
+    def full(table, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(engines, "in_process", rows)
+    monkeypatch.setattr(results, "_write_atomic", full)
+    out = tmp_path / "sweep"
+    assert cli_main(["sweep", inputs["SPEC"], "--out", str(out)]) == 2
+    line = _one_line(capsys)
+    assert line == f"dedc-hil sweep: --out: {out}: No space left on device (ENOSPC)"
+    assert (out / "sweep.yaml").is_file()  # what it did write is kept
+
+
+def test_dedc_sim_truth_that_fails_while_written_is_exit_2_naming_it(
+    tmp_path, capsys, monkeypatch
+):
+    """The emulation runs on (the writer thread keeps the error from it); the exit code and
+    the last line say so. Before: an ERROR log line and exit 0."""
+    from dedc_hil.recorder.writer import McapLog
+    from sim_device.__main__ import main as sim_main
+
+    def full(self):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(McapLog, "_close_file", full)
+    out = tmp_path / "truth.mcap"
+    argv = ["--interface", "virtual", "--channel", "outputs-truth", "--truth", str(out)]
+    assert sim_main([*argv, "--duration", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last == f"dedc-sim: --truth: {out}: No space left on device (ENOSPC)"

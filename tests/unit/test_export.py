@@ -192,7 +192,7 @@ def test_an_output_that_cannot_be_written_is_named_not_the_log(tmp_path, log_pat
     folder = tmp_path / "etc"
     folder.mkdir()
     assert main(["export", str(log_path), "--candump", str(folder)]) == 2
-    assert capsys.readouterr().err == f"dedc-hil export: {folder}: is a directory\n"
+    assert capsys.readouterr().err == f"dedc-hil export: --candump: {folder} is a folder\n"
     assert main(["plot", str(log_path), "-o", str(tmp_path / "p.xyz")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("dedc-hil plot: --out: p.xyz: suffix .xyz; matplotlib writes ")

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from dedc_hil.config import ConfigError, ExitCode
+from dedc_hil.config.outputs import check_output_file, folder_problem, output_errors
 
 DEFAULT_BATCH = 200  # members per batched pass and per task (~120 MB at 5000 cycles): BENCHMARKS.md
 PROGRESS_EVERY_S = 0.5
@@ -82,6 +83,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         problem = results.resume_problem(spec, out)
         if problem is not None:
             raise ConfigError(f"--resume: {problem}")
+    _check_writable(out)
     store = results.ResultStore(out)
     done = store.done_members() if args.resume else set()
     todo = [k for k in range(spec.n_members) if k not in done]
@@ -92,8 +94,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"dask {args.scheduler}" if args.scheduler
         else f"pool of {args.workers}" if args.workers else "in-process"
     )
-    out.mkdir(exist_ok=True)
-    results.write_sweep_yaml(spec, out, f"{engine}, batch {args.batch}")
+    with output_errors(out, "--out"):
+        out.mkdir(exist_ok=True)
+        results.write_sweep_yaml(spec, out, f"{engine}, batch {args.batch}")
     work = engines.chunks(todo, args.batch)
     if client is not None:
         stream = engines.dask_cluster(spec, work, args.batch, client)
@@ -106,7 +109,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     previous = _stop_on_sigterm()
     try:
         for rows in stream:
-            store.add(rows)
+            # only the saving: an OSError of the engine (a Dask comm closing) is not --out's
+            with output_errors(out, "--out"):
+                store.add(rows)
             progress.update(len(rows))
     except KeyboardInterrupt as exc:
         interrupted = 143 if isinstance(exc, _Terminated) else 130
@@ -119,14 +124,35 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     progress.finish()
-    table = store.merge()
-    plots, notes = [], []
-    if not interrupted and table is not None:
-        plots, notes = _plots(spec, table, out)
-    (out / "summary.txt").write_text(results.summary_text(spec, table, plots, notes))
+    with output_errors(out, "--out"):
+        table = store.merge()
+        plots, notes = [], []
+        if not interrupted and table is not None:
+            plots, notes = _plots(spec, table, out)
+        (out / "summary.txt").write_text(results.summary_text(spec, table, plots, notes))
     n = 0 if table is None else table.num_rows
     print(f"sweep: {n} of {spec.n_members} members -> {out / results.RESULTS}")
     return interrupted or ExitCode.OK
+
+
+def _check_writable(out: Path) -> None:
+    """Before the first member runs: ``out`` takes new files (parts, results.parquet by a
+    rename, the plots) and the files written over (sweep.yaml, summary.txt) can be; a folder
+    not made yet (mkdir later) only needs its parent to take one."""
+    if not out.exists():
+        problem = folder_problem(out.parent)
+        if problem is not None:
+            raise ConfigError(f"--out: {problem}")
+        return
+    for name in ("sweep.yaml", "summary.txt"):
+        check_output_file(out / name, "--out")
+    from dedc_hil.analysis.sweep.results import PARTS
+
+    parts = out / PARTS
+    if parts.exists():
+        problem = folder_problem(parts)
+        if problem is not None:
+            raise ConfigError(f"--out: {problem}")
 
 
 class _Terminated(KeyboardInterrupt):
