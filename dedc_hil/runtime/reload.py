@@ -3,7 +3,9 @@ the old config kept.
 
 The file is read and validated on a thread of its own (the control thread must never wait on
 the disk); the loop takes the result at the top of a cycle, so a cycle runs with one set of
-parameters.
+parameters. One reload at a time: SIGHUPs while one is read are one more reload after it (of
+the file as it is then), so every RELOADING=1 gets its READY=1 and its outcome in /events,
+and an older read never lands after a newer one.
 """
 
 from __future__ import annotations
@@ -48,20 +50,23 @@ class Reloader:
         self.requested = threading.Event()
         self._result: tuple[Reloaded | None, str] | None = None
         self._lock = threading.Lock()
+        self._reading = False  # a worker is reading: the next request waits for its result
 
     def request(self) -> None:
         """Thread-safe (and signal-safe): the loop starts the reload at the next cycle."""
         self.requested.set()
 
     def poll(self) -> Reloaded | None:
-        """At the top of a cycle: start a requested reload; the new parameters once it is
-        validated (None otherwise, also when it was rejected, which is logged here)."""
-        if self.requested.is_set():
-            self._start()
+        """At the top of a cycle: the new parameters once a reload is validated (None
+        otherwise, also when it was rejected, which is logged here); else start a requested
+        reload, unless one is being read."""
         with self._lock:
             result, self._result = self._result, None
         if result is None:
+            if self.requested.is_set() and not self._reading:
+                self._start()
             return None
+        self._reading = False
         taken, text = result
         if taken is None:
             self.report.reloads_rejected += 1
@@ -76,6 +81,7 @@ class Reloader:
 
     def _start(self) -> None:
         self.requested.clear()
+        self._reading = True
         self.notifier.reloading()
         self.recording.event(LogLevel.INFO, "SIGHUP: reloading gains and limits")
         helper_thread(self._worker, "dedc-hil-reload").start()
