@@ -181,27 +181,9 @@ def eds():
 # Found by this test: a 1-byte expedited upload of the u16 0x6041 (canopen's ObjectDictionaryError)
 @example([b"OA`\x00\x00\x00\x00\x00"])
 def test_sdo_client_turns_any_answer_into_a_value_or_a_bringup_error(eds, answers):
-    channel = f"fuzz-sdo-{next(_channels)}"
-    bus = FieldBus(BusSettings(interface="virtual", channel=channel, node_ids=(2,)))
-    bus.open()
-    drive = can.Bus(interface="virtual", channel=channel)
-    stop = threading.Event()
-
-    def respond():
-        queue = list(answers)
-        while not stop.is_set():
-            msg = drive.recv(0.01)
-            if msg is not None and msg.arbitration_id == 0x602 and queue:
-                drive.send(
-                    can.Message(arbitration_id=0x582, data=queue.pop(0), is_extended_id=False)
-                )
-
-    t = threading.Thread(target=respond, daemon=True)
-    t.start()
+    queue = list(answers)
+    b, _, close = _pump_rig(eds, lambda: queue.pop(0) if queue else None, sdo_timeout_s=0.05)
     try:
-        b = Bringup(
-            bus, BringupSettings(node_ids=(2,), eds_path=eds, sdo_timeout_s=0.05, sdo_retries=0)
-        )
         with b.pump():
             try:
                 value = b.read(2, 0x6041, 0, "statusword 0x6041")
@@ -215,19 +197,20 @@ def test_sdo_client_turns_any_answer_into_a_value_or_a_bringup_error(eds, answer
             except BringupError as exc:
                 assert str(exc).startswith("drive node 2: controlword 0x6040: write 0xf: ")
     finally:
-        stop.set()
-        t.join(1.0)
-        drive.shutdown()
-        bus.close()
+        close()
 
 
 def _frame(can_id: int, data: bytes) -> can.Message:
     return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
 
 
-def _pump_rig(eds: str, answer_6041: bool = False):
-    """A Bringup of node 2 on a fresh virtual channel, the drive's end of it, and (with
-    ``answer_6041``) a responder that answers every SDO request with 0x6041 = 0x0250."""
+STATUSWORD_0250 = bytes([0x4B, 0x41, 0x60, 0x00, 0x50, 0x02, 0, 0])  # 0x6041 = 0x0250
+
+
+def _pump_rig(eds: str, answer=None, sdo_timeout_s: float = 0.2):
+    """A Bringup of node 2 on a fresh virtual channel, the drive's end of it, and a
+    responder that answers each SDO request with ``answer()`` (None: no answer), and a
+    ``close`` for all three."""
     channel = f"fuzz-pump-{next(_channels)}"
     bus = FieldBus(BusSettings(interface="virtual", channel=channel, node_ids=(2,)))
     bus.open()
@@ -237,13 +220,15 @@ def _pump_rig(eds: str, answer_6041: bool = False):
     def respond():
         while not stop.is_set():
             msg = drive.recv(0.01)
-            if msg is not None and msg.arbitration_id == 0x602 and answer_6041:
-                drive.send(_frame(0x582, bytes([0x4B, 0x41, 0x60, 0x00, 0x50, 0x02, 0, 0])))
+            data = answer() if msg is not None and msg.arbitration_id == 0x602 and answer else None
+            if data is not None:
+                drive.send(_frame(0x582, data))
 
     t = threading.Thread(target=respond, daemon=True)
     t.start()
     b = Bringup(
-        bus, BringupSettings(node_ids=(2,), eds_path=eds, sdo_timeout_s=0.2, sdo_retries=0)
+        bus,
+        BringupSettings(node_ids=(2,), eds_path=eds, sdo_timeout_s=sdo_timeout_s, sdo_retries=0),
     )
 
     def close():
@@ -260,7 +245,7 @@ def test_a_heartbeat_of_two_bytes_is_counted_and_the_pump_goes_on(eds, caplog):
     dropped, counted and warned of; the boot-up after it is seen and SDO still answers
     (before: the FrameError ended the pump thread, and every SDO step after failed as "no
     SDO answer")."""
-    b, drive, close = _pump_rig(eds, answer_6041=True)
+    b, drive, close = _pump_rig(eds, lambda: STATUSWORD_0250)
     try:
         with caplog.at_level("WARNING", logger="dedc_hil.fieldbus.bringup"), b.pump() as pump:
             drive.send(_frame(0x702, b"\x00\x00"))
