@@ -58,7 +58,7 @@ from dedc_hil.runtime.cycle import Sample
 from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_sync_problem
 from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
-from dedc_hil.runtime.recording import Recording
+from dedc_hil.runtime.recording import Recording, warnings_of
 from dedc_hil.runtime.recovery import faults_of
 from dedc_hil.runtime.reload import Reloader, ReloadLoader
 from dedc_hil.runtime.report import Report, Stats
@@ -222,7 +222,10 @@ class Daemon:
                     u.cfg, self.realtime, self.tpdo_wait_s, where, u.profiles, self.period_s
                 )
                 u.bringup = Bringup(u.bus, settings)
-            infos = buses.each_bus(units, _configure)
+            with warnings_of("dedc_hil.fieldbus") as said:
+                infos = buses.each_bus(units, _configure)
+            for text in said:  # the journal has them: /events too
+                self.recording.early(LogLevel.WARNING, text)
             self.report.drives = {
                 name: dataclasses.asdict(d)
                 for name, d in zip(self.io.names, buses.drive_infos(units, infos), strict=True)

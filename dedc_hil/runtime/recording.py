@@ -10,8 +10,10 @@ and moved by the loop and the safe stop).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -141,3 +143,24 @@ class Recording:
 
 def _log_failed(exc: BaseException) -> None:
     log.error("MCAP log failed (%s); control goes on, records are dropped", exc)
+
+
+@contextlib.contextmanager
+def warnings_of(logger_name: str) -> Iterator[list[str]]:
+    """The WARNING (and worse) lines ``logger_name`` and its children get meanwhile, from any
+    thread (bring-up runs a thread per bus): for /events, which only the control thread
+    writes, where the journal has them already. Bring-up's modules log and do not know the
+    recording, and a lab reads the log, not only the journal."""
+    lines: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            lines.append(record.getMessage())
+
+    handler = Keep(logging.WARNING)
+    logger = logging.getLogger(logger_name)
+    logger.addHandler(handler)
+    try:
+        yield lines
+    finally:
+        logger.removeHandler(handler)

@@ -333,6 +333,9 @@ def test_a_device_type_with_other_additional_information_is_taken_and_said(tmp_p
         "profile (bits 0-15), other additional information (bits 16-31); taken"
         for n in (1, 2, 3)
     ]
+    # and in the log's /events, where a lab reads the run (bring-up logs, the daemon records)
+    texts = event_texts(run.log)
+    assert [t for t in texts if "0x1000 = " in t] == warned
     other = tmp_path / "other.eds"
     other.write_text(_with(DRIVE_EDS, "1000", "0x00020191"))
     with pytest.raises(DriveMismatch) as info:
