@@ -329,10 +329,10 @@ def recover(
     if not up:
         return
 
-    def enable(u: BusUnit) -> dict[int, int]:
+    def enable(u: BusUnit) -> tuple[list[str], dict[int, int]]:
         with u.bringup.pump():
-            faults_after_outage(u.bringup, u.node_ids, recording, u.label)
-            return u.bringup.enable()
+            reset = faults_after_outage(u.bringup, u.node_ids, u.label)
+            return reset, u.bringup.enable()
 
     try:
         # At once on every bus (the first bus's enabled drives must not wait for the last);
@@ -340,7 +340,9 @@ def recover(
         enabled = each_bus(up, enable)
     except BringupError as exc:
         raise Fault(f"after bus-off: {exc}", "disable") from None
-    for u, words in zip(up, enabled, strict=True):
+    for u, (reset, words) in zip(up, enabled, strict=True):
+        for line in reset:
+            recording.warn(line)
         u.io.reset_after_reopen()
         msg = f"{u.label}drives re-enabled: " + ", ".join(
             f"node {n} sw {w:#06x}" for n, w in words.items()

@@ -59,7 +59,7 @@ from dedc_hil.runtime.daemon_config import as_yaml, control_checks_off, kernel_s
 from dedc_hil.runtime.kernelsync import KernelSyncClock
 from dedc_hil.runtime.lifecycle import Lifecycle, StateMachine
 from dedc_hil.runtime.recording import Recording, warnings_of
-from dedc_hil.runtime.recovery import faults_of
+from dedc_hil.runtime.recovery import error_code_text, faults_of
 from dedc_hil.runtime.reload import Reloader, ReloadLoader
 from dedc_hil.runtime.report import Report, Stats
 from dedc_hil.runtime.runplan import RunPlan, effective_scenario, scenario_yaml
@@ -284,10 +284,9 @@ class Daemon:
             return
         for u, faults in zip(self.units, found, strict=True):
             for n, code in faults.items():  # reset by _activate's CiA 402 walk: said
-                what = "its error code unreadable" if code is None else f"error code {code:#06x}"
                 self.recording.warn(
-                    f"{u.label}drive node {n} was in FAULT at the start, {what}: fault reset "
-                    "by the CiA 402 walk"
+                    f"{u.label}drive node {n} was in FAULT at the start, "
+                    f"{error_code_text(code)}: fault reset by the CiA 402 walk"
                 )
         self.recording.event(
             LogLevel.INFO,

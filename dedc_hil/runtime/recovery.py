@@ -80,8 +80,10 @@ def recover_bus(
                 # OPERATIONAL (CiA 301 0x1029:01, 0 by default: PRE-OPERATIONAL): no PDOs
                 # until an NMT start, which an OPERATIONAL drive ignores.
                 bringup.start_and_wait_operational()
-                faults_after_outage(bringup, node_ids, recording, label)
+                reset = faults_after_outage(bringup, node_ids, label)
                 words = bringup.enable()
+            for line in reset:
+                recording.warn(line)
             break
         except BringupError as exc:
             last = str(exc)
@@ -107,24 +109,25 @@ _OUTAGE_CODES = range(0x8100, 0x8300)
 
 
 def faults_after_outage(
-    bringup: Bringup, node_ids: tuple[int, ...], recording: Recording, label: str = ""
-) -> None:
-    """Before the re-enable walk (which resets a FAULT): each drive found in FAULT is said with
-    its error code; one whose fault is not a communication fault, or whose code cannot be
-    read, ends the run (a Fault, reaction disable) instead of being reset."""
+    bringup: Bringup, node_ids: tuple[int, ...], label: str = ""
+) -> list[str]:
+    """Before the re-enable walk (which resets a FAULT): a line for each drive found in FAULT
+    with a communication code, for the caller to record from the control thread (this may
+    run on a bus's own thread); one whose fault is not a communication fault, or whose code
+    cannot be read, ends the run (a Fault, reaction disable) instead of being reset."""
+    lines = []
     for n, code in faults_of(bringup, node_ids, "after bus-off").items():
-        if code is not None and code in _OUTAGE_CODES:
-            recording.warn(
-                f"{label}after bus-off: drive node {n} in FAULT, error code {code:#06x} "
-                "(communication: the outage's): fault reset"
+        if code is None or code not in _OUTAGE_CODES:
+            raise Fault(
+                f"{label}after bus-off: drive node {n} in FAULT, {error_code_text(code)}: "
+                "not a communication fault of the outage (0x81xx, 0x82xx), so not reset",
+                "disable",
             )
-            continue
-        what = "its error code unreadable" if code is None else f"error code {code:#06x}"
-        raise Fault(
-            f"{label}after bus-off: drive node {n} in FAULT, {what}: not a communication "
-            "fault of the outage (0x81xx, 0x82xx), so not reset",
-            "disable",
+        lines.append(
+            f"{label}after bus-off: drive node {n} in FAULT, {error_code_text(code)} "
+            "(communication: the outage's): fault reset"
         )
+    return lines
 
 
 def faults_of(bringup: Bringup, node_ids: tuple[int, ...], when: str) -> dict[int, int | None]:
@@ -134,6 +137,11 @@ def faults_of(bringup: Bringup, node_ids: tuple[int, ...], when: str) -> dict[in
         if cia402.is_fault(bringup.statusword(n, f"statusword 0x6041 {when}")):
             found[n] = _error_code(bringup, n)
     return found
+
+
+def error_code_text(code: int | None) -> str:
+    """A drive's error code as the lines about a FAULT say it (`faults_of`'s None included)."""
+    return "its error code unreadable" if code is None else f"error code {code:#06x}"
 
 
 def _error_code(bringup: Bringup, n: int) -> int | None:
