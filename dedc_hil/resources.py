@@ -13,7 +13,7 @@ from importlib.resources import files
 from pathlib import Path
 
 from dedc_hil.config import ConfigError, Plant, load_plant_part
-from dedc_hil.config.outputs import folder_problem, output_errors
+from dedc_hil.config.outputs import check_output_folder, output_errors
 
 PACKAGE = "dedc_hil_config"
 # Not configuration: the package's own module files.
@@ -75,9 +75,7 @@ def export_config(dest: str | Path, *, force: bool = False) -> list[Path]:
     written = []
     with output_errors(dest, "export"):
         dest.mkdir(parents=True, exist_ok=True)
-        problem = folder_problem(dest)  # before the first file: an export is all or nothing
-        if problem is not None:
-            raise ConfigError(f"export: {problem}")
+        check_output_folder(dest, "export")  # before the first file: all or nothing
         for r in relative:
             target = dest / r
             target.parent.mkdir(parents=True, exist_ok=True)

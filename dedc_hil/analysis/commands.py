@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dedc_hil.config import ConfigError, ExitCode
-from dedc_hil.config.outputs import check_output_file, folder_problem, output_errors
+from dedc_hil.config.outputs import check_output_dir, check_output_file, output_errors
 
 
 def register(subparsers: Any) -> None:
@@ -276,7 +276,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from dedc_hil.analysis.export import export_candump, export_csv
+    from dedc_hil.analysis.export import CSV_NAMES, export_candump, export_csv
 
     paths = _resolve(args.log)
     if args.truth and not args.csv:
@@ -288,7 +288,8 @@ def cmd_export(args: argparse.Namespace) -> int:
             raise ConfigError(f"--csv: {out} exists and is not a folder")
         if not out.parent.is_dir():
             raise ConfigError(f"--csv: folder {out.parent} does not exist")
-        _check_csv_folder(out)
+        # export_csv makes DIR where it is not there yet
+        check_output_dir(out, tuple(CSV_NAMES.values()), "--csv")
         with output_errors(out, "--csv"):
             result = _guarded(export_csv, args.log, paths, out, truth)
         for topic, path in result.outputs.items():
@@ -311,20 +312,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     if note:
         print(f"export: {note}")
     return ExitCode.OK
-
-
-def _check_csv_folder(out: Path) -> None:
-    """--csv DIR takes the CSV files: each one writable if DIR is there, else DIR's parent
-    takes a new folder (export_csv makes it)."""
-    from dedc_hil.analysis.export import CSV_NAMES
-
-    if not out.is_dir():
-        problem = folder_problem(out.parent)
-        if problem is not None:
-            raise ConfigError(f"--csv: {problem}")
-        return
-    for name in CSV_NAMES.values():
-        check_output_file(out / name, "--csv")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:

@@ -56,9 +56,11 @@ def file_problem(path: str | Path) -> str | None:
     folder = path.parent
     if not folder.exists():
         return f"folder {folder} does not exist"
-    problem = folder_problem(folder)
-    if problem is not None:
-        return problem
+    return folder_problem(folder) or _own_problem(path)
+
+
+def _own_problem(path: Path) -> str | None:
+    """Why ``path``, in a folder that takes new files, cannot be written, or None."""
     if path.is_dir():
         return f"{path} is a folder"
     if path.exists():
@@ -72,7 +74,28 @@ def file_problem(path: str | Path) -> str | None:
 
 def check_output_file(path: str | Path, where: str) -> None:
     """ConfigError ``where: problem`` unless ``path`` can be written (`file_problem`)."""
-    problem = file_problem(path)
+    _refuse(file_problem(path), where)
+
+
+def check_output_folder(folder: str | Path, where: str) -> None:
+    """ConfigError ``where: problem`` unless ``folder`` takes a new file (`folder_problem`)."""
+    _refuse(folder_problem(folder), where)
+
+
+def check_output_dir(out: str | Path, names: tuple[str, ...], where: str) -> None:
+    """A folder a command fills: where it is not there yet (the command makes it), its parent
+    must take it; where it is, it must take new files and each of ``names`` in it (the files
+    written over) be writable. The folder is proved once, not once per name."""
+    out = Path(out)
+    if not out.exists():
+        check_output_folder(out.parent, where)
+        return
+    check_output_folder(out, where)
+    for name in names:
+        _refuse(_own_problem(out / name), where)
+
+
+def _refuse(problem: str | None, where: str) -> None:
     if problem is not None:
         raise ConfigError(f"{where}: {problem}")
 

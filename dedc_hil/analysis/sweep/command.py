@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from dedc_hil.config import ConfigError, ExitCode
-from dedc_hil.config.outputs import check_output_file, folder_problem, output_errors
+from dedc_hil.config.outputs import check_output_dir, check_output_folder, output_errors
 
 DEFAULT_BATCH = 200  # members per batched pass and per task (~120 MB at 5000 cycles): BENCHMARKS.md
 PROGRESS_EVERY_S = 0.5
@@ -139,20 +139,11 @@ def _check_writable(out: Path) -> None:
     """Before the first member runs: ``out`` takes new files (parts, results.parquet by a
     rename, the plots) and the files written over (sweep.yaml, summary.txt) can be; a folder
     not made yet (mkdir later) only needs its parent to take one."""
-    if not out.exists():
-        problem = folder_problem(out.parent)
-        if problem is not None:
-            raise ConfigError(f"--out: {problem}")
-        return
-    for name in ("sweep.yaml", "summary.txt"):
-        check_output_file(out / name, "--out")
+    check_output_dir(out, ("sweep.yaml", "summary.txt"), "--out")
     from dedc_hil.analysis.sweep.results import PARTS
 
-    parts = out / PARTS
-    if parts.exists():
-        problem = folder_problem(parts)
-        if problem is not None:
-            raise ConfigError(f"--out: {problem}")
+    if (out / PARTS).exists():
+        check_output_folder(out / PARTS, "--out")
 
 
 class _Terminated(KeyboardInterrupt):
