@@ -480,7 +480,7 @@ class Bringup:
             max_torque = self.read(n, 0x6072, 0, "max torque 0x6072")
 
         if s.period_s is not None and 0x60C2 in od and prof.startup_value(0x60C2, 1) is None:
-            self._interpolation_time(n, od, s.period_s, prof.startup_value(0x60C2, 2))
+            interpolation.write_cycle(self, n, od, s.period_s, prof.startup_value(0x60C2, 2))
         self.write(n, 0x1017, 0, s.heartbeat_ms, "producer heartbeat 0x1017")
         if s.consumer_time_ms:
             self._master_watch(n)
@@ -563,12 +563,6 @@ class Bringup:
                 self.write(n, comm, 1, raw | cia402.PDO_INVALID, step)
             else:
                 log.warning("drive node %d: %s stays valid: COB-ID read-only", n, name)
-
-    def _interpolation_time(
-        self, n: int, od, period_s: float, given_index: int | None = None
-    ) -> None:
-        """The cycle to CiA 402's 0x60C2 (`interpolation.write_cycle`)."""
-        interpolation.write_cycle(self, n, od, period_s, given_index)
 
     def _master_watch(self, n: int) -> None:
         """The drive's watch on the master: 0x1016 consumer, 0x6007 what it does on a loss."""
